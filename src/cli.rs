@@ -1,0 +1,93 @@
+//! Command-line definitions (clap). Flags as given; `commands` resolves them into configs.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// khfarm: articulated-object datasets for learning kinematic hierarchies.
+#[derive(Debug, Parser)]
+#[command(name = "khfarm", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Generate labelled clean samples and write sharded MCAP train/test sets.
+    Generate(GenerateArgs),
+    /// Print the parsed kinematic model of a URDF or object folder.
+    Inspect(InspectArgs),
+}
+
+/// Every field is optional so that a job file can supply it; defaults are in `job::JobSpec`.
+#[derive(Debug, Args, Default, Clone)]
+pub struct GenerateArgs {
+    /// A PartNet-Mobility object folder, a folder of them (searched recursively), or a URDF
+    /// file; repeatable. Without it, the embedded procedural catalog.
+    #[arg(long, value_name = "PATH")]
+    pub input: Vec<PathBuf>,
+    /// Output folder for manifest.json and the split folders [default: data]
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Number of objects: catalog size, or the first N found under --input [default: 30]
+    #[arg(long, value_name = "N")]
+    pub objects: Option<usize>,
+    /// Articulated poses per object [default: 18]
+    #[arg(long, value_name = "K")]
+    pub poses: Option<usize>,
+    /// Points per clean cloud [default: 10000]
+    #[arg(long, value_name = "N")]
+    pub points: Option<usize>,
+    /// Job seed: catalog, poses, points and split all derive from it [default: 0]
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Worker threads [default: all cores]; the output does not depend on it
+    #[arg(long, value_name = "T")]
+    pub threads: Option<usize>,
+    /// Samples per shard file [default: 256]
+    #[arg(long, value_name = "N")]
+    pub shard_samples: Option<usize>,
+    /// A job spec (TOML); flags given here override it
+    #[arg(long, value_name = "FILE")]
+    pub job: Option<PathBuf>,
+    /// An extra folder that mesh paths may resolve into; repeatable
+    #[arg(long, value_name = "DIR")]
+    pub mesh_root: Vec<PathBuf>,
+    /// Fraction of each category's objects put in the test split [default: 0.2]
+    #[arg(long, value_name = "F")]
+    pub test_fraction: Option<f64>,
+    /// Part-graph edge threshold, as a fraction of the object's bounding-box diagonal [default: 0.05]
+    #[arg(long, value_name = "REL")]
+    pub graph_threshold: Option<f64>,
+    /// Pose draws before a pose whose parts keep interpenetrating is skipped [default: 20]
+    #[arg(long, value_name = "N")]
+    pub max_draws: Option<usize>,
+    /// Catalog categories, comma-separated [default: StorageFurniture,Lamp,Chair]
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    pub categories: Option<Vec<String>>,
+    /// Folder the procedural catalog is written to [default: urdf_cache]
+    #[arg(long, value_name = "DIR")]
+    pub cache: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// A URDF file or an object folder holding mobility.urdf
+    pub path: PathBuf,
+    /// Print JSON instead of a readable tree
+    #[arg(long)]
+    pub json: bool,
+    /// Set a joint value (radians or metres); others stay at rest (0 clamped into limits)
+    #[arg(long = "joint", value_name = "NAME=VALUE", value_parser = parse_joint)]
+    pub joints: Vec<(String, f64)>,
+}
+
+fn parse_joint(s: &str) -> Result<(String, f64), String> {
+    let (name, value) = s.split_once('=').ok_or_else(|| format!("expected NAME=VALUE, got '{s}'"))?;
+    let v: f64 = value.trim().parse().map_err(|_| format!("'{value}' is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("'{value}' is not finite"));
+    }
+    Ok((name.to_string(), v))
+}

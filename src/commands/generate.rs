@@ -1,0 +1,260 @@
+//! `khfarm generate`: plan (resolve the job, find and parse every object, assign splits), then
+//! run (per object in parallel: load meshes, draw poses, sample, build the graph; write shards
+//! in plan order), then write the manifest.
+//!
+//! Determinism: the plan is sorted by object id; each object's samples depend only on the
+//! object, the options and the seed; shards are written in plan order. Threads change speed,
+//! never bytes.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rayon::prelude::*;
+
+use super::Outcome;
+use crate::catalog::{write_catalog, CatalogOptions};
+use crate::cli::GenerateArgs;
+use crate::dataset::{assign_splits, clean_samples, ObjectInfo, ObjectSamples, SampleOptions, Split};
+use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
+use crate::kinematics::KinematicModel;
+use crate::scene::load_geometry;
+use crate::shard::manifest::{Manifest, ObjectEntry, SkippedObject, SkippedSample, Totals, FORMAT, FORMAT_VERSION};
+use crate::shard::{write_atomic, ShardOptions, SplitWriter};
+use crate::urdf::mesh::MeshLimits;
+use crate::urdf::object::{category, discover, ObjectSource};
+
+/// An object that parsed: ready for the sampling stage.
+struct Planned {
+    source: ObjectSource,
+    /// URDF path relative to the input root, as recorded in samples and the manifest.
+    rel_source: String,
+    category: String,
+    model: KinematicModel,
+    filled_defaults: Vec<String>,
+    split: Split,
+}
+
+pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
+    let config = GenerateConfig::resolve(args)?;
+    let threads = if config.threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { config.threads };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("cannot start worker threads")?;
+    pool.install(|| generate(&config, threads))
+}
+
+fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> {
+    let started = Instant::now();
+    // Plan: find the objects.
+    let mut sources = Vec::new();
+    if config.input.is_empty() {
+        let opts = CatalogOptions { objects: config.objects.unwrap_or(DEFAULT_CATALOG_OBJECTS), seed: config.seed, categories: config.categories.clone() };
+        let root = write_catalog(&config.cache, &opts).with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
+        eprintln!("khfarm: wrote {} procedural objects to {}", opts.objects, root.display());
+        sources.extend(discover(&root).with_context(|| format!("cannot list {}", root.display()))?);
+    } else {
+        for input in &config.input {
+            let found = discover(input).with_context(|| format!("cannot read input {}", input.display()))?;
+            if found.is_empty() {
+                bail!("no URDF found under {}", input.display());
+            }
+            sources.extend(found);
+        }
+        sources.sort();
+        if let Some(n) = config.objects {
+            sources.truncate(n);
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &sources {
+        if !seen.insert(&s.id) {
+            bail!("two inputs give the object id '{}' ({}); pass distinct folders", s.id, s.urdf.display());
+        }
+    }
+    let mesh_roots: Vec<PathBuf> = config
+        .mesh_root
+        .iter()
+        .map(|r| r.canonicalize().with_context(|| format!("--mesh-root {} does not exist", r.display())))
+        .collect::<anyhow::Result<_>>()?;
+
+    // Plan: parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
+    let parsed: Vec<Result<(KinematicModel, Vec<String>), String>> = sources
+        .par_iter()
+        .map(|s| {
+            let urdf = crate::urdf::read_file(&s.urdf, &Default::default()).map_err(|e| e.to_string())?;
+            let model = KinematicModel::from_urdf(&urdf).map_err(|e| e.to_string())?;
+            Ok((model, urdf.filled_defaults))
+        })
+        .collect();
+    let mut skipped_objects = Vec::new();
+    let mut planned = Vec::new();
+    for (source, result) in sources.into_iter().zip(parsed) {
+        let rel_source = relative(&source.urdf, &source.root);
+        match result {
+            Ok((model, filled_defaults)) => {
+                let category = category(&source.urdf);
+                planned.push(Planned { source, rel_source, category, model, filled_defaults, split: Split::Train });
+            }
+            Err(reason) => skipped_objects.push(SkippedObject { id: source.id.clone(), source: rel_source, reason }),
+        }
+    }
+    let ids: Vec<(String, String)> = planned.iter().map(|p| (p.source.id.clone(), p.category.clone())).collect();
+    let splits = assign_splits(&ids, config.seed, config.test_fraction);
+    for p in &mut planned {
+        p.split = splits[&p.source.id];
+    }
+    for s in &skipped_objects {
+        eprintln!("khfarm: skipped {}: {}", s.id, s.reason);
+    }
+    if planned.is_empty() {
+        bail!("none of the {} objects could be read (see above)", skipped_objects.len());
+    }
+
+    // Run.
+    let sample_opts = SampleOptions { poses: config.poses, points: config.points, max_draws: config.max_draws, graph_threshold_rel: config.graph_threshold, seed: config.seed };
+    let shard_opts = ShardOptions { shard_samples: config.shard_samples, ..Default::default() };
+    std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
+    let mut writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
+    let total_samples = (planned.len() * config.poses) as u64;
+    let progress = progress_bar(total_samples);
+    let mut objects = Vec::new();
+    let mut skipped_samples = Vec::new();
+    let mut objects_done = 0;
+    let batch = (threads * 2).max(1);
+    for chunk in planned.chunks(batch) {
+        let results: Vec<Result<ObjectSamples, String>> = chunk
+            .par_iter()
+            .map(|p| {
+                let mut roots = vec![p.source.root.clone()];
+                roots.extend(mesh_roots.iter().cloned());
+                let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
+                let info = ObjectInfo { id: &p.source.id, category: &p.category, source: &p.rel_source, split: p.split };
+                Ok(clean_samples(&p.model, &geometry, &info, &sample_opts))
+            })
+            .collect();
+        for (p, result) in chunk.iter().zip(results) {
+            objects_done += 1;
+            match result {
+                Err(reason) => {
+                    progress.suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
+                    skipped_objects.push(SkippedObject { id: p.source.id.clone(), source: p.rel_source.clone(), reason });
+                    progress.inc(config.poses as u64);
+                }
+                Ok(result) => {
+                    let writer = writers.get_mut(&p.split).unwrap();
+                    for sample in &result.samples {
+                        writer.write(sample).with_context(|| format!("writing {}", p.source.id))?;
+                    }
+                    for (pose, reason) in &result.skipped {
+                        skipped_samples.push(SkippedSample { object: p.source.id.clone(), pose: *pose, reason: reason.clone() });
+                    }
+                    objects.push(ObjectEntry {
+                        id: p.source.id.clone(),
+                        category: p.category.clone(),
+                        source: p.rel_source.clone(),
+                        split: p.split,
+                        parts: p.model.parts.len(),
+                        samples: result.samples.len() as u64,
+                        rejected_draws: result.rejected_draws,
+                        graph_violations: result.graph_violations,
+                        touching_pairs_at_rest: result.touching_pairs_at_rest,
+                        checked_pairs: result.checked_pairs,
+                        filled_defaults: p.filled_defaults.clone(),
+                    });
+                    progress.inc(config.poses as u64);
+                }
+            }
+            progress.set_message(format!("{objects_done}/{} objects", planned.len()));
+        }
+    }
+    progress.finish_and_clear();
+
+    let mut shards = Vec::new();
+    for (_, writer) in writers {
+        shards.extend(writer.finish()?);
+    }
+    remove_stale_shards(&config.out, &shards)?;
+    skipped_objects.sort_by(|a, b| a.id.cmp(&b.id));
+    let split_samples = |s: Split| shards.iter().filter(|x| x.split == s).map(|x| x.samples).sum::<u64>();
+    let totals = Totals {
+        objects: objects.len(),
+        train_objects: objects.iter().filter(|o| o.split == Split::Train).count(),
+        test_objects: objects.iter().filter(|o| o.split == Split::Test).count(),
+        train_samples: split_samples(Split::Train),
+        test_samples: split_samples(Split::Test),
+        rejected_draws: objects.iter().map(|o| o.rejected_draws).sum(),
+        graph_violations: objects.iter().map(|o| o.graph_violations).sum(),
+        skipped_objects: skipped_objects.len(),
+        skipped_samples: skipped_samples.len(),
+    };
+    let manifest = Manifest {
+        format: FORMAT.into(),
+        format_version: FORMAT_VERSION,
+        khfarm_version: env!("CARGO_PKG_VERSION").into(),
+        seed: config.seed,
+        config: serde_json::to_value(config)?,
+        totals: totals.clone(),
+        shards,
+        objects,
+        skipped_objects,
+        skipped_samples,
+    };
+    let manifest_path = config.out.join("manifest.json");
+    let mut text = serde_json::to_string_pretty(&manifest)?;
+    text.push('\n');
+    write_atomic(&manifest_path, text.as_bytes()).with_context(|| format!("cannot write {}", manifest_path.display()))?;
+
+    let secs = started.elapsed().as_secs_f64();
+    let samples = totals.train_samples + totals.test_samples;
+    eprintln!(
+        "khfarm: {} objects ({} train, {} test), {} samples ({} train, {} test) in {:.1} s ({:.1} samples/s, {} threads) -> {}",
+        totals.objects,
+        totals.train_objects,
+        totals.test_objects,
+        samples,
+        totals.train_samples,
+        totals.test_samples,
+        secs,
+        samples as f64 / secs.max(1e-9),
+        threads,
+        manifest_path.display()
+    );
+    eprintln!(
+        "khfarm: {} pose draws rejected for interpenetration, {} tree edges missing from part graphs, {} objects and {} samples skipped",
+        totals.rejected_draws, totals.graph_violations, totals.skipped_objects, totals.skipped_samples
+    );
+    Ok(if totals.skipped_objects + totals.skipped_samples > 0 { Outcome::Partial } else { Outcome::Success })
+}
+
+fn progress_bar(len: u64) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} samples {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
+    bar
+}
+
+fn relative(path: &Path, root: &Path) -> String {
+    let rel = path.strip_prefix(root).unwrap_or(path);
+    let root_name = root.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    format!("{root_name}/{}", rel.display())
+}
+
+/// Shards a previous run left behind that this run did not write.
+fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry]) -> anyhow::Result<()> {
+    for split in [Split::Train, Split::Test] {
+        let dir = out.join(split.name());
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let rel = format!("{}/{name}", split.name());
+            if name.starts_with("shard-") && name.ends_with(".mcap") && !shards.iter().any(|s| s.path == rel) {
+                std::fs::remove_file(e.path()).with_context(|| format!("cannot remove stale shard {}", e.path().display()))?;
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,31 @@
+//! One module per subcommand, each `run(args) -> Outcome`: resolve, plan, then run.
+
+pub mod generate;
+pub mod inspect;
+
+use crate::cli::{Cli, Command};
+
+/// How a command ended when it did not fail outright.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Everything asked for was done.
+    Success,
+    /// Finished, but some objects or samples were skipped (listed in the manifest).
+    Partial,
+}
+
+impl Outcome {
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Outcome::Success => 0,
+            Outcome::Partial => 3,
+        }
+    }
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
+    match cli.command {
+        Command::Generate(args) => generate::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
+    }
+}

@@ -1,0 +1,306 @@
+//! Samples: one articulated pose of one object, its labelled clean cloud, its kinematic tree
+//! and over-complete part graph, as the record that becomes `/kinematics` in a shard. Also the
+//! train/test split.
+//!
+//! `clean_samples` is the whole per-object stage: pose draws with interpenetration re-draws,
+//! surface sampling, graph. It is a pure function of the object, the options and the seed; it
+//! knows nothing of MCAP (the shard module encodes what it returns).
+
+pub mod graph;
+
+use std::collections::BTreeMap;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::kinematics::pose::{derive_seed, hash_str, sample_joint_values};
+use crate::kinematics::{Iso, JointValues, KinematicModel, Motion};
+use crate::scene::{sample_surface, CollisionChecker, LabelledCloud, ObjectGeometry};
+
+/// Options of the clean-sample stage. Every field documents its default.
+#[derive(Debug, Clone, Serialize)]
+pub struct SampleOptions {
+    /// Poses per object. Default: 18.
+    pub poses: usize,
+    /// Points per clean cloud. Default: 10,000.
+    pub points: usize,
+    /// Draws per pose before a colliding pose is given up. Default: 20.
+    pub max_draws: usize,
+    /// Graph edge threshold as a fraction of the object's rest bounding-box diagonal. Default: 0.05.
+    pub graph_threshold_rel: f64,
+    /// Job seed. Default: 0.
+    pub seed: u64,
+}
+
+impl Default for SampleOptions {
+    fn default() -> Self {
+        Self { poses: 18, points: 10_000, max_draws: 20, graph_threshold_rel: 0.05, seed: 0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Test,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// Assigns whole objects to splits, per category: within a category objects are ranked by a
+/// hash of (seed, id) and the first `round(n * test_fraction)` go to test (at least one when the
+/// category has two or more objects). Deterministic from ids and seed; never splits an object.
+pub fn assign_splits(objects: &[(String, String)], seed: u64, test_fraction: f64) -> BTreeMap<String, Split> {
+    let mut by_category: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for (id, category) in objects {
+        by_category.entry(category.as_str()).or_default().push(id.as_str());
+    }
+    let mut out = BTreeMap::new();
+    for ids in by_category.values_mut() {
+        ids.sort_by_key(|id| (derive_seed(seed, &[hash_str(id)]), *id));
+        let n = ids.len();
+        let mut n_test = (n as f64 * test_fraction).round() as usize;
+        if n >= 2 && test_fraction > 0.0 {
+            n_test = n_test.clamp(1, n - 1);
+        }
+        for (rank, id) in ids.iter().enumerate() {
+            out.insert(id.to_string(), if rank < n_test { Split::Test } else { Split::Train });
+        }
+    }
+    out
+}
+
+/// One generated sample before encoding.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub record: KinematicsRecord,
+    pub cloud: LabelledCloud,
+    /// `world_from_link` per link, object frame = root link frame.
+    pub world_from_link: Vec<Iso>,
+    /// `(parent link name, link name, parent_from_link)` for every non-root link, for `/tf`.
+    pub link_names: Vec<String>,
+    pub link_parents: Vec<Option<usize>>,
+}
+
+/// The `/kinematics` message: everything a trainer needs besides the points.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct KinematicsRecord {
+    pub object_id: String,
+    pub category: String,
+    pub source: String,
+    pub pose_index: u32,
+    pub split: Split,
+    pub data_type: &'static str,
+    /// Bounding-box diagonal of the rest pose (m); points are in metres, not normalised.
+    pub scale_m: f64,
+    pub joint_values: BTreeMap<String, f64>,
+    pub parts: Vec<PartRecord>,
+    /// (parent, child) part ids.
+    pub tree_edges: Vec<[u16; 2]>,
+    pub root: u16,
+    pub graph_edges: Vec<graph::GraphEdge>,
+    pub graph_threshold_m: f64,
+    /// Tree edges missing from the proximity graph in this sample.
+    pub graph_violations: u32,
+    /// Pose draws rejected for interpenetration before this one was accepted.
+    pub rejected_draws: u32,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PartRecord {
+    pub id: u16,
+    pub links: Vec<String>,
+    pub motion: u8,
+    pub motion_name: &'static str,
+    pub parent: Option<u16>,
+    /// "none" for the root, else the chain's joint types joined by '+' ("prismatic+continuous").
+    pub joint_type: String,
+    /// The joint that moves the part's frame (the last of the chain), in the object frame.
+    pub axis: Option<[f64; 3]>,
+    pub origin: Option<[f64; 3]>,
+    pub limits: Option<[f64; 2]>,
+    pub joints: Vec<JointRecord>,
+    pub points: u32,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct JointRecord {
+    pub name: String,
+    #[serde(rename = "type")]
+    pub kind: &'static str,
+    /// Unit axis in the object frame at this pose.
+    pub axis: [f64; 3],
+    /// Joint frame origin in the object frame at this pose (m).
+    pub origin: [f64; 3],
+    pub limits: [f64; 2],
+    pub value: f64,
+}
+
+/// What one object yields: its samples in pose order plus per-pose trouble.
+#[derive(Debug, Default)]
+pub struct ObjectSamples {
+    pub samples: Vec<Sample>,
+    /// (pose index, reason) of poses that produced no sample.
+    pub skipped: Vec<(u32, String)>,
+    pub rejected_draws: u64,
+    pub graph_violations: u64,
+    pub touching_pairs_at_rest: usize,
+    pub checked_pairs: usize,
+}
+
+/// Identity of an object for records.
+pub struct ObjectInfo<'a> {
+    pub id: &'a str,
+    pub category: &'a str,
+    pub source: &'a str,
+    pub split: Split,
+}
+
+pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &ObjectInfo, opts: &SampleOptions) -> ObjectSamples {
+    let checker = CollisionChecker::new(geometry, model);
+    let motions: Vec<Motion> = model.parts.iter().map(|p| p.motion).collect();
+    let threshold_m = opts.graph_threshold_rel * geometry.rest_diagonal_m;
+    let object_key = hash_str(info.id);
+    let mut out = ObjectSamples { touching_pairs_at_rest: checker.touching_at_rest, checked_pairs: checker.checked_pairs(), ..Default::default() };
+    for pose in 0..opts.poses as u64 {
+        let mut accepted = None;
+        let mut rejected = 0u32;
+        let mut culprits: BTreeMap<(usize, usize), usize> = BTreeMap::new();
+        for draw in 0..opts.max_draws as u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, draw]));
+            let q = sample_joint_values(model, &mut rng);
+            let world_from_link = model.forward(&q);
+            if let Some(pair) = checker.collision(&model.part_poses(&world_from_link)) {
+                rejected += 1;
+                *culprits.entry(pair).or_default() += 1;
+                continue;
+            }
+            accepted = Some((q, world_from_link));
+            break;
+        }
+        out.rejected_draws += rejected as u64;
+        let Some((q, world_from_link)) = accepted else {
+            let ((a, b), n) = culprits.iter().max_by_key(|(pair, n)| (**n, std::cmp::Reverse(**pair))).map(|(p, n)| (*p, *n)).unwrap();
+            let name = |p: usize| &model.links[model.parts[p].frame_link().0].name;
+            out.skipped.push((
+                pose as u32,
+                format!("every one of {} pose draws interpenetrates (parts {a} '{}' and {b} '{}' in {n} of them)", opts.max_draws, name(a), name(b)),
+            ));
+            continue;
+        };
+        let world_from_part = model.part_poses(&world_from_link);
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, u64::MAX]));
+        let cloud = sample_surface(geometry, &world_from_part, &motions, opts.points, &mut rng);
+        if cloud.points.is_empty() {
+            out.skipped.push((pose as u32, "the object has no surface to sample".into()));
+            continue;
+        }
+        let tree = model.tree_edges();
+        let pairs = graph::proximity_pairs(&cloud, model.parts.len(), threshold_m);
+        let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
+        out.graph_violations += violations as u64;
+        let record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
+        out.samples.push(Sample {
+            record,
+            cloud,
+            world_from_link,
+            link_names: model.links.iter().map(|l| l.name.clone()).collect(),
+            link_parents: model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect(),
+        });
+    }
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+fn record(
+    model: &KinematicModel,
+    info: &ObjectInfo,
+    pose_index: u32,
+    q: &JointValues,
+    world_from_link: &[Iso],
+    cloud: &LabelledCloud,
+    scale_m: f64,
+    graph_edges: Vec<graph::GraphEdge>,
+    graph_threshold_m: f64,
+    graph_violations: u32,
+    rejected_draws: u32,
+) -> KinematicsRecord {
+    let mut counts = vec![0u32; model.parts.len()];
+    for &p in &cloud.part {
+        counts[p as usize] += 1;
+    }
+    let parts = model
+        .parts
+        .iter()
+        .map(|p| {
+            let joints: Vec<JointRecord> = p
+                .joints
+                .iter()
+                .map(|&jid| {
+                    let j = &model.joints[jid.0];
+                    let world_from_joint = world_from_link[j.parent.0] * j.parent_from_joint;
+                    let axis = world_from_joint.rotation * j.axis.into_inner();
+                    let o = world_from_joint.translation.vector;
+                    JointRecord { name: j.name.clone(), kind: j.kind.name(), axis: [axis.x, axis.y, axis.z], origin: [o.x, o.y, o.z], limits: [j.lower, j.upper], value: q.0[jid.0] }
+                })
+                .collect();
+            let last = joints.last();
+            PartRecord {
+                id: p.id.0 as u16,
+                links: p.links.iter().map(|l| model.links[l.0].name.clone()).collect(),
+                motion: p.motion as u8,
+                motion_name: p.motion.name(),
+                parent: p.parent.map(|x| x.0 as u16),
+                joint_type: if joints.is_empty() { "none".into() } else { joints.iter().map(|j| j.kind).collect::<Vec<_>>().join("+") },
+                axis: last.map(|j| j.axis),
+                origin: last.map(|j| j.origin),
+                limits: last.map(|j| j.limits),
+                joints,
+                points: counts[p.id.0],
+            }
+        })
+        .collect();
+    KinematicsRecord {
+        object_id: info.id.to_string(),
+        category: info.category.to_string(),
+        source: info.source.to_string(),
+        pose_index,
+        split: info.split,
+        data_type: "clean",
+        scale_m,
+        joint_values: model.joints.iter().enumerate().filter(|(_, j)| j.is_moving()).map(|(i, j)| (j.name.clone(), q.0[i])).collect(),
+        parts,
+        tree_edges: model.tree_edges().iter().map(|(a, b)| [a.0 as u16, b.0 as u16]).collect(),
+        root: model.root_part().0 as u16,
+        graph_edges,
+        graph_threshold_m,
+        graph_violations,
+        rejected_draws,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn splits_are_per_object_stratified_and_stable() {
+        let objects: Vec<(String, String)> = (0..10).map(|i| (format!("s{i}"), "StorageFurniture".to_string())).chain((0..5).map(|i| (format!("l{i}"), "Lamp".to_string()))).collect();
+        let a = assign_splits(&objects, 3, 0.2);
+        let test: Vec<&String> = a.iter().filter(|(_, s)| **s == Split::Test).map(|(id, _)| id).collect();
+        assert_eq!(test.iter().filter(|id| id.starts_with('s')).count(), 2);
+        assert_eq!(test.iter().filter(|id| id.starts_with('l')).count(), 1);
+        let mut shuffled = objects.clone();
+        shuffled.reverse();
+        assert_eq!(assign_splits(&shuffled, 3, 0.2), a);
+        assert_ne!(assign_splits(&objects, 4, 0.2), a, "a different seed should move some object");
+    }
+}

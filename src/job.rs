@@ -1,0 +1,126 @@
+//! Generation job specs (`jobs/*.toml`) and their resolution with command-line flags into one
+//! `GenerateConfig`: flags override the job file, which overrides the defaults below.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+
+use crate::cli::GenerateArgs;
+
+/// A job file. Every key is optional; unknown keys are an error (a typo must not be ignored).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    /// Free text naming the job.
+    pub name: Option<String>,
+    pub input: Option<Vec<PathBuf>>,
+    pub out: Option<PathBuf>,
+    pub categories: Option<Vec<String>>,
+    pub objects: Option<usize>,
+    pub poses: Option<usize>,
+    pub points: Option<usize>,
+    pub seed: Option<u64>,
+    pub test_fraction: Option<f64>,
+    pub shard_samples: Option<usize>,
+    pub graph_threshold: Option<f64>,
+    pub max_draws: Option<usize>,
+    pub mesh_root: Option<Vec<PathBuf>>,
+    pub cache: Option<PathBuf>,
+}
+
+impl JobSpec {
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read job file {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("invalid job file {}", path.display()))
+    }
+}
+
+/// The resolved configuration of a `generate` run. It is written into the manifest, so it holds
+/// nothing that may differ between runs that must give the same bytes (no thread count, no
+/// absolute paths that were not given).
+#[derive(Debug, Clone, Serialize)]
+pub struct GenerateConfig {
+    pub name: String,
+    /// Inputs as given; empty means the embedded catalog.
+    pub input: Vec<PathBuf>,
+    #[serde(skip)]
+    pub out: PathBuf,
+    pub categories: Vec<String>,
+    pub objects: Option<usize>,
+    pub poses: usize,
+    pub points: usize,
+    pub seed: u64,
+    pub test_fraction: f64,
+    pub shard_samples: usize,
+    pub graph_threshold: f64,
+    pub max_draws: usize,
+    pub mesh_root: Vec<PathBuf>,
+    #[serde(skip)]
+    pub cache: PathBuf,
+    #[serde(skip)]
+    pub threads: usize,
+}
+
+pub const DEFAULT_CATALOG_OBJECTS: usize = 30;
+
+impl GenerateConfig {
+    pub fn resolve(args: &GenerateArgs) -> anyhow::Result<Self> {
+        let job = match &args.job {
+            Some(path) => JobSpec::read(path)?,
+            None => JobSpec::default(),
+        };
+        let input = if !args.input.is_empty() { args.input.clone() } else { job.input.unwrap_or_default() };
+        let config = Self {
+            name: job.name.unwrap_or_else(|| if input.is_empty() { "default".into() } else { "custom".into() }),
+            input,
+            out: args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data")),
+            categories: args.categories.clone().or(job.categories).unwrap_or_else(|| crate::catalog::CATEGORIES.iter().map(|s| s.to_string()).collect()),
+            objects: args.objects.or(job.objects),
+            poses: args.poses.or(job.poses).unwrap_or(18),
+            points: args.points.or(job.points).unwrap_or(10_000),
+            seed: args.seed.or(job.seed).unwrap_or(0),
+            test_fraction: args.test_fraction.or(job.test_fraction).unwrap_or(0.2),
+            shard_samples: args.shard_samples.or(job.shard_samples).unwrap_or(256),
+            graph_threshold: args.graph_threshold.or(job.graph_threshold).unwrap_or(0.05),
+            max_draws: args.max_draws.or(job.max_draws).unwrap_or(20),
+            mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
+            cache: args.cache.clone().or(job.cache).unwrap_or_else(|| PathBuf::from("urdf_cache")),
+            threads: args.threads.unwrap_or(0),
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        if self.poses == 0 {
+            bail!("--poses must be at least 1");
+        }
+        if self.points == 0 || self.points > 10_000_000 {
+            bail!("--points must be between 1 and 10,000,000");
+        }
+        if self.shard_samples == 0 {
+            bail!("--shard-samples must be at least 1");
+        }
+        if !(0.0..1.0).contains(&self.test_fraction) {
+            bail!("--test-fraction must be in [0, 1)");
+        }
+        if !(self.graph_threshold > 0.0 && self.graph_threshold.is_finite()) {
+            bail!("--graph-threshold must be a positive number");
+        }
+        if self.max_draws == 0 {
+            bail!("--max-draws must be at least 1");
+        }
+        if self.input.is_empty() {
+            for c in &self.categories {
+                if !crate::catalog::CATEGORIES.contains(&c.as_str()) {
+                    bail!("unknown category '{c}' (the catalog has {})", crate::catalog::CATEGORIES.join(", "));
+                }
+            }
+            if self.categories.is_empty() {
+                bail!("--categories is empty");
+            }
+        }
+        Ok(())
+    }
+}

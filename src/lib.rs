@@ -1,0 +1,12 @@
+//! khfarm: a dataset-generation and simulation farm for articulated-object perception.
+//! See ARCHITECTURE.md for the data flow; each module's docs say what it does and does not do.
+
+pub mod catalog;
+pub mod cli;
+pub mod commands;
+pub mod dataset;
+pub mod job;
+pub mod kinematics;
+pub mod scene;
+pub mod shard;
+pub mod urdf;

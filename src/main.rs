@@ -1,0 +1,16 @@
+//! The `khfarm` binary: parse, run, turn the outcome into an exit code. Nothing else.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = khfarm::cli::Cli::parse();
+    match khfarm::commands::run(cli) {
+        Ok(outcome) => ExitCode::from(outcome.exit_code()),
+        Err(err) => {
+            eprintln!("khfarm: error: {err:#}");
+            ExitCode::from(1)
+        }
+    }
+}

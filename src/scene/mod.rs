@@ -1,0 +1,341 @@
+//! Posed geometry: each part's visual meshes gathered into one triangle soup in the part's
+//! frame (loaded once per object), area-weighted surface sampling of the posed parts, and the
+//! interpenetration test used to re-draw poses.
+//!
+//! Mesh files are resolved and loaded here (through `urdf::mesh`), primitives are tessellated
+//! here. Nothing here knows about shards or splits.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use parry3d::na::{Isometry3, Point3, Vector3};
+use parry3d::shape::TriMesh;
+use rand::Rng;
+
+use crate::kinematics::{Geometry, Iso, KinematicModel, Motion};
+use crate::urdf::mesh::{load_mesh, resolve_mesh_path, MeshLimits, MeshPathError, TriangleSoup};
+
+#[derive(Debug, thiserror::Error)]
+#[error("{urdf}: <link name=\"{link}\"> visual {visual}: {source}")]
+pub struct SceneError {
+    pub urdf: PathBuf,
+    pub link: String,
+    pub visual: usize,
+    #[source]
+    pub source: MeshPathError,
+}
+
+/// The triangles of every part in its own frame, flattened for sampling.
+#[derive(Debug, Clone)]
+pub struct ObjectGeometry {
+    /// Triangle corners in the frame of the part that owns them.
+    pub triangles: Vec<[Point3<f64>; 3]>,
+    /// Owning part of each triangle.
+    pub triangle_part: Vec<u16>,
+    /// Running sum of triangle areas (m^2), for inverse-CDF sampling.
+    pub cumulative_area_m2: Vec<f64>,
+    /// Surface area of each part (m^2).
+    pub part_area_m2: Vec<f64>,
+    /// Diagonal of the rest-pose bounding box (m): the object's scale.
+    pub rest_diagonal_m: f64,
+}
+
+impl ObjectGeometry {
+    pub fn total_area_m2(&self) -> f64 {
+        self.cumulative_area_m2.last().copied().unwrap_or(0.0)
+    }
+}
+
+/// Loads every visual of `model` into part frames. `roots` (canonical) confine mesh paths.
+pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLimits) -> Result<ObjectGeometry, SceneError> {
+    let urdf_dir = model.source.parent().unwrap_or(Path::new("."));
+    let rest = model.forward(&model.rest_values());
+    let world_from_part = model.part_poses(&rest);
+    let mut cache: HashMap<PathBuf, TriangleSoup> = HashMap::new();
+    let mut triangles = Vec::new();
+    let mut triangle_part = Vec::new();
+    for (li, link) in model.links.iter().enumerate() {
+        let Some(part) = model.link_part[li] else { continue };
+        let part_from_link = world_from_part[part.0].inv_mul(&rest[li]);
+        for (vi, visual) in link.visuals.iter().enumerate() {
+            let err = |source| SceneError { urdf: model.source.clone(), link: link.name.clone(), visual: vi, source };
+            let part_from_visual = part_from_link * visual.link_from_visual;
+            let (soup, scale) = match &visual.geometry {
+                Geometry::Mesh { filename, scale } => {
+                    let path = resolve_mesh_path(filename, urdf_dir, roots).map_err(err)?;
+                    if !cache.contains_key(&path) {
+                        let soup = load_mesh(&path, limits).map_err(err)?;
+                        cache.insert(path.clone(), soup);
+                    }
+                    (cache[&path].clone(), *scale)
+                }
+                Geometry::Box { size } => (box_soup(*size), [1.0; 3]),
+                Geometry::Cylinder { radius, length } => (cylinder_soup(*radius, *length, 32), [1.0; 3]),
+                Geometry::Sphere { radius } => (sphere_soup(*radius, 16, 32), [1.0; 3]),
+            };
+            for t in &soup.triangles {
+                let corner = |i: u32| {
+                    let v = soup.vertices[i as usize];
+                    part_from_visual * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
+                };
+                triangles.push([corner(t[0]), corner(t[1]), corner(t[2])]);
+                triangle_part.push(part.0 as u16);
+            }
+        }
+    }
+    let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
+    let mut part_area_m2 = vec![0.0; model.parts.len()];
+    let mut acc = 0.0;
+    let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
+    for (t, &p) in triangles.iter().zip(&triangle_part) {
+        let area = 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm();
+        acc += area;
+        part_area_m2[p as usize] += area;
+        cumulative_area_m2.push(acc);
+        for c in t {
+            let w = world_from_part[p as usize] * c;
+            lo = lo.inf(&w.coords);
+            hi = hi.sup(&w.coords);
+        }
+    }
+    let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
+    Ok(ObjectGeometry { triangles, triangle_part, cumulative_area_m2, part_area_m2, rest_diagonal_m })
+}
+
+/// A labelled point cloud in the object frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LabelledCloud {
+    pub points: Vec<[f32; 3]>,
+    /// Part id of each point.
+    pub part: Vec<u16>,
+    /// Motion type of each point's part (`Motion as u8`).
+    pub motion: Vec<u8>,
+}
+
+/// Draws `n` points uniformly over the posed surface (probability proportional to area).
+pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso], motions: &[Motion], n: usize, rng: &mut R) -> LabelledCloud {
+    let total = geometry.total_area_m2();
+    let mut cloud = LabelledCloud { points: Vec::with_capacity(n), part: Vec::with_capacity(n), motion: Vec::with_capacity(n) };
+    if total <= 0.0 {
+        return cloud;
+    }
+    for _ in 0..n {
+        let u = rng.random::<f64>() * total;
+        let t = geometry.cumulative_area_m2.partition_point(|&c| c <= u).min(geometry.triangles.len() - 1);
+        let [a, b, c] = geometry.triangles[t];
+        let (r1, r2): (f64, f64) = (rng.random(), rng.random());
+        let s = r1.sqrt();
+        let p = Point3::from(a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2));
+        let part = geometry.triangle_part[t];
+        let w = world_from_part[part as usize] * p;
+        cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
+        cloud.part.push(part);
+        cloud.motion.push(motions[part as usize] as u8);
+    }
+    cloud
+}
+
+/// Interpenetration test between parts. Pairs that touch or overlap near the rest pose
+/// (meshes of real objects often do, by a hair, at rails and hinges) are in contact by design
+/// and are not judged by it; every other pair of parts with geometry must stay apart in a
+/// sampled pose. "Near the rest pose" means at rest, or with any one free joint moved 5% of its
+/// range from rest into its range.
+pub struct CollisionChecker {
+    meshes: Vec<Option<TriMesh>>,
+    /// Part-frame bounding boxes (min, max), for a cheap first test.
+    boxes: Vec<Option<(Point3<f32>, Point3<f32>)>>,
+    checked_pairs: Vec<(usize, usize)>,
+    /// Pairs left unchecked because they touch near the rest pose.
+    pub touching_at_rest: usize,
+}
+
+impl CollisionChecker {
+    pub fn new(geometry: &ObjectGeometry, model: &KinematicModel) -> Self {
+        let parts = model.parts.len();
+        let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
+        for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
+            for c in t {
+                vertices[p as usize].push(Point3::new(c.x as f32, c.y as f32, c.z as f32));
+            }
+        }
+        let mut meshes = Vec::with_capacity(parts);
+        let mut boxes = Vec::with_capacity(parts);
+        for v in vertices {
+            if v.is_empty() {
+                meshes.push(None);
+                boxes.push(None);
+                continue;
+            }
+            let (mut lo, mut hi) = (v[0], v[0]);
+            for p in &v {
+                lo = lo.inf(p);
+                hi = hi.sup(p);
+            }
+            let indices = (0..v.len() as u32 / 3).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+            meshes.push(TriMesh::new(v, indices).ok());
+            boxes.push(Some((lo, hi)));
+        }
+        let mut probes = vec![model.rest_values()];
+        for j in model.free_joints() {
+            let joint = &model.joints[j.0];
+            let mut q = model.rest_values();
+            let step = 0.05 * (joint.upper - joint.lower);
+            q.0[j.0] = if q.0[j.0] + step <= joint.upper { q.0[j.0] + step } else { q.0[j.0] - step };
+            model.apply_mimic(&mut q);
+            probes.push(q);
+        }
+        let probe_poses: Vec<Vec<Iso>> = probes.iter().map(|q| model.part_poses(&model.forward(q))).collect();
+        let mut checker = Self { meshes, boxes, checked_pairs: Vec::new(), touching_at_rest: 0 };
+        for a in 0..parts {
+            for b in a + 1..parts {
+                if checker.meshes[a].is_none() || checker.meshes[b].is_none() {
+                    continue;
+                }
+                if probe_poses.iter().any(|poses| checker.pair_intersects(a, b, poses)) {
+                    checker.touching_at_rest += 1;
+                } else {
+                    checker.checked_pairs.push((a, b));
+                }
+            }
+        }
+        checker
+    }
+
+    pub fn checked_pairs(&self) -> usize {
+        self.checked_pairs.len()
+    }
+
+    /// The first checked pair of parts that interpenetrates at these part poses, if any.
+    pub fn collision(&self, world_from_part: &[Iso]) -> Option<(usize, usize)> {
+        self.checked_pairs.iter().copied().find(|&(a, b)| self.pair_intersects(a, b, world_from_part))
+    }
+
+    fn pair_intersects(&self, a: usize, b: usize, world_from_part: &[Iso]) -> bool {
+        let (Some(ma), Some(mb)) = (&self.meshes[a], &self.meshes[b]) else { return false };
+        let wa: Isometry3<f32> = world_from_part[a].cast();
+        let wb: Isometry3<f32> = world_from_part[b].cast();
+        if !world_boxes_overlap(self.boxes[a].unwrap(), &wa, self.boxes[b].unwrap(), &wb) {
+            return false;
+        }
+        parry3d::query::intersection_test(&wa, ma, &wb, mb).unwrap_or(false)
+    }
+}
+
+fn world_boxes_overlap(a: (Point3<f32>, Point3<f32>), wa: &Isometry3<f32>, b: (Point3<f32>, Point3<f32>), wb: &Isometry3<f32>) -> bool {
+    let world = |(lo, hi): (Point3<f32>, Point3<f32>), w: &Isometry3<f32>| {
+        let aabb = parry3d::bounding_volume::Aabb::new(lo, hi).transform_by(w);
+        (aabb.mins, aabb.maxs)
+    };
+    let (alo, ahi) = world(a, wa);
+    let (blo, bhi) = world(b, wb);
+    (0..3).all(|i| alo[i] <= bhi[i] && blo[i] <= ahi[i])
+}
+
+/// An axis-aligned box centred on its origin, as URDF's `<box size>`.
+pub fn box_soup(size: [f64; 3]) -> TriangleSoup {
+    let h = size.map(|s| (s * 0.5) as f32);
+    let mut vertices = Vec::with_capacity(8);
+    for i in 0..8 {
+        vertices.push([if i & 1 == 0 { -h[0] } else { h[0] }, if i & 2 == 0 { -h[1] } else { h[1] }, if i & 4 == 0 { -h[2] } else { h[2] }]);
+    }
+    let triangles = vec![
+        [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], // -z, +z
+        [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], // -y, +y
+        [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5], // -x, +x
+    ];
+    TriangleSoup { vertices, triangles }
+}
+
+/// A closed cylinder along z, centred on its origin, as URDF's `<cylinder>`.
+pub fn cylinder_soup(radius: f64, length: f64, segments: u32) -> TriangleSoup {
+    let (r, h) = (radius as f32, (length * 0.5) as f32);
+    let mut vertices = vec![[0.0, 0.0, -h], [0.0, 0.0, h]];
+    for i in 0..segments {
+        let a = std::f32::consts::TAU * i as f32 / segments as f32;
+        vertices.push([r * a.cos(), r * a.sin(), -h]);
+        vertices.push([r * a.cos(), r * a.sin(), h]);
+    }
+    let mut triangles = Vec::new();
+    for i in 0..segments {
+        let (b0, t0) = (2 + 2 * i, 3 + 2 * i);
+        let (b1, t1) = (2 + 2 * ((i + 1) % segments), 3 + 2 * ((i + 1) % segments));
+        triangles.extend([[0, b1, b0], [1, t0, t1], [b0, b1, t0], [t0, b1, t1]]);
+    }
+    TriangleSoup { vertices, triangles }
+}
+
+/// A UV sphere centred on its origin, as URDF's `<sphere>`.
+pub fn sphere_soup(radius: f64, rings: u32, segments: u32) -> TriangleSoup {
+    let r = radius as f32;
+    let mut vertices = Vec::new();
+    for i in 0..=rings {
+        let theta = std::f32::consts::PI * i as f32 / rings as f32;
+        for j in 0..segments {
+            let phi = std::f32::consts::TAU * j as f32 / segments as f32;
+            vertices.push([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()]);
+        }
+    }
+    let mut triangles = Vec::new();
+    for i in 0..rings {
+        for j in 0..segments {
+            let a = i * segments + j;
+            let b = i * segments + (j + 1) % segments;
+            let (c, d) = (a + segments, b + segments);
+            if i != 0 {
+                triangles.push([a, b, c]);
+            }
+            if i != rings - 1 {
+                triangles.push([b, d, c]);
+            }
+        }
+    }
+    TriangleSoup { vertices, triangles }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn area(soup: &TriangleSoup) -> f64 {
+        soup.triangles
+            .iter()
+            .map(|t| {
+                let p = |i: u32| Vector3::from(soup.vertices[i as usize].map(|x| x as f64));
+                0.5 * (p(t[1]) - p(t[0])).cross(&(p(t[2]) - p(t[0]))).norm()
+            })
+            .sum()
+    }
+
+    #[test]
+    fn primitive_areas_match_formulas() {
+        assert!((area(&box_soup([1.0, 2.0, 3.0])) - 22.0).abs() < 1e-5);
+        let cyl = area(&cylinder_soup(1.0, 2.0, 256));
+        let exact = 2.0 * std::f64::consts::PI * 1.0 * 2.0 + 2.0 * std::f64::consts::PI;
+        assert!((cyl - exact).abs() / exact < 1e-3, "{cyl} {exact}");
+        let sph = area(&sphere_soup(1.0, 128, 256));
+        assert!((sph - 4.0 * std::f64::consts::PI).abs() / (4.0 * std::f64::consts::PI) < 1e-3, "{sph}");
+    }
+
+    // Area weighting: a unit square and a 3x unit square get points in ratio 1:3, and every
+    // point lies on its triangle's plane.
+    #[test]
+    fn sampling_is_area_weighted() {
+        let square = |s: f64, z: f64| [[Point3::new(0.0, 0.0, z), Point3::new(s, 0.0, z), Point3::new(0.0, s, z)], [Point3::new(s, 0.0, z), Point3::new(s, s, z), Point3::new(0.0, s, z)]];
+        let mut triangles = Vec::new();
+        triangles.extend(square(1.0, 0.0));
+        triangles.extend(square(3f64.sqrt(), 1.0));
+        let triangle_part = vec![0, 0, 1, 1];
+        let mut acc = 0.0;
+        let cumulative_area_m2 = triangles.iter().map(|t: &[Point3<f64>; 3]| { acc += 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm(); acc }).collect();
+        let g = ObjectGeometry { triangles, triangle_part, cumulative_area_m2, part_area_m2: vec![1.0, 3.0], rest_diagonal_m: 1.0 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let cloud = sample_surface(&g, &[Iso::identity(), Iso::identity()], &[Motion::Static, Motion::Rotating], 40_000, &mut rng);
+        let ones = cloud.part.iter().filter(|&&p| p == 1).count() as f64 / 40_000.0;
+        assert!((ones - 0.75).abs() < 0.01, "{ones}");
+        for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
+            assert_eq!(p[2], part as f32);
+            assert_eq!(motion as u16, part, "part 0 is static (0), part 1 rotating (1)");
+        }
+    }
+}

@@ -1,0 +1,233 @@
+//! The only MCAP code: sharded writers for samples, the message schemas, the manifest.
+//!
+//! Per sample, three messages at log time `index` seconds (`index` counts samples within the
+//! split, so times never come from the wall clock):
+//! - `/cloud`: `foxglove.PointCloud` (protobuf), fields x, y, z (FLOAT32), instance (UINT16),
+//!   motion (UINT8), 15 bytes a point, in the object (root link) frame;
+//! - `/kinematics`: JSON (schema `khfarm.Kinematics`, JSON Schema in `KINEMATICS_SCHEMA`);
+//! - `/tf`: `foxglove.FrameTransforms`, parent_from_child for every link.
+//!
+//! Shards are written under a temporary name, fsynced, then renamed; zstd runs single-threaded
+//! so the bytes depend on the inputs alone.
+
+pub mod manifest;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use foxglove::messages::{packed_element_field::NumericType, FrameTransform, FrameTransforms, PackedElementField, PointCloud, Pose, Quaternion, Timestamp, Vector3};
+use foxglove::Encode;
+use sha2::{Digest, Sha256};
+
+use crate::dataset::{Sample, Split};
+pub use manifest::{Manifest, ShardEntry};
+
+pub const CLOUD_TOPIC: &str = "/cloud";
+pub const KINEMATICS_TOPIC: &str = "/kinematics";
+pub const TF_TOPIC: &str = "/tf";
+pub const KINEMATICS_SCHEMA_NAME: &str = "khfarm.Kinematics";
+/// Bytes per point in `/cloud`.
+pub const POINT_STRIDE: u32 = 15;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ShardError {
+    #[error("cannot write {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("MCAP error in {path}: {source}")]
+    Mcap { path: PathBuf, source: mcap::McapError },
+}
+
+/// Options of the shard writer. Every field documents its default.
+#[derive(Debug, Clone)]
+pub struct ShardOptions {
+    /// Samples per shard file. Default: 256.
+    pub shard_samples: usize,
+    /// zstd level. Default: 3.
+    pub zstd_level: u32,
+}
+
+impl Default for ShardOptions {
+    fn default() -> Self {
+        Self { shard_samples: 256, zstd_level: 3 }
+    }
+}
+
+struct OpenShard {
+    writer: mcap::Writer<BufWriter<File>>,
+    tmp: PathBuf,
+    path: PathBuf,
+    cloud: u16,
+    kinematics: u16,
+    tf: u16,
+    samples: usize,
+    first_sample: u64,
+}
+
+/// Writes one split's samples into `dir/shard-NNNNN.mcap`, in the order given.
+pub struct SplitWriter {
+    out_root: PathBuf,
+    split: Split,
+    opts: ShardOptions,
+    open: Option<OpenShard>,
+    next_index: u64,
+    shards: Vec<ShardEntry>,
+}
+
+impl SplitWriter {
+    pub fn new(out_root: &Path, split: Split, opts: ShardOptions) -> Self {
+        Self { out_root: out_root.to_path_buf(), split, opts, open: None, next_index: 0, shards: Vec::new() }
+    }
+
+    pub fn samples_written(&self) -> u64 {
+        self.next_index
+    }
+
+    pub fn write(&mut self, sample: &Sample) -> Result<(), ShardError> {
+        if self.open.is_none() {
+            self.open = Some(self.start_shard()?);
+        }
+        let index = self.next_index;
+        let shard = self.open.as_mut().unwrap();
+        let mcap_err = |source| ShardError::Mcap { path: shard.tmp.clone(), source };
+        let log_time = index * 1_000_000_000;
+        let stamp = Timestamp::new(index as u32, 0);
+        let header = |channel_id| mcap::records::MessageHeader { channel_id, sequence: index as u32, log_time, publish_time: log_time };
+        let root_frame = sample.link_names[0].clone();
+        shard.writer.write_to_known_channel(&header(shard.cloud), &encode_cloud(sample, stamp, &root_frame)).map_err(mcap_err)?;
+        let json = serde_json::to_vec(&sample.record).expect("records serialise");
+        shard.writer.write_to_known_channel(&header(shard.kinematics), &json).map_err(mcap_err)?;
+        shard.writer.write_to_known_channel(&header(shard.tf), &encode_tf(sample, stamp)).map_err(mcap_err)?;
+        shard.samples += 1;
+        self.next_index += 1;
+        if shard.samples >= self.opts.shard_samples {
+            self.finish_shard()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the last shard and returns every shard written, in order.
+    pub fn finish(mut self) -> Result<Vec<ShardEntry>, ShardError> {
+        self.finish_shard()?;
+        Ok(self.shards)
+    }
+
+    fn start_shard(&self) -> Result<OpenShard, ShardError> {
+        let dir = self.out_root.join(self.split.name());
+        std::fs::create_dir_all(&dir).map_err(|source| ShardError::Io { path: dir.clone(), source })?;
+        let name = format!("shard-{:05}.mcap", self.shards.len());
+        let path = dir.join(&name);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        let file = File::create(&tmp).map_err(|source| ShardError::Io { path: tmp.clone(), source })?;
+        let mcap_err = |source| ShardError::Mcap { path: tmp.clone(), source };
+        let options = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(self.opts.zstd_level)
+            .compression_threads(0)
+            .profile("")
+            .library(format!("khfarm {}", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(4 << 20));
+        let mut writer = mcap::Writer::with_options(BufWriter::new(file), options).map_err(mcap_err)?;
+        let no_meta = BTreeMap::new();
+        let cloud_schema = PointCloud::get_schema().expect("foxglove schema");
+        let tf_schema = FrameTransforms::get_schema().expect("foxglove schema");
+        let s_cloud = writer.add_schema(&cloud_schema.name, &cloud_schema.encoding, &cloud_schema.data).map_err(mcap_err)?;
+        let s_tf = writer.add_schema(&tf_schema.name, &tf_schema.encoding, &tf_schema.data).map_err(mcap_err)?;
+        let s_kin = writer.add_schema(KINEMATICS_SCHEMA_NAME, "jsonschema", KINEMATICS_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let cloud = writer.add_channel(s_cloud, CLOUD_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
+        let kinematics = writer.add_channel(s_kin, KINEMATICS_TOPIC, "json", &no_meta).map_err(mcap_err)?;
+        let tf = writer.add_channel(s_tf, TF_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
+        Ok(OpenShard { writer, tmp, path, cloud, kinematics, tf, samples: 0, first_sample: self.next_index })
+    }
+
+    fn finish_shard(&mut self) -> Result<(), ShardError> {
+        let Some(mut shard) = self.open.take() else { return Ok(()) };
+        shard.writer.finish().map_err(|source| ShardError::Mcap { path: shard.tmp.clone(), source })?;
+        let io = |source| ShardError::Io { path: shard.tmp.clone(), source };
+        let file = shard.writer.into_inner().into_inner().map_err(|e| io(e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        drop(file);
+        let bytes = std::fs::read(&shard.tmp).map_err(io)?;
+        let sha256 = hex(&Sha256::digest(&bytes));
+        std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
+        let rel = format!("{}/{}", self.split.name(), shard.path.file_name().unwrap().to_string_lossy());
+        self.shards.push(ShardEntry { path: rel, split: self.split, samples: shard.samples as u64, first_sample: shard.first_sample, bytes: bytes.len() as u64, sha256 });
+        Ok(())
+    }
+}
+
+fn encode_cloud(sample: &Sample, stamp: Timestamp, frame: &str) -> Vec<u8> {
+    let cloud = &sample.cloud;
+    let mut data = Vec::with_capacity(cloud.points.len() * POINT_STRIDE as usize);
+    for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
+        for c in p {
+            data.extend_from_slice(&c.to_le_bytes());
+        }
+        data.extend_from_slice(&part.to_le_bytes());
+        data.push(motion);
+    }
+    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField { name: name.into(), offset, r#type: ty as i32 };
+    let msg = PointCloud {
+        timestamp: Some(stamp),
+        frame_id: frame.into(),
+        pose: Some(Pose { position: Some(Vector3 { x: 0.0, y: 0.0, z: 0.0 }), orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }) }),
+        point_stride: POINT_STRIDE,
+        fields: vec![
+            field("x", 0, NumericType::Float32),
+            field("y", 4, NumericType::Float32),
+            field("z", 8, NumericType::Float32),
+            field("instance", 12, NumericType::Uint16),
+            field("motion", 14, NumericType::Uint8),
+        ],
+        data: data.into(),
+    };
+    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
+    msg.encode(&mut buf).expect("a Vec grows");
+    buf
+}
+
+fn encode_tf(sample: &Sample, stamp: Timestamp) -> Vec<u8> {
+    let mut transforms = Vec::with_capacity(sample.link_names.len());
+    for (i, name) in sample.link_names.iter().enumerate() {
+        let Some(parent) = sample.link_parents[i] else { continue };
+        let parent_from_link = sample.world_from_link[parent].inv_mul(&sample.world_from_link[i]);
+        let t = parent_from_link.translation.vector;
+        let r = parent_from_link.rotation;
+        transforms.push(FrameTransform {
+            timestamp: Some(stamp),
+            parent_frame_id: sample.link_names[parent].clone(),
+            child_frame_id: name.clone(),
+            translation: Some(Vector3 { x: t.x, y: t.y, z: t.z }),
+            rotation: Some(Quaternion { x: r.i, y: r.j, z: r.k, w: r.w }),
+        });
+    }
+    let msg = FrameTransforms { transforms };
+    let mut buf = Vec::new();
+    msg.encode(&mut buf).expect("a Vec grows");
+    buf
+}
+
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Writes `bytes` to `path` atomically: temporary name in the same folder, fsync, rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let tmp = dir.join(format!(".{}.tmp", path.file_name().unwrap().to_string_lossy()));
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// JSON Schema of `/kinematics` messages (draft 2020-12).
+pub const KINEMATICS_SCHEMA: &str = include_str!("kinematics.schema.json");

@@ -1,0 +1,332 @@
+//! Ingest: a URDF file on disk to a faithful, validated `UrdfModel`.
+//!
+//! Reading happens in two passes over the same text. First `roxmltree` walks the document to
+//! reject hostile or malformed input with a message that names the file, line and element
+//! (DTDs and entity declarations, non-numeric or non-finite numbers, oversized files) and to fill
+//! the URDF specification's defaults that `urdf-rs` insists on (`<limit>` without `effort` or
+//! `velocity`, as every PartNet-Mobility file has). The filled-in text then goes through
+//! `urdf-rs`, the parser of record. Mesh file names are resolved here too (relative, `./`, `../`,
+//! `package://`, `file://`) and confined to the allowed roots.
+//!
+//! This module does no kinematics and loads no mesh bytes: it only says what the file says.
+//!
+//! ## Limitations
+//! - `<transmission>`, `<gazebo>`, `<collision>` and `<inertial>` are parsed by urdf-rs but not
+//!   used downstream; khfarm samples visual geometry only.
+//! - xacro files are not expanded.
+
+pub mod mesh;
+pub mod object;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+pub use mesh::{resolve_mesh_path, MeshPathError};
+
+/// Limits applied while reading a URDF. Every field documents its default.
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    /// Largest URDF file accepted, in bytes. Default: 16 MiB.
+    pub max_urdf_bytes: u64,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self { max_urdf_bytes: 16 << 20 }
+    }
+}
+
+/// Why a URDF could not be read. Every variant names the file; most name the element and line.
+#[derive(Debug, thiserror::Error)]
+pub enum UrdfError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: file is {size} bytes, over the {limit}-byte limit for URDF files")]
+    TooLarge { path: PathBuf, size: u64, limit: u64 },
+    #[error("{path}:{line}: malformed XML: {msg}")]
+    Xml { path: PathBuf, line: u32, msg: String },
+    #[error("{path}:{line}: {element}: {msg}")]
+    Invalid { path: PathBuf, line: u32, element: String, msg: String },
+    #[error("{path}: urdf-rs rejected the file: {msg}")]
+    Parse { path: PathBuf, msg: String },
+}
+
+/// A parsed URDF plus what normalisation had to fill in and where each element sits in the file.
+#[derive(Debug, Clone)]
+pub struct UrdfModel {
+    pub path: PathBuf,
+    pub robot: urdf_rs::Robot,
+    /// One human-readable line per default that was filled in, e.g.
+    /// `joint 'joint_0' <limit>: velocity="0" (URDF default)`. Sorted.
+    pub filled_defaults: Vec<String>,
+    /// Line of each `<link name=...>` in the file, for error messages further down.
+    pub link_lines: HashMap<String, u32>,
+    /// Line of each `<joint name=...>` in the file.
+    pub joint_lines: HashMap<String, u32>,
+}
+
+impl UrdfModel {
+    pub fn joint_line(&self, name: &str) -> u32 {
+        self.joint_lines.get(name).copied().unwrap_or(0)
+    }
+    pub fn link_line(&self, name: &str) -> u32 {
+        self.link_lines.get(name).copied().unwrap_or(0)
+    }
+}
+
+/// Reads and validates one URDF file.
+pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<UrdfModel, UrdfError> {
+    let io = |source| UrdfError::Io { path: path.to_path_buf(), source };
+    let size = std::fs::metadata(path).map_err(io)?.len();
+    if size > opts.max_urdf_bytes {
+        return Err(UrdfError::TooLarge { path: path.to_path_buf(), size, limit: opts.max_urdf_bytes });
+    }
+    let bytes = std::fs::read(path).map_err(io)?;
+    let text = String::from_utf8(bytes).map_err(|e| UrdfError::Xml {
+        path: path.to_path_buf(),
+        line: 0,
+        msg: format!("not UTF-8 text ({e})"),
+    })?;
+    read_str(&text, path)
+}
+
+/// Reads and validates URDF text; `path` is used for messages only.
+pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
+    let p = || path.to_path_buf();
+    // Entity expansion ("billion laughs") and external entities live in the DTD. URDF never
+    // needs one, so any DOCTYPE is refused before an XML parser sees the text.
+    if let Some(pos) = find_ascii_ci(text, "<!DOCTYPE").or_else(|| find_ascii_ci(text, "<!ENTITY")) {
+        return Err(UrdfError::Invalid {
+            path: p(),
+            line: line_of(text, pos),
+            element: "<!DOCTYPE>".into(),
+            msg: "DTDs and entity declarations are not allowed in URDF".into(),
+        });
+    }
+    let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Xml {
+        path: p(),
+        line: e.pos().row,
+        msg: e.to_string(),
+    })?;
+    let root = doc.root_element();
+    if root.tag_name().name() != "robot" {
+        return Err(UrdfError::Invalid {
+            path: p(),
+            line: line_of(text, root.range().start),
+            element: format!("<{}>", root.tag_name().name()),
+            msg: "the document element must be <robot>".into(),
+        });
+    }
+
+    let mut inserts: Vec<(usize, String)> = Vec::new();
+    let mut filled = Vec::new();
+    let mut link_lines = HashMap::new();
+    let mut joint_lines = HashMap::new();
+
+    for node in root.descendants().filter(|n| n.is_element()) {
+        let line = line_of(text, node.range().start);
+        let tag = node.tag_name().name();
+        let context = element_context(&node);
+        let invalid = |msg: String| UrdfError::Invalid { path: p(), line, element: context.clone(), msg };
+        match tag {
+            "link" if node.parent_element() == Some(root) => {
+                let name = node.attribute("name").ok_or_else(|| invalid("missing attribute name".into()))?;
+                if link_lines.insert(name.to_string(), line).is_some() {
+                    return Err(invalid(format!("duplicate link name '{name}'")));
+                }
+            }
+            "joint" if node.parent_element() == Some(root) => {
+                let name = node.attribute("name").ok_or_else(|| invalid("missing attribute name".into()))?;
+                if joint_lines.insert(name.to_string(), line).is_some() {
+                    return Err(invalid(format!("duplicate joint name '{name}'")));
+                }
+                let ty = node.attribute("type").unwrap_or("");
+                let has_limit = node.children().any(|c| c.has_tag_name("limit"));
+                if (ty == "revolute" || ty == "prismatic") && !has_limit {
+                    return Err(invalid(format!("{ty} joint has no <limit lower upper> (required by the URDF spec)")));
+                }
+            }
+            _ => {}
+        }
+        for attr in numeric_attributes(tag) {
+            let Some(value) = node.attribute(*attr) else { continue };
+            let count = if matches!(*attr, "xyz" | "rpy" | "scale" | "size") { 3 } else if *attr == "rgba" { 4 } else { 1 };
+            check_numbers(value, count).map_err(|why| invalid(format!("attribute {attr}=\"{value}\" {why}")))?;
+        }
+        if tag == "limit" && node.parent_element().is_some_and(|j| j.has_tag_name("joint")) {
+            let lower = node.attribute("lower").map(|v| v.trim().parse::<f64>().unwrap_or(0.0)).unwrap_or(0.0);
+            let upper = node.attribute("upper").map(|v| v.trim().parse::<f64>().unwrap_or(0.0)).unwrap_or(0.0);
+            let joint = node.parent_element().and_then(|j| j.attribute("name")).unwrap_or("?");
+            if lower > upper {
+                return Err(invalid(format!("lower={lower} is greater than upper={upper}")));
+            }
+            // Insert the missing required attributes right after `<limit`.
+            let mut add = String::new();
+            for key in ["effort", "velocity"] {
+                if node.attribute(key).is_none() {
+                    add.push_str(&format!(" {key}=\"0\""));
+                    filled.push(format!("joint '{joint}' <limit>: {key}=\"0\" (URDF default)"));
+                }
+            }
+            if !add.is_empty() {
+                inserts.push((node.range().start + "<limit".len(), add));
+            }
+        }
+    }
+
+    let normalised = splice(text, &inserts);
+    let robot = urdf_rs::read_from_string(&normalised).map_err(|e| UrdfError::Parse { path: p(), msg: one_line(&e.to_string()) })?;
+    filled.sort();
+    Ok(UrdfModel { path: p(), robot, filled_defaults: filled, link_lines, joint_lines })
+}
+
+/// The numeric attributes of each URDF element that khfarm validates.
+fn numeric_attributes(tag: &str) -> &'static [&'static str] {
+    match tag {
+        "origin" => &["xyz", "rpy"],
+        "axis" => &["xyz"],
+        "limit" => &["lower", "upper", "effort", "velocity"],
+        "mesh" => &["scale"],
+        "box" => &["size"],
+        "cylinder" | "capsule" => &["radius", "length"],
+        "sphere" => &["radius"],
+        "mimic" => &["multiplier", "offset"],
+        "color" => &["rgba"],
+        "mass" => &["value"],
+        "inertia" => &["ixx", "ixy", "ixz", "iyy", "iyz", "izz"],
+        _ => &[],
+    }
+}
+
+fn check_numbers(value: &str, count: usize) -> Result<(), String> {
+    let parts: Vec<&str> = value.split_whitespace().collect();
+    if parts.len() != count {
+        return Err(format!("must hold {count} number(s), found {}", parts.len()));
+    }
+    for part in parts {
+        let x: f64 = part.parse().map_err(|_| format!("is not a number ('{part}')"))?;
+        if !x.is_finite() {
+            return Err(format!("is not finite ('{part}')"));
+        }
+    }
+    Ok(())
+}
+
+/// `<limit> in <joint name="j">`, the way a person finds the element in the file.
+fn element_context(node: &roxmltree::Node) -> String {
+    let describe = |n: &roxmltree::Node| match n.attribute("name") {
+        Some(name) => format!("<{} name=\"{}\">", n.tag_name().name(), name),
+        None => format!("<{}>", n.tag_name().name()),
+    };
+    let mut out = describe(node);
+    let mut up = node.parent_element();
+    while let Some(parent) = up {
+        if parent.has_tag_name("robot") {
+            break;
+        }
+        if parent.attribute("name").is_some() && (parent.has_tag_name("joint") || parent.has_tag_name("link")) {
+            out = format!("{out} in {}", describe(&parent));
+            break;
+        }
+        up = parent.parent_element();
+    }
+    out
+}
+
+fn splice(text: &str, inserts: &[(usize, String)]) -> String {
+    let mut out = String::with_capacity(text.len() + inserts.len() * 32);
+    let mut last = 0;
+    let mut sorted: Vec<&(usize, String)> = inserts.iter().collect();
+    sorted.sort_by_key(|(at, _)| *at);
+    for (at, add) in sorted {
+        out.push_str(&text[last..*at]);
+        out.push_str(add);
+        last = *at;
+    }
+    out.push_str(&text[last..]);
+    out
+}
+
+fn line_of(text: &str, byte: usize) -> u32 {
+    1 + text.as_bytes()[..byte.min(text.len())].iter().filter(|&&b| b == b'\n').count() as u32
+}
+
+fn find_ascii_ci(haystack: &str, needle: &str) -> Option<usize> {
+    let n = needle.len();
+    haystack.as_bytes().windows(n).position(|w| w.eq_ignore_ascii_case(needle.as_bytes()))
+}
+
+pub(crate) fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(text: &str) -> Result<UrdfModel, UrdfError> {
+        read_str(text, Path::new("test.urdf"))
+    }
+
+    // Guards: PartNet-Mobility's `<limit lower upper/>` (no velocity) must load, and the fill is reported.
+    #[test]
+    fn fills_missing_velocity_and_effort() {
+        let m = read(
+            r#"<robot name="r"><link name="a"/><link name="b"/>
+            <joint name="j" type="revolute"><parent link="a"/><child link="b"/><limit lower="-1" upper="1"/></joint></robot>"#,
+        )
+        .unwrap();
+        assert_eq!(m.robot.joints[0].limit.upper, 1.0);
+        assert_eq!(m.filled_defaults.len(), 2);
+        assert!(m.filled_defaults[0].contains("effort"));
+    }
+
+    #[test]
+    fn non_numeric_limit_names_line_and_element() {
+        let e = read("<robot name=\"r\">\n<link name=\"a\"/><link name=\"b\"/>\n<joint name=\"j\" type=\"prismatic\"><parent link=\"a\"/><child link=\"b\"/>\n<limit lower=\"0\" upper=\"-z0.008\"/></joint></robot>")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("test.urdf:4: <limit> in <joint name=\"j\">"), "{e}");
+        assert!(e.contains("upper=\"-z0.008\" is not a number"), "{e}");
+    }
+
+    #[test]
+    fn nan_and_infinity_are_rejected() {
+        for bad in ["nan", "inf", "-Infinity"] {
+            let e = read(&format!(r#"<robot name="r"><link name="a"><visual><origin xyz="0 {bad} 0"/><geometry><box size="1 1 1"/></geometry></visual></link></robot>"#))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("not finite"), "{e}");
+        }
+    }
+
+    #[test]
+    fn entity_expansion_is_refused() {
+        let e = read(r#"<?xml version="1.0"?><!DOCTYPE lolz [<!ENTITY lol "lol"><!ENTITY lol2 "&lol;&lol;&lol;">]><robot name="&lol2;"/>"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("DTDs and entity declarations are not allowed"), "{e}");
+    }
+
+    #[test]
+    fn lower_above_upper_is_rejected() {
+        let e = read(r#"<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/><child link="b"/><limit lower="1" upper="-1"/></joint></robot>"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("lower=1 is greater than upper=-1"), "{e}");
+    }
+
+    #[test]
+    fn malformed_xml_gives_a_line() {
+        let e = read("<robot name=\"r\">\n<link name=\"a\">\n</robot>").unwrap_err().to_string();
+        assert!(e.starts_with("test.urdf:3: malformed XML"), "{e}");
+    }
+
+    #[test]
+    fn revolute_without_limit_is_rejected() {
+        let e = read(r#"<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/><child link="b"/></joint></robot>"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("revolute joint has no <limit"), "{e}");
+    }
+}
