@@ -63,6 +63,9 @@ pub struct GenerateArgs {
     /// Pose draws before a pose whose parts keep interpenetrating is skipped [default: 20]
     #[arg(long, value_name = "N")]
     pub max_draws: Option<usize>,
+    /// Points every part is given at least, before area-weighted sampling of the rest [default: 50]
+    #[arg(long, value_name = "N")]
+    pub min_part_points: Option<usize>,
     /// Catalog categories, comma-separated [default: StorageFurniture,Lamp,Chair]
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,

@@ -25,6 +25,7 @@ pub struct JobSpec {
     pub shard_samples: Option<usize>,
     pub graph_threshold: Option<f64>,
     pub max_draws: Option<usize>,
+    pub min_part_points: Option<usize>,
     pub mesh_root: Option<Vec<PathBuf>>,
     pub cache: Option<PathBuf>,
 }
@@ -55,6 +56,7 @@ pub struct GenerateConfig {
     pub shard_samples: usize,
     pub graph_threshold: f64,
     pub max_draws: usize,
+    pub min_part_points: usize,
     pub mesh_root: Vec<PathBuf>,
     #[serde(skip)]
     pub cache: PathBuf,
@@ -84,6 +86,7 @@ impl GenerateConfig {
             shard_samples: args.shard_samples.or(job.shard_samples).unwrap_or(256),
             graph_threshold: args.graph_threshold.or(job.graph_threshold).unwrap_or(0.05),
             max_draws: args.max_draws.or(job.max_draws).unwrap_or(20),
+            min_part_points: args.min_part_points.or(job.min_part_points).unwrap_or(50),
             mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
             cache: args.cache.clone().or(job.cache).unwrap_or_else(|| PathBuf::from("urdf_cache")),
             threads: args.threads.unwrap_or(0),

@@ -113,7 +113,14 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     }
 
     // Run.
-    let sample_opts = SampleOptions { poses: config.poses, points: config.points, max_draws: config.max_draws, graph_threshold_rel: config.graph_threshold, seed: config.seed };
+    let sample_opts = SampleOptions {
+        poses: config.poses,
+        points: config.points,
+        max_draws: config.max_draws,
+        graph_threshold_rel: config.graph_threshold,
+        min_part_points: config.min_part_points,
+        seed: config.seed,
+    };
     let shard_opts = ShardOptions { shard_samples: config.shard_samples, ..Default::default() };
     std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
     let mut writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
@@ -225,6 +232,9 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         "khfarm: {} pose draws rejected for interpenetration, {} tree edges missing from part graphs, {} objects and {} samples skipped",
         totals.rejected_draws, totals.graph_violations, totals.skipped_objects, totals.skipped_samples
     );
+    if samples == 0 {
+        bail!("no sample was written: every object or pose was skipped (reasons in {})", manifest_path.display());
+    }
     Ok(if totals.skipped_objects + totals.skipped_samples > 0 { Outcome::Partial } else { Outcome::Success })
 }
 

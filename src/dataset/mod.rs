@@ -29,13 +29,17 @@ pub struct SampleOptions {
     pub max_draws: usize,
     /// Graph edge threshold as a fraction of the object's rest bounding-box diagonal. Default: 0.05.
     pub graph_threshold_rel: f64,
+    /// Points every part with surface gets at least, so small parts (knobs, handles on their
+    /// own joint) are never invisible; capped so that floors take at most half the cloud.
+    /// Default: 50.
+    pub min_part_points: usize,
     /// Job seed. Default: 0.
     pub seed: u64,
 }
 
 impl Default for SampleOptions {
     fn default() -> Self {
-        Self { poses: 18, points: 10_000, max_draws: 20, graph_threshold_rel: 0.05, seed: 0 }
+        Self { poses: 18, points: 10_000, max_draws: 20, graph_threshold_rel: 0.05, min_part_points: 50, seed: 0 }
     }
 }
 
@@ -112,6 +116,8 @@ pub struct KinematicsRecord {
     pub graph_violations: u32,
     /// Pose draws rejected for interpenetration before this one was accepted.
     pub rejected_draws: u32,
+    /// Points each part with surface was given before the area-weighted rest.
+    pub min_part_points: u32,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -198,7 +204,7 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
         };
         let world_from_part = model.part_poses(&world_from_link);
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, u64::MAX]));
-        let cloud = sample_surface(geometry, &world_from_part, &motions, opts.points, &mut rng);
+        let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
         if cloud.points.is_empty() {
             out.skipped.push((pose as u32, "the object has no surface to sample".into()));
             continue;
@@ -207,7 +213,8 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
         let pairs = graph::proximity_pairs(&cloud, model.parts.len(), threshold_m);
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
-        let record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
+        let mut record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
+        record.min_part_points = floor as u32;
         out.samples.push(Sample {
             record,
             cloud,
@@ -284,6 +291,7 @@ fn record(
         graph_threshold_m,
         graph_violations,
         rejected_draws,
+        min_part_points: 0,
     }
 }
 

@@ -25,15 +25,17 @@ pub struct SceneError {
     pub source: MeshPathError,
 }
 
-/// The triangles of every part in its own frame, flattened for sampling.
+/// The triangles of every part in its own frame, grouped by part, for sampling.
 #[derive(Debug, Clone)]
 pub struct ObjectGeometry {
-    /// Triangle corners in the frame of the part that owns them.
+    /// Triangle corners in the frame of the part that owns them; sorted by part.
     pub triangles: Vec<[Point3<f64>; 3]>,
     /// Owning part of each triangle.
     pub triangle_part: Vec<u16>,
     /// Running sum of triangle areas (m^2), for inverse-CDF sampling.
     pub cumulative_area_m2: Vec<f64>,
+    /// The triangles of each part.
+    pub part_triangles: Vec<std::ops::Range<usize>>,
     /// Surface area of each part (m^2).
     pub part_area_m2: Vec<f64>,
     /// Diagonal of the rest-pose bounding box (m): the object's scale.
@@ -41,8 +43,44 @@ pub struct ObjectGeometry {
 }
 
 impl ObjectGeometry {
+    /// Groups `(triangle in part frame, part)` by part and precomputes the sampling tables.
+    pub fn new(mut triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
+        triangles.sort_by_key(|(_, p)| *p);
+        let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
+        let mut part_area_m2 = vec![0.0; parts];
+        let mut part_triangles = vec![0..0; parts];
+        let mut acc = 0.0;
+        let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
+        for (i, (t, p)) in triangles.iter().enumerate() {
+            let p = *p as usize;
+            let area = 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm();
+            acc += area;
+            part_area_m2[p] += area;
+            cumulative_area_m2.push(acc);
+            if part_triangles[p].is_empty() {
+                part_triangles[p] = i..i + 1;
+            } else {
+                part_triangles[p].end = i + 1;
+            }
+            for c in t {
+                let w = rest_world_from_part[p] * c;
+                lo = lo.inf(&w.coords);
+                hi = hi.sup(&w.coords);
+            }
+        }
+        let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
+        let (triangles, triangle_part) = triangles.into_iter().unzip();
+        Self { triangles, triangle_part, cumulative_area_m2, part_triangles, part_area_m2, rest_diagonal_m }
+    }
+
     pub fn total_area_m2(&self) -> f64 {
         self.cumulative_area_m2.last().copied().unwrap_or(0.0)
+    }
+
+    /// Index of the triangle holding cumulative area `u`, searched within `range`.
+    fn triangle_at(&self, u: f64, range: std::ops::Range<usize>) -> usize {
+        let slice = &self.cumulative_area_m2[range.clone()];
+        (range.start + slice.partition_point(|&c| c <= u)).min(range.end - 1)
     }
 }
 
@@ -53,13 +91,13 @@ pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLim
     let world_from_part = model.part_poses(&rest);
     let mut cache: HashMap<PathBuf, TriangleSoup> = HashMap::new();
     let mut triangles = Vec::new();
-    let mut triangle_part = Vec::new();
     for (li, link) in model.links.iter().enumerate() {
         let Some(part) = model.link_part[li] else { continue };
         let part_from_link = world_from_part[part.0].inv_mul(&rest[li]);
         for (vi, visual) in link.visuals.iter().enumerate() {
             let err = |source| SceneError { urdf: model.source.clone(), link: link.name.clone(), visual: vi, source };
             let part_from_visual = part_from_link * visual.link_from_visual;
+            let primitive;
             let (soup, scale) = match &visual.geometry {
                 Geometry::Mesh { filename, scale } => {
                     let path = resolve_mesh_path(filename, urdf_dir, roots).map_err(err)?;
@@ -67,39 +105,31 @@ pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLim
                         let soup = load_mesh(&path, limits).map_err(err)?;
                         cache.insert(path.clone(), soup);
                     }
-                    (cache[&path].clone(), *scale)
+                    (&cache[&path], *scale)
                 }
-                Geometry::Box { size } => (box_soup(*size), [1.0; 3]),
-                Geometry::Cylinder { radius, length } => (cylinder_soup(*radius, *length, 32), [1.0; 3]),
-                Geometry::Sphere { radius } => (sphere_soup(*radius, 16, 32), [1.0; 3]),
+                Geometry::Box { size } => {
+                    primitive = box_soup(*size);
+                    (&primitive, [1.0; 3])
+                }
+                Geometry::Cylinder { radius, length } => {
+                    primitive = cylinder_soup(*radius, *length, 32);
+                    (&primitive, [1.0; 3])
+                }
+                Geometry::Sphere { radius } => {
+                    primitive = sphere_soup(*radius, 16, 32);
+                    (&primitive, [1.0; 3])
+                }
             };
             for t in &soup.triangles {
                 let corner = |i: u32| {
                     let v = soup.vertices[i as usize];
                     part_from_visual * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
                 };
-                triangles.push([corner(t[0]), corner(t[1]), corner(t[2])]);
-                triangle_part.push(part.0 as u16);
+                triangles.push(([corner(t[0]), corner(t[1]), corner(t[2])], part.0 as u16));
             }
         }
     }
-    let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
-    let mut part_area_m2 = vec![0.0; model.parts.len()];
-    let mut acc = 0.0;
-    let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
-    for (t, &p) in triangles.iter().zip(&triangle_part) {
-        let area = 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm();
-        acc += area;
-        part_area_m2[p as usize] += area;
-        cumulative_area_m2.push(acc);
-        for c in t {
-            let w = world_from_part[p as usize] * c;
-            lo = lo.inf(&w.coords);
-            hi = hi.sup(&w.coords);
-        }
-    }
-    let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
-    Ok(ObjectGeometry { triangles, triangle_part, cumulative_area_m2, part_area_m2, rest_diagonal_m })
+    Ok(ObjectGeometry::new(triangles, model.parts.len(), &world_from_part))
 }
 
 /// A labelled point cloud in the object frame.
@@ -112,27 +142,52 @@ pub struct LabelledCloud {
     pub motion: Vec<u8>,
 }
 
-/// Draws `n` points uniformly over the posed surface (probability proportional to area).
-pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso], motions: &[Motion], n: usize, rng: &mut R) -> LabelledCloud {
+/// Draws `n` points over the posed surface: every part with surface gets `min_per_part` points
+/// (capped so that floors take at most half of `n`) uniformly over its own area, the rest are
+/// drawn uniformly over the whole surface (probability proportional to area). Points come out
+/// in random order. Returns the cloud and the floor used.
+pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso], motions: &[Motion], n: usize, min_per_part: usize, rng: &mut R) -> (LabelledCloud, usize) {
     let total = geometry.total_area_m2();
     let mut cloud = LabelledCloud { points: Vec::with_capacity(n), part: Vec::with_capacity(n), motion: Vec::with_capacity(n) };
-    if total <= 0.0 {
-        return cloud;
+    if total <= 0.0 || n == 0 {
+        return (cloud, 0);
     }
-    for _ in 0..n {
-        let u = rng.random::<f64>() * total;
-        let t = geometry.cumulative_area_m2.partition_point(|&c| c <= u).min(geometry.triangles.len() - 1);
+    let with_surface: Vec<usize> = (0..geometry.part_area_m2.len()).filter(|&p| geometry.part_area_m2[p] > 0.0).collect();
+    let floor = min_per_part.min(n / (2 * with_surface.len().max(1)));
+    let draw = |rng: &mut R, lo: f64, hi: f64, range: std::ops::Range<usize>| {
+        let u = lo + rng.random::<f64>() * (hi - lo);
+        let t = geometry.triangle_at(u, range);
         let [a, b, c] = geometry.triangles[t];
         let (r1, r2): (f64, f64) = (rng.random(), rng.random());
         let s = r1.sqrt();
         let p = Point3::from(a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2));
         let part = geometry.triangle_part[t];
-        let w = world_from_part[part as usize] * p;
+        (world_from_part[part as usize] * p, part)
+    };
+    let mut push = |(w, part): (Point3<f64>, u16)| {
         cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
         cloud.part.push(part);
         cloud.motion.push(motions[part as usize] as u8);
+    };
+    for &p in &with_surface {
+        let range = geometry.part_triangles[p].clone();
+        let lo = if range.start == 0 { 0.0 } else { geometry.cumulative_area_m2[range.start - 1] };
+        let hi = geometry.cumulative_area_m2[range.end - 1];
+        for _ in 0..floor {
+            push(draw(rng, lo, hi, range.clone()));
+        }
     }
-    cloud
+    for _ in floor * with_surface.len()..n {
+        push(draw(rng, 0.0, total, 0..geometry.triangles.len()));
+    }
+    // Fisher-Yates, so that any prefix of the cloud is a uniform subsample.
+    for i in (1..n).rev() {
+        let j = rng.random_range(0..=i);
+        cloud.points.swap(i, j);
+        cloud.part.swap(i, j);
+        cloud.motion.swap(i, j);
+    }
+    (cloud, floor)
 }
 
 /// Interpenetration test between parts. Pairs that touch or overlap near the rest pose
@@ -317,25 +372,35 @@ mod tests {
         assert!((sph - 4.0 * std::f64::consts::PI).abs() / (4.0 * std::f64::consts::PI) < 1e-3, "{sph}");
     }
 
-    // Area weighting: a unit square and a 3x unit square get points in ratio 1:3, and every
-    // point lies on its triangle's plane.
+    // Area weighting: a unit square and a 3x unit square get points in ratio 1:3 beyond the
+    // per-part floor, and every point lies on its triangle's plane.
     #[test]
-    fn sampling_is_area_weighted() {
-        let square = |s: f64, z: f64| [[Point3::new(0.0, 0.0, z), Point3::new(s, 0.0, z), Point3::new(0.0, s, z)], [Point3::new(s, 0.0, z), Point3::new(s, s, z), Point3::new(0.0, s, z)]];
-        let mut triangles = Vec::new();
-        triangles.extend(square(1.0, 0.0));
-        triangles.extend(square(3f64.sqrt(), 1.0));
-        let triangle_part = vec![0, 0, 1, 1];
-        let mut acc = 0.0;
-        let cumulative_area_m2 = triangles.iter().map(|t: &[Point3<f64>; 3]| { acc += 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm(); acc }).collect();
-        let g = ObjectGeometry { triangles, triangle_part, cumulative_area_m2, part_area_m2: vec![1.0, 3.0], rest_diagonal_m: 1.0 };
+    fn sampling_is_area_weighted_above_the_floor() {
+        let square = |s: f64, z: f64, part: u16| {
+            vec![
+                ([Point3::new(0.0, 0.0, z), Point3::new(s, 0.0, z), Point3::new(0.0, s, z)], part),
+                ([Point3::new(s, 0.0, z), Point3::new(s, s, z), Point3::new(0.0, s, z)], part),
+            ]
+        };
+        let mut triangles = square(3f64.sqrt(), 1.0, 1);
+        triangles.extend(square(1.0, 0.0, 0));
+        let poses = [Iso::identity(), Iso::identity()];
+        let g = ObjectGeometry::new(triangles, 2, &poses);
+        assert_eq!(g.part_triangles, vec![0..2, 2..4]);
+        assert!((g.part_area_m2[1] - 3.0).abs() < 1e-12);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let cloud = sample_surface(&g, &[Iso::identity(), Iso::identity()], &[Motion::Static, Motion::Rotating], 40_000, &mut rng);
-        let ones = cloud.part.iter().filter(|&&p| p == 1).count() as f64 / 40_000.0;
-        assert!((ones - 0.75).abs() < 0.01, "{ones}");
+        let n = 40_000;
+        let (cloud, floor) = sample_surface(&g, &poses, &[Motion::Static, Motion::Rotating], n, 5000, &mut rng);
+        assert_eq!(floor, 5000);
+        let ones = cloud.part.iter().filter(|&&p| p == 1).count() as f64;
+        let expected = 5000.0 + 0.75 * (n as f64 - 10_000.0);
+        assert!((ones - expected).abs() < 4.0 * (30_000.0f64 * 0.75 * 0.25).sqrt(), "{ones} vs {expected}");
         for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
             assert_eq!(p[2], part as f32);
             assert_eq!(motion as u16, part, "part 0 is static (0), part 1 rotating (1)");
         }
+        // Random order: the first tenth holds both parts in about the same proportion.
+        let head = cloud.part[..n / 10].iter().filter(|&&p| p == 1).count() as f64 / (n / 10) as f64;
+        assert!((head - ones / n as f64).abs() < 0.03, "{head}");
     }
 }

@@ -185,6 +185,10 @@ mod tests {
         assert_eq!(soup.triangles, vec![[0, 1, 2]]);
         std::fs::write(pkg.join("meshes/empty.obj"), "").unwrap();
         assert!(matches!(load_mesh(&pkg.join("meshes/empty.obj"), &MeshLimits::default()), Err(MeshPathError::Empty(_))));
+        let tight = MeshLimits { max_bytes: 10, max_triangles: 5_000_000 };
+        assert!(matches!(load_mesh(&pkg.join("meshes/a.obj"), &tight), Err(MeshPathError::TooLarge { .. })));
+        let few = MeshLimits { max_bytes: 1 << 20, max_triangles: 0 };
+        assert!(matches!(load_mesh(&pkg.join("meshes/a.obj"), &few), Err(MeshPathError::TooManyTriangles { .. })));
         std::fs::write(pkg.join("meshes/x.ply"), "ply").unwrap();
         assert!(matches!(load_mesh(&pkg.join("meshes/x.ply"), &MeshLimits::default()), Err(MeshPathError::Unsupported(_))));
     }

@@ -1,0 +1,77 @@
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn khfarm_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_khfarm"))
+}
+
+pub fn khfarm(args: &[&str]) -> Output {
+    Command::new(khfarm_bin()).args(args).output().expect("khfarm runs")
+}
+
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared/data`, or None (with a note) where this workplace's reference data is absent.
+pub fn shared_data() -> Option<PathBuf> {
+    let p = repo_root().join("../shared/data");
+    if p.join("partnet-mobility").is_dir() {
+        Some(p.canonicalize().unwrap())
+    } else {
+        eprintln!("SKIP: ../shared/data is absent; this test needs the workplace's real objects");
+        None
+    }
+}
+
+/// Runs a Python oracle script; None (with a note) when its packages are missing, unless
+/// KHFARM_REQUIRE_ORACLES is set (scripts/test sets it), in which case that is a failure.
+pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
+    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy"]).output();
+    let ok = probe.as_ref().map(|o| o.status.success()).unwrap_or(false);
+    if !ok {
+        if std::env::var_os("KHFARM_REQUIRE_ORACLES").is_some() {
+            panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy) are not installed; scripts/test installs them");
+        }
+        eprintln!("SKIP: Python oracle packages missing (run ./scripts/test to install them)");
+        return None;
+    }
+    let out = Command::new("python3").arg(repo_root().join(script)).args(args).output().expect("python3 runs");
+    Some(out)
+}
+
+pub fn assert_success(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed with {:?}\nstdout:\n{}\nstderr:\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Every file under `dir`, relative path to bytes, sorted.
+pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
