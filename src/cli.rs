@@ -69,6 +69,9 @@ pub struct GenerateArgs {
     /// Catalog categories, comma-separated [default: StorageFurniture,Lamp,Chair]
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
+    /// Print the thread time spent in each stage at the end
+    #[arg(long)]
+    pub timings: bool,
     /// Folder the procedural catalog is written to [default: urdf_cache]
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,

@@ -62,6 +62,8 @@ pub struct GenerateConfig {
     pub cache: PathBuf,
     #[serde(skip)]
     pub threads: usize,
+    #[serde(skip)]
+    pub timings: bool,
 }
 
 pub const DEFAULT_CATALOG_OBJECTS: usize = 30;
@@ -90,6 +92,7 @@ impl GenerateConfig {
             mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
             cache: args.cache.clone().or(job.cache).unwrap_or_else(|| PathBuf::from("urdf_cache")),
             threads: args.threads.unwrap_or(0),
+            timings: args.timings,
         };
         config.validate()?;
         Ok(config)

@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use super::Outcome;
 use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
-use crate::dataset::{assign_splits, clean_samples, ObjectInfo, ObjectSamples, SampleOptions, Split};
+use crate::dataset::{assign_splits, clean_samples, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes};
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
 use crate::scene::load_geometry;
@@ -80,6 +80,7 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         .collect::<anyhow::Result<_>>()?;
 
     // Plan: parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
+    let parse_clock = Instant::now();
     let parsed: Vec<Result<(KinematicModel, Vec<String>), String>> = sources
         .par_iter()
         .map(|s| {
@@ -88,7 +89,8 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
             Ok((model, urdf.filled_defaults))
         })
         .collect();
-    let mut skipped_objects = Vec::new();
+    let times = StageTimes { parse: parse_clock.elapsed() * threads as u32, ..Default::default() };
+    let mut skipped_objects: Vec<SkippedObject> = Vec::new();
     let mut planned = Vec::new();
     for (source, result) in sources.into_iter().zip(parsed) {
         let rel_source = relative(&source.urdf, &source.root);
@@ -123,65 +125,46 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     };
     let shard_opts = ShardOptions { shard_samples: config.shard_samples, ..Default::default() };
     std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
-    let mut writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
+    let writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
     let total_samples = (planned.len() * config.poses) as u64;
     let progress = progress_bar(total_samples);
-    let mut objects = Vec::new();
-    let mut skipped_samples = Vec::new();
-    let mut objects_done = 0;
-    let batch = (threads * 2).max(1);
-    for chunk in planned.chunks(batch) {
-        let results: Vec<Result<ObjectSamples, String>> = chunk
+    let mut state = RunState { writers, objects: Vec::new(), skipped_objects, skipped_samples: Vec::new(), times, progress: &progress, objects_done: 0, total_objects: planned.len(), poses: config.poses };
+    let compute = |chunk: &[Planned]| -> Vec<Result<ObjectSamples, String>> {
+        chunk
             .par_iter()
             .map(|p| {
                 let mut roots = vec![p.source.root.clone()];
                 roots.extend(mesh_roots.iter().cloned());
+                let clock = Instant::now();
                 let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
+                let load_meshes = clock.elapsed();
                 let info = ObjectInfo { id: &p.source.id, category: &p.category, source: &p.rel_source, split: p.split };
-                Ok(clean_samples(&p.model, &geometry, &info, &sample_opts))
+                let mut result = clean_samples(&p.model, &geometry, &info, &sample_opts);
+                result.times.load_meshes = load_meshes;
+                Ok(result)
             })
-            .collect();
-        for (p, result) in chunk.iter().zip(results) {
-            objects_done += 1;
-            match result {
-                Err(reason) => {
-                    progress.suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
-                    skipped_objects.push(SkippedObject { id: p.source.id.clone(), source: p.rel_source.clone(), reason });
-                    progress.inc(config.poses as u64);
-                }
-                Ok(result) => {
-                    let writer = writers.get_mut(&p.split).unwrap();
-                    for sample in &result.samples {
-                        writer.write(sample).with_context(|| format!("writing {}", p.source.id))?;
-                    }
-                    for (pose, reason) in &result.skipped {
-                        skipped_samples.push(SkippedSample { object: p.source.id.clone(), pose: *pose, reason: reason.clone() });
-                    }
-                    objects.push(ObjectEntry {
-                        id: p.source.id.clone(),
-                        category: p.category.clone(),
-                        source: p.rel_source.clone(),
-                        split: p.split,
-                        parts: p.model.parts.len(),
-                        samples: result.samples.len() as u64,
-                        rejected_draws: result.rejected_draws,
-                        graph_violations: result.graph_violations,
-                        touching_pairs_at_rest: result.touching_pairs_at_rest,
-                        checked_pairs: result.checked_pairs,
-                        filled_defaults: p.filled_defaults.clone(),
-                    });
-                    progress.inc(config.poses as u64);
-                }
-            }
-            progress.set_message(format!("{objects_done}/{} objects", planned.len()));
-        }
+            .collect()
+    };
+    // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
+    let batch = (threads * 2).max(1);
+    let mut pending: Option<(&[Planned], Vec<Result<ObjectSamples, String>>)> = None;
+    for chunk in planned.chunks(batch) {
+        let (written, results) = rayon::join(|| pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)), || compute(chunk));
+        written?;
+        pending = Some((chunk, results));
     }
+    if let Some((c, r)) = pending.take() {
+        state.write_batch(c, r)?;
+    }
+    let RunState { writers, objects, mut skipped_objects, skipped_samples, mut times, .. } = state;
     progress.finish_and_clear();
 
+    let clock = Instant::now();
     let mut shards = Vec::new();
     for (_, writer) in writers {
         shards.extend(writer.finish()?);
     }
+    times.write += clock.elapsed();
     remove_stale_shards(&config.out, &shards)?;
     skipped_objects.sort_by(|a, b| a.id.cmp(&b.id));
     let split_samples = |s: Split| shards.iter().filter(|x| x.split == s).map(|x| x.samples).sum::<u64>();
@@ -232,10 +215,72 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         "khfarm: {} pose draws rejected for interpenetration, {} tree edges missing from part graphs, {} objects and {} samples skipped",
         totals.rejected_draws, totals.graph_violations, totals.skipped_objects, totals.skipped_samples
     );
+    if config.timings {
+        let total: f64 = times.rows().iter().map(|r| r.1).sum();
+        eprintln!("khfarm: thread time by stage (all threads, summed):");
+        for (stage, secs) in times.rows() {
+            eprintln!("  {stage:<36} {secs:>9.3} s {:>6.1}%  {:>8.3} ms/sample", 100.0 * secs / total.max(1e-12), 1e3 * secs / (samples.max(1) as f64));
+        }
+    }
     if samples == 0 {
         bail!("no sample was written: every object or pose was skipped (reasons in {})", manifest_path.display());
     }
     Ok(if totals.skipped_objects + totals.skipped_samples > 0 { Outcome::Partial } else { Outcome::Success })
+}
+
+/// What the writing side of the run accumulates, in plan order.
+struct RunState<'a> {
+    writers: BTreeMap<Split, SplitWriter>,
+    objects: Vec<ObjectEntry>,
+    skipped_objects: Vec<SkippedObject>,
+    skipped_samples: Vec<SkippedSample>,
+    times: StageTimes,
+    progress: &'a ProgressBar,
+    objects_done: usize,
+    total_objects: usize,
+    poses: usize,
+}
+
+impl RunState<'_> {
+    fn write_batch(&mut self, chunk: &[Planned], results: Vec<Result<ObjectSamples, String>>) -> anyhow::Result<()> {
+        for (p, result) in chunk.iter().zip(results) {
+            self.objects_done += 1;
+            match result {
+                Err(reason) => {
+                    self.progress.suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
+                    self.skipped_objects.push(SkippedObject { id: p.source.id.clone(), source: p.rel_source.clone(), reason });
+                }
+                Ok(mut result) => {
+                    let clock = Instant::now();
+                    let writer = self.writers.get_mut(&p.split).unwrap();
+                    for sample in &result.samples {
+                        writer.write(sample).with_context(|| format!("writing {}", p.source.id))?;
+                    }
+                    result.times.write = clock.elapsed();
+                    self.times += result.times;
+                    for (pose, reason) in &result.skipped {
+                        self.skipped_samples.push(SkippedSample { object: p.source.id.clone(), pose: *pose, reason: reason.clone() });
+                    }
+                    self.objects.push(ObjectEntry {
+                        id: p.source.id.clone(),
+                        category: p.category.clone(),
+                        source: p.rel_source.clone(),
+                        split: p.split,
+                        parts: p.model.parts.len(),
+                        samples: result.samples.len() as u64,
+                        rejected_draws: result.rejected_draws,
+                        graph_violations: result.graph_violations,
+                        touching_pairs_at_rest: result.touching_pairs_at_rest,
+                        checked_pairs: result.checked_pairs,
+                        filled_defaults: p.filled_defaults.clone(),
+                    });
+                }
+            }
+            self.progress.inc(self.poses as u64);
+            self.progress.set_message(format!("{}/{} objects", self.objects_done, self.total_objects));
+        }
+        Ok(())
+    }
 }
 
 fn progress_bar(len: u64) -> ProgressBar {

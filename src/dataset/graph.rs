@@ -2,8 +2,6 @@
 //! come within a threshold, labelled with whether it is a tree edge and, if so, which end is
 //! the parent.
 
-use std::collections::HashMap;
-
 use serde::Serialize;
 
 use crate::kinematics::PartId;
@@ -20,63 +18,110 @@ pub struct GraphEdge {
 }
 
 /// Pairs `(a, b)`, `a < b`, of parts with at least one pair of points closer than
-/// `threshold_m`; sorted. Exact (every point pair within the threshold is found) using a grid
-/// of cells `threshold_m` wide.
+/// `threshold_m`; sorted. Exact: points are bucketed into a dense grid of cells at least
+/// `threshold_m` wide (wider when the cloud's extent would need too many cells, which keeps it
+/// exact), and only points in the same or neighbouring cells are compared.
 pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) -> Vec<(u16, u16)> {
-    if threshold_m <= 0.0 || cloud.points.is_empty() || parts < 2 {
+    let n = cloud.points.len();
+    if threshold_m <= 0.0 || n == 0 || parts < 2 {
         return Vec::new();
     }
-    let t = threshold_m as f32;
-    let t2 = t * t;
-    let key = |p: &[f32; 3]| [(p[0] / t).floor() as i32, (p[1] / t).floor() as i32, (p[2] / t).floor() as i32];
-    // Points ordered by (cell, part) so each cell is a run of per-part runs.
-    let mut order: Vec<u32> = (0..cloud.points.len() as u32).collect();
-    order.sort_by_key(|&i| (key(&cloud.points[i as usize]), cloud.part[i as usize], i));
-    struct Cell {
-        key: [i32; 3],
-        runs: Vec<(u16, usize, usize)>, // part, start, end into `order`
-    }
-    let mut cells: Vec<Cell> = Vec::new();
-    for (pos, &i) in order.iter().enumerate() {
-        let k = key(&cloud.points[i as usize]);
-        let part = cloud.part[i as usize];
-        match cells.last_mut() {
-            Some(c) if c.key == k => match c.runs.last_mut() {
-                Some(r) if r.0 == part => r.2 = pos + 1,
-                _ => c.runs.push((part, pos, pos + 1)),
-            },
-            _ => cells.push(Cell { key: k, runs: vec![(part, pos, pos + 1)] }),
+    let t2 = (threshold_m * threshold_m) as f32;
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in &cloud.points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
         }
     }
-    let index: HashMap<[i32; 3], usize> = cells.iter().enumerate().map(|(n, c)| (c.key, n)).collect();
+    let max_cells = (8 * n).max(1 << 12) as f64;
+    let mut cell = threshold_m.max(1e-9);
+    let dims = |cell: f64| [0, 1, 2].map(|k| ((hi[k] - lo[k]) as f64 / cell).floor() as usize + 1);
+    while dims(cell).iter().map(|&d| d as f64).product::<f64>() > max_cells {
+        cell *= 1.25;
+    }
+    let [nx, ny, nz] = dims(cell);
+    let inv = 1.0 / cell;
+    let coord = |p: &[f32; 3], k: usize, d: usize| ((((p[k] - lo[k]) as f64) * inv) as usize).min(d - 1);
+    let cell_of: Vec<u32> = cloud.points.iter().map(|p| ((coord(p, 0, nx) * ny + coord(p, 1, ny)) * nz + coord(p, 2, nz)) as u32).collect();
+    // Counting sort by cell, then by part within each cell.
+    let ncells = nx * ny * nz;
+    let mut start = vec![0u32; ncells + 1];
+    for &c in &cell_of {
+        start[c as usize + 1] += 1;
+    }
+    for c in 0..ncells {
+        start[c + 1] += start[c];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; n];
+    for (i, &c) in cell_of.iter().enumerate() {
+        order[fill[c as usize] as usize] = i as u32;
+        fill[c as usize] += 1;
+    }
+    // Runs of one part within each cell: (part, start, end) into `order`.
+    for c in 0..ncells {
+        let (s, e) = (start[c] as usize, start[c + 1] as usize);
+        if e - s > 1 {
+            order[s..e].sort_unstable_by_key(|&i| cloud.part[i as usize]);
+        }
+    }
+    let mut runs: Vec<(u16, u32, u32)> = Vec::new();
+    let mut run_start = vec![0u32; ncells + 1];
+    for c in 0..ncells {
+        let (s, e) = (start[c] as usize, start[c + 1] as usize);
+        let mut k = s;
+        while k < e {
+            let part = cloud.part[order[k] as usize];
+            let mut m = k + 1;
+            while m < e && cloud.part[order[m] as usize] == part {
+                m += 1;
+            }
+            runs.push((part, k as u32, m as u32));
+            k = m;
+        }
+        run_start[c + 1] = runs.len() as u32;
+    }
     let mut found = vec![false; parts * parts];
-    for cell in &cells {
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let nk = [cell.key[0] + dx, cell.key[1] + dy, cell.key[2] + dz];
-                    // Visit each unordered cell pair once.
-                    if nk < cell.key {
+    let mut remaining = parts * (parts - 1) / 2;
+    for c in 0..ncells {
+        let cell_runs = &runs[run_start[c] as usize..run_start[c + 1] as usize];
+        if cell_runs.is_empty() {
+            continue;
+        }
+        let (x, y, z) = ((c / (ny * nz)) as i64, ((c / nz) % ny) as i64, (c % nz) as i64);
+        for dx in -1..=1i64 {
+            for dy in -1..=1i64 {
+                for dz in -1..=1i64 {
+                    let (xx, yy, zz) = (x + dx, y + dy, z + dz);
+                    if xx < 0 || yy < 0 || zz < 0 || xx >= nx as i64 || yy >= ny as i64 || zz >= nz as i64 {
                         continue;
                     }
-                    let Some(&n) = index.get(&nk) else { continue };
-                    for &(pa, sa, ea) in &cell.runs {
-                        for &(pb, sb, eb) in &cells[n].runs {
+                    let d = ((xx as usize * ny) + yy as usize) * nz + zz as usize;
+                    // Each unordered pair of cells once (a cell with itself too).
+                    if d < c {
+                        continue;
+                    }
+                    for &(pa, sa, ea) in cell_runs {
+                        for &(pb, sb, eb) in &runs[run_start[d] as usize..run_start[d + 1] as usize] {
                             if pa == pb {
                                 continue;
                             }
-                            let (lo, hi) = (pa.min(pb) as usize, pa.max(pb) as usize);
-                            if found[lo * parts + hi] {
+                            let key = pa.min(pb) as usize * parts + pa.max(pb) as usize;
+                            if found[key] {
                                 continue;
                             }
-                            'outer: for &i in &order[sa..ea] {
+                            'pair: for &i in &order[sa as usize..ea as usize] {
                                 let p = cloud.points[i as usize];
-                                for &j in &order[sb..eb] {
+                                for &j in &order[sb as usize..eb as usize] {
                                     let q = cloud.points[j as usize];
-                                    let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
-                                    if d2 < t2 {
-                                        found[lo * parts + hi] = true;
-                                        break 'outer;
+                                    if (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) < t2 {
+                                        found[key] = true;
+                                        remaining -= 1;
+                                        if remaining == 0 {
+                                            return collect(&found, parts);
+                                        }
+                                        break 'pair;
                                     }
                                 }
                             }
@@ -86,6 +131,10 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
             }
         }
     }
+    collect(&found, parts)
+}
+
+fn collect(found: &[bool], parts: usize) -> Vec<(u16, u16)> {
     let mut out = Vec::new();
     for a in 0..parts {
         for b in a + 1..parts {

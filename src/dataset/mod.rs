@@ -160,6 +160,53 @@ pub struct ObjectSamples {
     pub graph_violations: u64,
     pub touching_pairs_at_rest: usize,
     pub checked_pairs: usize,
+    /// Where the time went (thread time), for `--timings`; never written to the data.
+    pub times: StageTimes,
+}
+
+/// Thread time spent per stage, summed over objects.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StageTimes {
+    pub parse: std::time::Duration,
+    pub load_meshes: std::time::Duration,
+    pub collision_setup: std::time::Duration,
+    /// Pose draws, forward kinematics and interpenetration tests.
+    pub poses: std::time::Duration,
+    /// Area-weighted surface sampling (posing included).
+    pub sampling: std::time::Duration,
+    pub graph: std::time::Duration,
+    pub records: std::time::Duration,
+    /// Encoding, zstd compression, hashing and writing (main thread).
+    pub write: std::time::Duration,
+}
+
+impl std::ops::AddAssign for StageTimes {
+    fn add_assign(&mut self, o: Self) {
+        self.parse += o.parse;
+        self.load_meshes += o.load_meshes;
+        self.collision_setup += o.collision_setup;
+        self.poses += o.poses;
+        self.sampling += o.sampling;
+        self.graph += o.graph;
+        self.records += o.records;
+        self.write += o.write;
+    }
+}
+
+impl StageTimes {
+    /// Rows of (stage, seconds), in pipeline order.
+    pub fn rows(&self) -> [(&'static str, f64); 8] {
+        [
+            ("parse URDF", self.parse.as_secs_f64()),
+            ("load meshes", self.load_meshes.as_secs_f64()),
+            ("collision set-up", self.collision_setup.as_secs_f64()),
+            ("poses (draw, FK, interpenetration)", self.poses.as_secs_f64()),
+            ("surface sampling", self.sampling.as_secs_f64()),
+            ("part graph", self.graph.as_secs_f64()),
+            ("records", self.records.as_secs_f64()),
+            ("encode, compress, hash, write", self.write.as_secs_f64()),
+        ]
+    }
 }
 
 /// Identity of an object for records.
@@ -171,12 +218,15 @@ pub struct ObjectInfo<'a> {
 }
 
 pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &ObjectInfo, opts: &SampleOptions) -> ObjectSamples {
+    let clock = std::time::Instant::now();
     let checker = CollisionChecker::new(geometry, model);
+    let mut times = StageTimes { collision_setup: clock.elapsed(), ..Default::default() };
     let motions: Vec<Motion> = model.parts.iter().map(|p| p.motion).collect();
     let threshold_m = opts.graph_threshold_rel * geometry.rest_diagonal_m;
     let object_key = hash_str(info.id);
     let mut out = ObjectSamples { touching_pairs_at_rest: checker.touching_at_rest, checked_pairs: checker.checked_pairs(), ..Default::default() };
     for pose in 0..opts.poses as u64 {
+        let clock = std::time::Instant::now();
         let mut accepted = None;
         let mut rejected = 0u32;
         let mut culprits: BTreeMap<(usize, usize), usize> = BTreeMap::new();
@@ -193,6 +243,7 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
             break;
         }
         out.rejected_draws += rejected as u64;
+        times.poses += clock.elapsed();
         let Some((q, world_from_link)) = accepted else {
             let ((a, b), n) = culprits.iter().max_by_key(|(pair, n)| (**n, std::cmp::Reverse(**pair))).map(|(p, n)| (*p, *n)).unwrap();
             let name = |p: usize| &model.links[model.parts[p].frame_link().0].name;
@@ -202,6 +253,7 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
             ));
             continue;
         };
+        let clock = std::time::Instant::now();
         let world_from_part = model.part_poses(&world_from_link);
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, u64::MAX]));
         let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
@@ -209,10 +261,14 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
             out.skipped.push((pose as u32, "the object has no surface to sample".into()));
             continue;
         }
+        times.sampling += clock.elapsed();
+        let clock = std::time::Instant::now();
         let tree = model.tree_edges();
         let pairs = graph::proximity_pairs(&cloud, model.parts.len(), threshold_m);
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
+        times.graph += clock.elapsed();
+        let clock = std::time::Instant::now();
         let mut record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
         record.min_part_points = floor as u32;
         out.samples.push(Sample {
@@ -222,7 +278,9 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
             link_names: model.links.iter().map(|l| l.name.clone()).collect(),
             link_parents: model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect(),
         });
+        times.records += clock.elapsed();
     }
+    out.times = times;
     out
 }
 

@@ -40,6 +40,8 @@ pub struct ObjectGeometry {
     pub part_area_m2: Vec<f64>,
     /// Diagonal of the rest-pose bounding box (m): the object's scale.
     pub rest_diagonal_m: f64,
+    /// Walker's alias table over all triangles, weighted by area: O(1) draws.
+    alias: AliasTable,
 }
 
 impl ObjectGeometry {
@@ -69,8 +71,10 @@ impl ObjectGeometry {
             }
         }
         let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
-        let (triangles, triangle_part) = triangles.into_iter().unzip();
-        Self { triangles, triangle_part, cumulative_area_m2, part_triangles, part_area_m2, rest_diagonal_m }
+        let (triangles, triangle_part): (Vec<_>, Vec<_>) = triangles.into_iter().unzip();
+        let areas: Vec<f64> = cumulative_area_m2.iter().scan(0.0, |prev, &c| { let a = c - *prev; *prev = c; Some(a) }).collect();
+        let alias = AliasTable::new(&areas);
+        Self { triangles, triangle_part, cumulative_area_m2, part_triangles, part_area_m2, rest_diagonal_m, alias }
     }
 
     pub fn total_area_m2(&self) -> f64 {
@@ -81,6 +85,48 @@ impl ObjectGeometry {
     fn triangle_at(&self, u: f64, range: std::ops::Range<usize>) -> usize {
         let slice = &self.cumulative_area_m2[range.clone()];
         (range.start + slice.partition_point(|&c| c <= u)).min(range.end - 1)
+    }
+}
+
+/// Walker's alias method (Vose's construction): draws an index with probability proportional
+/// to its weight from one uniform index and one uniform coin.
+#[derive(Debug, Clone, Default)]
+struct AliasTable {
+    /// Probability of keeping index i rather than taking `alias[i]`.
+    keep: Vec<f64>,
+    alias: Vec<u32>,
+}
+
+impl AliasTable {
+    fn new(weights: &[f64]) -> Self {
+        let n = weights.len();
+        let total: f64 = weights.iter().sum();
+        if n == 0 || total <= 0.0 {
+            return Self::default();
+        }
+        let mut scaled: Vec<f64> = weights.iter().map(|w| w * n as f64 / total).collect();
+        let mut keep = vec![1.0; n];
+        let mut alias: Vec<u32> = (0..n as u32).collect();
+        let (mut small, mut large): (Vec<usize>, Vec<usize>) = (0..n).partition(|&i| scaled[i] < 1.0);
+        while let (Some(s), Some(&l)) = (small.pop(), large.last()) {
+            keep[s] = scaled[s];
+            alias[s] = l as u32;
+            scaled[l] -= 1.0 - scaled[s];
+            if scaled[l] < 1.0 {
+                large.pop();
+                small.push(l);
+            }
+        }
+        Self { keep, alias }
+    }
+
+    fn draw<R: Rng>(&self, rng: &mut R) -> usize {
+        let i = rng.random_range(0..self.keep.len());
+        if rng.random::<f64>() < self.keep[i] {
+            i
+        } else {
+            self.alias[i] as usize
+        }
     }
 }
 
@@ -154,9 +200,7 @@ pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso]
     }
     let with_surface: Vec<usize> = (0..geometry.part_area_m2.len()).filter(|&p| geometry.part_area_m2[p] > 0.0).collect();
     let floor = min_per_part.min(n / (2 * with_surface.len().max(1)));
-    let draw = |rng: &mut R, lo: f64, hi: f64, range: std::ops::Range<usize>| {
-        let u = lo + rng.random::<f64>() * (hi - lo);
-        let t = geometry.triangle_at(u, range);
+    let point_on = |rng: &mut R, t: usize| {
         let [a, b, c] = geometry.triangles[t];
         let (r1, r2): (f64, f64) = (rng.random(), rng.random());
         let s = r1.sqrt();
@@ -170,15 +214,19 @@ pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso]
         cloud.motion.push(motions[part as usize] as u8);
     };
     for &p in &with_surface {
+        // The floor: inverse CDF within the part's own triangles.
         let range = geometry.part_triangles[p].clone();
         let lo = if range.start == 0 { 0.0 } else { geometry.cumulative_area_m2[range.start - 1] };
         let hi = geometry.cumulative_area_m2[range.end - 1];
         for _ in 0..floor {
-            push(draw(rng, lo, hi, range.clone()));
+            let u = lo + rng.random::<f64>() * (hi - lo);
+            let t = geometry.triangle_at(u, range.clone());
+            push(point_on(rng, t));
         }
     }
     for _ in floor * with_surface.len()..n {
-        push(draw(rng, 0.0, total, 0..geometry.triangles.len()));
+        let t = geometry.alias.draw(rng);
+        push(point_on(rng, t));
     }
     // Fisher-Yates, so that any prefix of the cloud is a uniform subsample.
     for i in (1..n).rev() {
@@ -360,6 +408,26 @@ mod tests {
                 0.5 * (p(t[1]) - p(t[0])).cross(&(p(t[2]) - p(t[0]))).norm()
             })
             .sum()
+    }
+
+    // The alias table's draw frequencies match its weights (chi-square-free check: each
+    // frequency within 5 sigma of its binomial expectation).
+    #[test]
+    fn alias_table_draws_by_weight() {
+        let weights = [0.0, 1.0, 2.0, 7.0, 0.5, 0.0, 3.5];
+        let table = AliasTable::new(&weights);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = 200_000;
+        let mut counts = [0usize; 7];
+        for _ in 0..n {
+            counts[table.draw(&mut rng)] += 1;
+        }
+        let total: f64 = weights.iter().sum();
+        for (w, c) in weights.iter().zip(counts) {
+            let p = w / total;
+            let sigma = (n as f64 * p * (1.0 - p)).sqrt();
+            assert!((c as f64 - n as f64 * p).abs() <= 5.0 * sigma + 1e-9, "{w}: {c}");
+        }
     }
 
     #[test]

@@ -44,13 +44,13 @@ pub enum ShardError {
 pub struct ShardOptions {
     /// Samples per shard file. Default: 256.
     pub shard_samples: usize,
-    /// zstd level. Default: 3.
+    /// zstd level. Default: 1 (level 3 costs 20% more time for 7% smaller float clouds).
     pub zstd_level: u32,
 }
 
 impl Default for ShardOptions {
     fn default() -> Self {
-        Self { shard_samples: 256, zstd_level: 3 }
+        Self { shard_samples: 256, zstd_level: 1 }
     }
 }
 

@@ -118,13 +118,15 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         });
     }
 
+    let newlines: Vec<usize> = text.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i).collect();
+    let line_at = |byte: usize| 1 + newlines.partition_point(|&n| n < byte) as u32;
     let mut inserts: Vec<(usize, String)> = Vec::new();
     let mut filled = Vec::new();
     let mut link_lines = HashMap::new();
     let mut joint_lines = HashMap::new();
 
     for node in root.descendants().filter(|n| n.is_element()) {
-        let line = line_of(text, node.range().start);
+        let line = line_at(node.range().start);
         let tag = node.tag_name().name();
         let context = element_context(&node);
         let invalid = |msg: String| UrdfError::Invalid { path: p(), line, element: context.clone(), msg };

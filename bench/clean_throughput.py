@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""Clean-sample throughput: khfarm against an independent Python reference, in one run.
+
+usage: bench/clean_throughput.py [--data ../shared/data/partnet-mobility] [--poses 18] [--points 10000]
+                                 [--khfarm target/release/khfarm] [--repeat 3]
+
+khfarm: `generate --threads 1` end to end (process start, URDF parse, mesh load, pose draws with
+interpenetration tests, sampling, part graph, MCAP encoding with zstd, sha256, manifest).
+Reference: the same objects and pose count, yourdfpy forward kinematics (update_cfg) then trimesh
+area-weighted sampling of the posed visual meshes (scene.to_geometry() +
+trimesh.sample.sample_surface), single-threaded; mesh loading is excluded from its time, so the
+ratio is conservative. Prints a table; quote the ratio together with the machine.
+"""
+import argparse
+import glob
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+import yourdfpy  # noqa: E402
+
+
+def reference(urdfs, poses, points, seed=0):
+    rng = np.random.default_rng(seed)
+    robots = [yourdfpy.URDF.load(u, load_meshes=True, build_collision_scene_graph=False, load_collision_meshes=False) for u in urdfs]
+    start = time.perf_counter()
+    samples = 0
+    for robot in robots:
+        for _ in range(poses):
+            cfg = {}
+            for name in robot.actuated_joint_names:
+                j = robot.joint_map[name]
+                lo, hi = (-np.pi, np.pi) if j.type == "continuous" else (j.limit.lower, j.limit.upper)
+                cfg[name] = rng.uniform(lo, hi)
+            robot.update_cfg(cfg)
+            mesh = robot.scene.to_geometry()
+            pts, faces = trimesh.sample.sample_surface(mesh, points)
+            assert len(pts) == points
+            samples += 1
+    return samples, time.perf_counter() - start
+
+
+def khfarm(binary, data, poses, points, repeat):
+    best = None
+    for _ in range(repeat):
+        out = tempfile.mkdtemp()
+        start = time.perf_counter()
+        run = subprocess.run([binary, "generate", "--input", data, "--out", out, "--poses", str(poses), "--points", str(points), "--threads", "1", "--timings"], capture_output=True, text=True)
+        secs = time.perf_counter() - start
+        if run.returncode not in (0, 3):
+            sys.exit(run.stderr)
+        m = json.load(open(os.path.join(out, "manifest.json")))
+        shutil.rmtree(out)
+        samples = m["totals"]["train_samples"] + m["totals"]["test_samples"]
+        good = [o["source"] for o in m["objects"]]
+        # The stages that do the reference's work: pose draws + FK (+ interpenetration tests,
+        # which the reference does not do) and surface sampling, from --timings.
+        stage = {}
+        for line in run.stderr.splitlines():
+            for name in ("poses (draw, FK, interpenetration)", "surface sampling"):
+                if line.strip().startswith(name):
+                    stage[name] = float(line.strip()[len(name):].split()[0])
+        same_work = sum(stage.values())
+        if best is None or secs < best[1]:
+            best = (samples, secs, good, same_work)
+    return best
+
+
+def main():
+    here = os.path.dirname(os.path.abspath(__file__))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=os.path.join(here, "..", "..", "shared", "data", "partnet-mobility"))
+    ap.add_argument("--poses", type=int, default=18)
+    ap.add_argument("--points", type=int, default=10000)
+    ap.add_argument("--khfarm", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(here, "..", "target")), "release", "khfarm"))
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    data = os.path.abspath(args.data)
+    k_samples, k_secs, good, k_same = khfarm(args.khfarm, data, args.poses, args.points, args.repeat)
+    urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
+    r_samples, r_secs = min((reference(urdfs, args.poses, args.points) for _ in range(args.repeat)), key=lambda x: x[1])
+    k_rate, r_rate = k_samples / k_secs, r_samples / r_secs
+    cpu = platform.processor() or platform.machine()
+    print(f"machine: {os.cpu_count()} cores, {cpu}; objects: {len(urdfs)} from {data}; {args.poses} poses, {args.points} points; best of {args.repeat}")
+    print(f"| implementation | threads | samples | seconds | samples/s | ratio |")
+    print(f"|---|---|---|---|---|---|")
+    print(f"| yourdfpy + trimesh (reference, load excluded) | 1 | {r_samples} | {r_secs:.2f} | {r_rate:.1f} | 1.0x |")
+    print(f"| khfarm generate (end to end) | 1 | {k_samples} | {k_secs:.2f} | {k_rate:.1f} | {k_rate / r_rate:.1f}x |")
+    print(f"| khfarm poses + FK + interpenetration + sampling stages (--timings) | 1 | {k_samples} | {k_same:.2f} | {k_samples / k_same:.1f} | {k_samples / k_same / r_rate:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()
