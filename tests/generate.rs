@@ -133,3 +133,20 @@ fn shipped_job_specs_parse() {
     let run = khfarm(&["generate", "--job", job.to_str().unwrap(), "--objects", "3", "--poses", "1", "--points", "300", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()]);
     assert_success(&run, "generate --job jobs/default.toml");
 }
+
+// Regression: at scale the catalog's own designs must not make poses impossible (a sleeve
+// hidden inside its arm, a knob flush with its door and long folding arms once made some poses
+// collide in every draw) nor leave tree edges out of the part graph.
+#[test]
+fn catalog_at_scale_has_no_impossible_poses_and_complete_graphs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("data");
+    let cache = tmp.path().join("cache");
+    let run = generate(&out, &["--objects", "120", "--poses", "4", "--points", "1500", "--seed", "7", "--cache", cache.to_str().unwrap()]);
+    assert_success(&run, "generate");
+    let m = read_json(&out.join("manifest.json"));
+    assert_eq!(m["totals"]["skipped_samples"], 0, "{:#}", m["skipped_samples"]);
+    assert_eq!(m["totals"]["graph_violations"], 0);
+    assert_eq!(m["totals"]["objects"], 120);
+    assert_eq!(m["totals"]["test_objects"], 24, "20% of each category's 40 objects");
+}

@@ -292,7 +292,8 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                     if rng.random_bool(0.3) {
                         // A nested rotating knob (a latch) on the door: a third tree level.
                         let mut km = Mesh::default();
-                        km.cylinder_y(gx, gz, 0.018, y_face - 0.025, y_face).cuboid([gx - 0.004, y_face - 0.03, gz - 0.025], [gx + 0.004, y_face - 0.024, gz + 0.025]);
+                        // The knob's stem sinks 4 mm into the door: in contact by design.
+                        km.cylinder_y(gx, gz, 0.018, y_face - 0.025, y_face + 0.004).cuboid([gx - 0.004, y_face - 0.03, gz - 0.025], [gx + 0.004, y_face - 0.024, gz + 0.025]);
                         let at = [gx, y_face, gz];
                         let door_origin = pivot;
                         let rel = [at[0] - door_origin[0], at[1] - door_origin[1], at[2] - door_origin[2]];
@@ -338,19 +339,21 @@ fn lamp<R: Rng>(rng: &mut R) -> Object {
     let width = rng.random_range(0.018..0.03);
     for a in 0..arms {
         let len = rng.random_range(0.15..0.4);
-        let tilt = if a == 0 { rng.random_range(-0.4..0.4) } else { rng.random_range(-1.2..1.2) };
+        // Bends stay moderate so that most poses do not fold an arm into its neighbour.
+        let tilt = if a == 0 { rng.random_range(-0.4..0.4) } else { rng.random_range(-0.9..0.9) };
         let mut m = Mesh::default();
         m.cuboid([-width / 2.0, -width / 2.0, 0.01], [width / 2.0, width / 2.0, len - 0.01]);
-        let limit = rng.random_range(0.4..1.0);
+        let limit = rng.random_range(0.4..0.9);
         parent = o.child("revolute", &parent, Some(m), at, [0.0, tilt, 0.0], [0.0, 1.0, 0.0], Some((-limit, limit)));
         at = [0.0, 0.0, len];
         if telescope == Some(a) {
-            // A thinner sleeve sliding out of the arm's end.
+            // A thinner sleeve sliding out of the arm's end; it pokes out of the arm at rest, so
+            // the pair is in contact by design and only other parts can block it.
             let sl = len * rng.random_range(0.5..0.9);
             let mut s = Mesh::default();
-            s.cuboid([-width * 0.35, -width * 0.35, -sl + 0.02], [width * 0.35, width * 0.35, 0.0]);
+            s.cuboid([-width * 0.35, -width * 0.35, -sl + 0.02], [width * 0.35, width * 0.35, 0.025]);
             parent = o.child("prismatic", &parent, Some(s), [0.0, 0.0, len - 0.015], [0.0; 3], [0.0, 0.0, 1.0], Some((0.0, sl * 0.8)));
-            at = [0.0, 0.0, GAP];
+            at = [0.0, 0.0, 0.025 + GAP];
         }
     }
     // The head: a shade hanging off the last joint, rotating about y or about its own axis.

@@ -27,7 +27,8 @@ pub struct SampleOptions {
     pub points: usize,
     /// Draws per pose before a colliding pose is given up. Default: 20.
     pub max_draws: usize,
-    /// Graph edge threshold as a fraction of the object's rest bounding-box diagonal. Default: 0.05.
+    /// Graph edge threshold as a fraction of the object's rest bounding-box diagonal, raised to
+    /// twice the mean point spacing when that is larger. Default: 0.05.
     pub graph_threshold_rel: f64,
     /// Points every part with surface gets at least, so small parts (knobs, handles on their
     /// own joint) are never invisible; capped so that floors take at most half the cloud.
@@ -222,7 +223,10 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
     let checker = CollisionChecker::new(geometry, model);
     let mut times = StageTimes { collision_setup: clock.elapsed(), ..Default::default() };
     let motions: Vec<Motion> = model.parts.iter().map(|p| p.motion).collect();
-    let threshold_m = opts.graph_threshold_rel * geometry.rest_diagonal_m;
+    // Relative to the object's size, but never below twice the mean point spacing: sparse
+    // clouds (few --points) would otherwise split touching parts apart.
+    let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
+    let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
     let object_key = hash_str(info.id);
     let mut out = ObjectSamples { touching_pairs_at_rest: checker.touching_at_rest, checked_pairs: checker.checked_pairs(), ..Default::default() };
     for pose in 0..opts.poses as u64 {
