@@ -9,5 +9,6 @@ pub mod job;
 pub mod kinematics;
 pub mod render;
 pub mod scene;
+pub mod sensor;
 pub mod shard;
 pub mod urdf;

@@ -195,7 +195,7 @@ pub fn open(kind: RendererKind) -> Renderer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Three boxes on a floor, a box's worth of occlusion and grazing edges included.

@@ -1,0 +1,476 @@
+//! Depth-sensor models (pure CPU): clean frames in, simulated sensor frames out; and the fusion
+//! of several views into one labelled cloud in the object frame.
+//!
+//! The Kinect v1 model follows the published simulators (Bohg's render_kinect, Handa's
+//! simkinect, Landau's KinectSimulator): projector shadow, grazing-angle dropout, sub-pixel
+//! image-plane shift noise with bilinear resampling, disparity d = f b / z with Gaussian
+//! disparity noise, quantisation to 1/8 px, the 9x9 window filter over the dot pattern, and
+//! depth = f b / d. The disparity noise is sized so that, with the quantisation, the axial
+//! depth noise follows Nguyen, Izadi and Lovell (2012): sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m.
+//! `SensorModel` is the seam for other sensors: a new model is a new `SensorKind` and its
+//! parameters, not a fork of the pipeline.
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+
+use crate::render::{Camera, Frame, Intrinsics, FLOOR, NO_PART};
+use crate::scene::LabelledCloud;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SensorKind {
+    /// Microsoft Kinect v1 (structured light), the default.
+    Kinect,
+    /// Exact depth, for debugging.
+    None,
+}
+
+/// Every parameter of the sensor, with its default and unit.
+#[derive(Debug, Clone, Serialize)]
+pub struct SensorModel {
+    pub kind: SensorKind,
+    /// Default: 640 x 480, fx = fy = 580 px, principal point at the centre.
+    pub intrinsics: Intrinsics,
+    /// Projector-camera baseline along the camera's +x axis, m. Default: 0.075.
+    pub baseline_m: f64,
+    /// Valid depth range, m. Default: 0.5 to 4.0.
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+    /// Surfaces seen at a larger angle of incidence drop out, degrees. Default: 75.
+    pub max_incidence_deg: f64,
+    /// Standard deviation of the image-plane shift noise, px. Default: 0.5 (simkinect).
+    pub shift_sigma_px: f64,
+    /// Disparity quantisation steps per pixel. Default: 8.
+    pub subpixel_steps: f64,
+    /// Nguyen et al. (2012) axial noise sigma_z = a + b (z - z0)^2: a, b, z0 in m.
+    /// Default: 0.0012, 0.0019, 0.4.
+    pub nguyen_a_m: f64,
+    pub nguyen_b_per_m: f64,
+    pub nguyen_z0_m: f64,
+    /// Disparity noise is drawn on a grid this many pixels wide (render_kinect). Default: 1.5.
+    pub noise_cell_px: f64,
+    /// Side of the window filter, px. Default: 9.
+    pub window_px: usize,
+    /// Fraction of pixels lit by a projector dot (a fixed pseudo-random pattern). Default: 0.35.
+    pub dot_density: f64,
+    /// A pixel is in the projector's shadow when the projector sees a surface this much nearer
+    /// than the pixel's point (m, plus 1% of the depth). Default: 0.004.
+    pub shadow_tolerance_m: f64,
+}
+
+impl SensorModel {
+    pub fn kinect_v1() -> Self {
+        Self {
+            kind: SensorKind::Kinect,
+            intrinsics: Intrinsics::kinect_v1(),
+            baseline_m: 0.075,
+            min_depth_m: 0.5,
+            max_depth_m: 4.0,
+            max_incidence_deg: 75.0,
+            shift_sigma_px: 0.5,
+            subpixel_steps: 8.0,
+            nguyen_a_m: 0.0012,
+            nguyen_b_per_m: 0.0019,
+            nguyen_z0_m: 0.4,
+            noise_cell_px: 1.5,
+            window_px: 9,
+            dot_density: 0.35,
+            shadow_tolerance_m: 0.004,
+        }
+    }
+
+    pub fn of_kind(kind: SensorKind) -> Self {
+        Self { kind, ..Self::kinect_v1() }
+    }
+
+    /// Nguyen's published axial standard deviation at depth z, m.
+    pub fn nguyen_sigma_m(&self, z: f64) -> f64 {
+        self.nguyen_a_m + self.nguyen_b_per_m * (z - self.nguyen_z0_m).powi(2)
+    }
+
+    fn fb(&self) -> f64 {
+        self.intrinsics.fx * self.baseline_m
+    }
+
+    /// The projector as a camera: the sensor camera moved by the baseline along its x axis.
+    pub fn projector(&self, camera: &Camera) -> Camera {
+        camera.shifted_x(self.baseline_m)
+    }
+
+    /// Turns a clean frame (and the projector's clean frame, for shadows) into a sensor frame.
+    pub fn simulate<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R) -> Frame {
+        match self.kind {
+            SensorKind::None => clean.clone(),
+            SensorKind::Kinect => self.kinect(clean, projector, rng),
+        }
+    }
+
+    fn kinect<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R) -> Frame {
+        let k = self.intrinsics;
+        let (w, h) = (clean.width as usize, clean.height as usize);
+        let at = |i: usize, j: usize| j * w + i;
+        let point = |i: usize, j: usize| -> [f64; 3] {
+            let z = clean.depth_m[at(i, j)] as f64;
+            let r = k.ray(i as u32, j as u32);
+            [r.x * z, r.y * z, z]
+        };
+        // 1. Lit and not grazing: the pixels the sensor can measure at all.
+        let cos_limit = self.max_incidence_deg.to_radians().cos();
+        let mut valid = vec![false; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                let z = clean.depth_m[at(i, j)] as f64;
+                if z <= 0.0 {
+                    continue;
+                }
+                let p = point(i, j);
+                // Projector shadow: the projector, at +baseline, must see this point first.
+                let q = [p[0] - self.baseline_m, p[1], p[2]];
+                let (u, v) = (k.fx * q[0] / q[2] + k.cx - 0.5, k.fy * q[1] / q[2] + k.cy - 0.5);
+                if u < 0.0 || v < 0.0 || u >= (w - 1) as f64 || v >= (h - 1) as f64 {
+                    continue;
+                }
+                let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+                let mut farthest = 0.0f64;
+                for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let zp = projector.depth_m[at(u0 + du, v0 + dv)] as f64;
+                    farthest = farthest.max(if zp > 0.0 { zp } else { f64::MAX });
+                }
+                if farthest < q[2] - self.shadow_tolerance_m - 0.01 * q[2] {
+                    continue;
+                }
+                // Grazing: normal from neighbouring points on the same surface.
+                let (ia, ib) = if i + 1 < w { (i, i + 1) } else { (i - 1, i) };
+                let (ja, jb) = if j + 1 < h { (j, j + 1) } else { (j - 1, j) };
+                if clean.depth_m[at(ib, j)] <= 0.0 || clean.depth_m[at(ia, j)] <= 0.0 || clean.depth_m[at(i, jb)] <= 0.0 || clean.depth_m[at(i, ja)] <= 0.0 {
+                    continue;
+                }
+                let (px0, px1, py0, py1) = (point(ia, j), point(ib, j), point(i, ja), point(i, jb));
+                let dx = [px1[0] - px0[0], px1[1] - px0[1], px1[2] - px0[2]];
+                let dy = [py1[0] - py0[0], py1[1] - py0[1], py1[2] - py0[2]];
+                let n = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]];
+                let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                let pn = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                if nn <= 0.0 || (n[0] * p[0] + n[1] * p[1] + n[2] * p[2]).abs() / (nn * pn) < cos_limit {
+                    continue;
+                }
+                valid[at(i, j)] = true;
+            }
+        }
+        // 2. Disparity with image-plane shift noise (bilinear where all four samples are valid,
+        //    else the nearest), Nguyen-sized disparity noise on a coarse grid, 1/8-px lattice.
+        let fb = self.fb();
+        let step = 1.0 / self.subpixel_steps;
+        let (gw, gh) = ((w as f64 / self.noise_cell_px).ceil() as usize + 1, (h as f64 / self.noise_cell_px).ceil() as usize + 1);
+        let field: Vec<f64> = (0..gw * gh).map(|_| StandardNormal.sample(rng)).collect();
+        let mut disparity = vec![0.0f64; w * h];
+        let mut label = vec![NO_PART; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                let (sx, sy): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
+                let (x, y) = (i as f64 + self.shift_sigma_px * sx, j as f64 + self.shift_sigma_px * sy);
+                if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+                    continue;
+                }
+                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+                let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+                let nearest = at(if fx < 0.5 { x0 } else { x1 }, if fy < 0.5 { y0 } else { y1 });
+                let corners = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
+                let d = if corners.iter().all(|&c| valid[c]) {
+                    let dv = corners.map(|c| fb / clean.depth_m[c] as f64);
+                    (dv[0] * (1.0 - fx) + dv[1] * fx) * (1.0 - fy) + (dv[2] * (1.0 - fx) + dv[3] * fx) * fy
+                } else if valid[nearest] {
+                    fb / clean.depth_m[nearest] as f64
+                } else {
+                    continue;
+                };
+                let z = fb / d;
+                let sigma_d = fb * self.nguyen_sigma_m(z) / (z * z);
+                // The 1/8-px rounding adds step^2/12 of variance; the Gaussian supplies the rest.
+                let sigma_noise = (sigma_d * sigma_d - step * step / 12.0).max(0.0).sqrt();
+                let g = field[(y / self.noise_cell_px) as usize * gw + (x / self.noise_cell_px) as usize];
+                disparity[at(i, j)] = ((d + sigma_noise * g) / step).round() * step;
+                label[at(i, j)] = clean.part[nearest];
+            }
+        }
+        // 3. The 9x9 window filter over the dot pattern (simkinect's filterDisp): a dot pixel
+        //    keeps its disparity when enough of the window's dots are valid and agree with the
+        //    window mean, and fills its neighbours within 3 px.
+        let r = self.window_px as isize / 2;
+        let mut out = Frame::empty(clean.width, clean.height);
+        let mut fill_weight = vec![0.0f64; w * h];
+        let dot = |i: usize, j: usize| dot_pattern(i, j) < self.dot_density;
+        for j in r as usize..h - r as usize {
+            for i in r as usize..w - r as usize {
+                let c = at(i, j);
+                if !dot(i, j) || disparity[c] <= 0.0 {
+                    continue;
+                }
+                let (mut dots, mut valid_dots, mut sum) = (0usize, 0usize, 0.0);
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (ii, jj) = ((i as isize + dx) as usize, (j as isize + dy) as usize);
+                        if dot(ii, jj) {
+                            dots += 1;
+                            let d = disparity[at(ii, jj)];
+                            if d > 0.0 {
+                                valid_dots += 1;
+                                sum += d;
+                            }
+                        }
+                    }
+                }
+                if (valid_dots as f64) <= dots as f64 / 1.2 {
+                    continue;
+                }
+                let mean = sum / valid_dots as f64;
+                let mut inliers = 0usize;
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (ii, jj) = ((i as isize + dx) as usize, (j as isize + dy) as usize);
+                        let d = disparity[at(ii, jj)];
+                        if dot(ii, jj) && d > 0.0 {
+                            let r2 = (dx * dx + dy * dy) as f64 * 1.44;
+                            let weight = if r2 == 0.0 { 1.0 } else { 1.0 / r2 };
+                            if (d - mean).abs() * weight < 0.1 {
+                                inliers += 1;
+                            }
+                        }
+                    }
+                }
+                if (inliers as f64) <= dots as f64 / 1.2 {
+                    continue;
+                }
+                let z = fb / disparity[c];
+                if z < self.min_depth_m || z > self.max_depth_m {
+                    continue;
+                }
+                for dy in -3isize..=3 {
+                    for dx in -3isize..=3 {
+                        let r2 = (dx * dx + dy * dy) as f64;
+                        if r2 > 9.0 {
+                            continue;
+                        }
+                        let n = at((i as isize + dx) as usize, (j as isize + dy) as usize);
+                        let weight = 1.0 / (1.0 + r2);
+                        if weight > fill_weight[n] {
+                            fill_weight[n] = weight;
+                            out.depth_m[n] = z as f32;
+                            out.part[n] = label[c];
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The fixed dot pattern: a pseudo-random value in [0, 1) per pixel, the same for every frame
+/// (the projector's pattern does not change).
+fn dot_pattern(i: usize, j: usize) -> f64 {
+    let mut x = (i as u64) << 32 | j as u64;
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^= x >> 31;
+    (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Back-projects every pixel that sees a part (not the floor) into the object frame, fuses the
+/// views, thins them on a voxel grid and draws exactly `n` points (without replacement when
+/// enough were seen, else all of them plus repeats). Returns the cloud and how many distinct
+/// voxels were observed.
+pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: usize, rng: &mut R) -> (LabelledCloud, usize) {
+    let mut points: Vec<([f32; 3], u16)> = Vec::new();
+    let mut seen_voxels = std::collections::HashSet::new();
+    for (frame, camera) in views {
+        let k = camera.intrinsics;
+        for j in 0..frame.height {
+            for i in 0..frame.width {
+                let idx = (j * frame.width + i) as usize;
+                let (z, part) = (frame.depth_m[idx] as f64, frame.part[idx]);
+                if z <= 0.0 || part == NO_PART || part == FLOOR {
+                    continue;
+                }
+                let p = camera.world_from_camera * parry3d::na::Point3::from(k.ray(i, j) * z);
+                let key = ((p.x / voxel_m).floor() as i64, (p.y / voxel_m).floor() as i64, (p.z / voxel_m).floor() as i64);
+                if seen_voxels.insert(key) {
+                    points.push(([p.x as f32, p.y as f32, p.z as f32], part));
+                }
+            }
+        }
+    }
+    let observed = points.len();
+    let mut cloud = LabelledCloud::default();
+    if observed == 0 || n == 0 {
+        return (cloud, observed);
+    }
+    let mut chosen: Vec<usize> = (0..observed).collect();
+    if observed >= n {
+        for k in 0..n {
+            let m = rng.random_range(k..observed);
+            chosen.swap(k, m);
+        }
+        chosen.truncate(n);
+    } else {
+        while chosen.len() < n {
+            chosen.push(rng.random_range(0..observed));
+        }
+    }
+    for c in chosen {
+        let (p, part) = points[c];
+        cloud.points.push(p);
+        cloud.part.push(part);
+        cloud.motion.push(motions[part as usize]);
+    }
+    (cloud, observed)
+}
+
+#[cfg(test)]
+mod tests_support {
+    use super::*;
+    use crate::render::{raycast::RaycastRenderer, PosedScene};
+    use parry3d::na::{Point3, Vector3};
+    use rand::SeedableRng;
+
+    fn plane_at(z: f64) -> (PosedScene, Camera) {
+        let mut scene = PosedScene::default();
+        // A wall facing the camera: the floor primitive tilted up by moving the camera.
+        scene.add_floor(0.0, 20.0);
+        let cam = Camera::look_at(Intrinsics::kinect_v1(), Point3::new(0.0, 0.0, z), Point3::new(0.0, 0.0, 0.0), Vector3::y());
+        (scene, cam)
+    }
+
+    /// Standard deviation of valid depths in the central third of a frame of a facing plane.
+    pub fn plane_sigma(model: &SensorModel, z: f64, seed: u64) -> (f64, Vec<f32>) {
+        let (scene, cam) = plane_at(z);
+        let frames = RaycastRenderer.render(&scene, &[cam, model.projector(&cam)]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let noisy = model.simulate(&frames[0], &frames[1], &mut rng);
+        let (w, h) = (noisy.width as usize, noisy.height as usize);
+        let mut values = Vec::new();
+        for j in h / 3..2 * h / 3 {
+            for i in w / 3..2 * w / 3 {
+                let d = noisy.depth_m[j * w + i];
+                if d > 0.0 {
+                    values.push(d);
+                }
+            }
+        }
+        let mean = values.iter().map(|&v| v as f64).sum::<f64>() / values.len() as f64;
+        let var = values.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / values.len() as f64;
+        (var.sqrt(), values)
+    }
+
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::plane_sigma;
+    use super::*;
+    use crate::render::{raycast::RaycastRenderer, PosedScene};
+    use parry3d::na::{Point3, Vector3};
+    use rand::SeedableRng;
+
+    // The published statistics: on a facing plane, sigma_z follows Nguyen et al. (2012) within
+    // 25% from 0.8 to 3.5 m, and every depth lies on the 1/8-px disparity lattice.
+    #[test]
+    fn kinect_noise_follows_nguyen_and_the_disparity_lattice() {
+        let model = SensorModel::kinect_v1();
+        let fb = model.intrinsics.fx * model.baseline_m;
+        for (n, z) in [0.8, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5].into_iter().enumerate() {
+            let (sigma, values) = plane_sigma(&model, z, n as u64);
+            let published = model.nguyen_sigma_m(z);
+            assert!(values.len() > 5000, "{z}: {} valid pixels", values.len());
+            assert!((sigma / published - 1.0).abs() < 0.25, "z = {z}: measured {sigma}, published {published}");
+            for &d in &values {
+                let steps = fb / d as f64 * 8.0;
+                assert!((steps - steps.round()).abs() < 2e-3, "{d} is off the lattice ({steps})");
+            }
+        }
+    }
+
+    // Projector shadow: a board 1 m in front of a wall 2 m away, covering the right half of the
+    // view; the projector, 7.5 cm to the camera's right, leaves the wall just left of the
+    // board's edge unlit. The band is f b (1/z_board - 1/z_wall) px wide (render_kinect's
+    // geometry): 21.75 px here.
+    #[test]
+    fn projector_shadow_has_the_predicted_width() {
+        let mut scene = PosedScene::default();
+        scene.add_floor(0.0, 20.0); // the wall, at z = 0 in the world, normal +z
+        scene.triangles.push([[0.0, -0.5, 1.0], [2.0, -0.5, 1.0], [2.0, 0.5, 1.0]]);
+        scene.triangles.push([[0.0, -0.5, 1.0], [2.0, 0.5, 1.0], [0.0, 0.5, 1.0]]);
+        scene.part.extend([0, 0]);
+        let k = Intrinsics::kinect_v1();
+        let cam = Camera::look_at(k, Point3::new(0.0, 0.0, 2.0), Point3::new(0.0, 0.0, 0.0), Vector3::y());
+        let right = cam.world_from_camera.rotation * Vector3::x();
+        assert!((right - Vector3::x()).norm() < 1e-9, "camera x must be world x: {right}");
+        let model = SensorModel { shift_sigma_px: 0.0, ..SensorModel::kinect_v1() };
+        let frames = RaycastRenderer.render(&scene, &[cam, model.projector(&cam)]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let noisy = model.simulate(&frames[0], &frames[1], &mut rng);
+        let w = k.width as usize;
+        let predicted = model.intrinsics.fx * model.baseline_m * (1.0 / 1.0 - 1.0 / 2.0);
+        let edge = k.cx as usize; // the board starts at pixel column 320
+        let mut widths = Vec::new();
+        for row in (100..380).step_by(20) {
+            let lit_wall = (0..edge).rev().find(|&i| noisy.depth_m[row * w + i] > 1.9).unwrap();
+            widths.push((edge - lit_wall - 1) as f64);
+        }
+        let mean = widths.iter().sum::<f64>() / widths.len() as f64;
+        // The window filter drops up to 4 px more at the band's edges or fills up to 3 px in.
+        assert!((mean - predicted).abs() <= 4.5, "shadow {widths:?} px, predicted {predicted:.2} px");
+        // The exact model has no band: the wall is seen right up to the board.
+        let exact = SensorModel::of_kind(SensorKind::None).simulate(&frames[0], &frames[1], &mut rng);
+        assert!(exact.depth_m[240 * w + edge - 2] > 1.9);
+    }
+
+    // Fusion keeps labels: points from two views of a labelled scene land on their part's
+    // surface and carry that part's motion; the floor is never in the cloud.
+    #[test]
+    fn fusion_keeps_labels_and_drops_the_floor() {
+        let scene = crate::render::tests::boxes_scene();
+        let k = Intrinsics::kinect_v1();
+        let cams = [
+            Camera::look_at(k, Point3::new(1.5, 0.2, 1.0), Point3::new(0.0, 0.0, 0.3), Vector3::z()),
+            Camera::look_at(k, Point3::new(-1.2, -1.0, 1.2), Point3::new(0.0, 0.0, 0.3), Vector3::z()),
+        ];
+        let frames = RaycastRenderer.render(&scene, &cams);
+        let views: Vec<(Frame, Camera)> = frames.into_iter().zip(cams).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let (cloud, observed) = fuse(&views, &[0, 1, 2], 0.004, 5000, &mut rng);
+        assert!(observed > 5000);
+        assert_eq!(cloud.points.len(), 5000);
+        let boxes = [([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]), ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]), ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8])];
+        for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
+            assert!(part < 3, "floor or background in the cloud");
+            assert_eq!(motion as u16, part);
+            let (c, s) = boxes[part as usize];
+            // On the box's surface: inside the box grown by 1 mm, and on one of its faces.
+            let d: Vec<f64> = (0..3).map(|a| (p[a] as f64 - c[a]).abs() - s[a] / 2.0).collect();
+            assert!(d.iter().all(|&x| x < 1e-3) && d.iter().any(|&x| x.abs() < 1e-3), "{p:?} is not on box {part}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod report {
+    use super::tests_support::*;
+
+    // The benchmark-style report: `cargo test --release --lib kinect_noise_table -- --ignored
+    // --nocapture` (bench/kinect_noise.sh) prints measured against published sigma_z.
+    #[test]
+    #[ignore]
+    fn kinect_noise_table() {
+        let model = super::SensorModel::kinect_v1();
+        println!("| z (m) | measured sigma_z (mm) | Nguyen 2012 (mm) | ratio |");
+        println!("|---|---|---|---|");
+        for z in [0.6, 0.8, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 3.9] {
+            let (sigma, _) = plane_sigma(&model, z, 7);
+            let published = model.nguyen_sigma_m(z);
+            println!("| {z:.1} | {:.2} | {:.2} | {:.2} |", sigma * 1e3, published * 1e3, sigma / published);
+        }
+    }
+}
