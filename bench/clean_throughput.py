@@ -68,7 +68,7 @@ def khfarm(binary, data, poses, points, repeat):
         # which the reference does not do) and surface sampling, from --timings.
         stage = {}
         for line in run.stderr.splitlines():
-            for name in ("poses (draw, FK, interpenetration)", "surface sampling"):
+            for name in ("poses (draw, FK, interpenetration)", "clouds (surface sampling or scans)"):
                 if line.strip().startswith(name):
                     stage[name] = float(line.strip()[len(name):].split()[0])
         same_work = sum(stage.values())

@@ -69,6 +69,18 @@ pub struct GenerateArgs {
     /// Catalog categories, comma-separated [default: StorageFurniture,Lamp,Chair]
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
+    /// Write simulated multi-view depth scans (data type noisy) instead of clean samples
+    #[arg(long)]
+    pub noisy: bool,
+    /// Viewpoints per noisy sample [default: 8]
+    #[arg(long, value_name = "V")]
+    pub views: Option<usize>,
+    /// Depth renderer for noisy samples [default: wgpu, falling back to raycast]
+    #[arg(long, value_enum)]
+    pub renderer: Option<crate::render::RendererKind>,
+    /// Depth sensor model for noisy samples [default: kinect]
+    #[arg(long, value_enum)]
+    pub sensor: Option<crate::sensor::SensorKind>,
     /// Print the thread time spent in each stage at the end
     #[arg(long)]
     pub timings: bool,

@@ -26,6 +26,10 @@ pub struct JobSpec {
     pub graph_threshold: Option<f64>,
     pub max_draws: Option<usize>,
     pub min_part_points: Option<usize>,
+    pub noisy: Option<bool>,
+    pub views: Option<usize>,
+    pub renderer: Option<crate::render::RendererKind>,
+    pub sensor: Option<crate::sensor::SensorKind>,
     pub mesh_root: Option<Vec<PathBuf>>,
     pub cache: Option<PathBuf>,
 }
@@ -57,6 +61,10 @@ pub struct GenerateConfig {
     pub graph_threshold: f64,
     pub max_draws: usize,
     pub min_part_points: usize,
+    pub noisy: bool,
+    pub views: usize,
+    pub renderer: crate::render::RendererKind,
+    pub sensor: crate::sensor::SensorKind,
     pub mesh_root: Vec<PathBuf>,
     #[serde(skip)]
     pub cache: PathBuf,
@@ -89,6 +97,10 @@ impl GenerateConfig {
             graph_threshold: args.graph_threshold.or(job.graph_threshold).unwrap_or(0.05),
             max_draws: args.max_draws.or(job.max_draws).unwrap_or(20),
             min_part_points: args.min_part_points.or(job.min_part_points).unwrap_or(50),
+            noisy: args.noisy || job.noisy.unwrap_or(false),
+            views: args.views.or(job.views).unwrap_or(8),
+            renderer: args.renderer.or(job.renderer).unwrap_or(crate::render::RendererKind::Wgpu),
+            sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
             mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
             cache: args.cache.clone().or(job.cache).unwrap_or_else(|| PathBuf::from("urdf_cache")),
             threads: args.threads.unwrap_or(0),
@@ -113,6 +125,9 @@ impl GenerateConfig {
         }
         if !(self.graph_threshold > 0.0 && self.graph_threshold.is_finite()) {
             bail!("--graph-threshold must be a positive number");
+        }
+        if self.views == 0 || self.views > 64 {
+            bail!("--views must be between 1 and 64");
         }
         if self.max_draws == 0 {
             bail!("--max-draws must be at least 1");

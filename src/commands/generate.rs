@@ -9,6 +9,7 @@
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
@@ -18,10 +19,13 @@ use rayon::prelude::*;
 use super::Outcome;
 use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
-use crate::dataset::{assign_splits, clean_samples, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes};
+use crate::dataset::{assign_splits, object_samples, Cloud, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes};
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
+use crate::dataset::noisy::ScanOptions;
+use crate::render::{open as open_renderer, Renderer};
 use crate::scene::load_geometry;
+use crate::sensor::SensorModel;
 use crate::shard::manifest::{Manifest, ObjectEntry, SkippedObject, SkippedSample, Totals, FORMAT, FORMAT_VERSION};
 use crate::shard::{write_atomic, ShardOptions, SplitWriter};
 use crate::urdf::mesh::MeshLimits;
@@ -129,6 +133,14 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let total_samples = (planned.len() * config.poses) as u64;
     let progress = progress_bar(total_samples);
     let mut state = RunState { writers, objects: Vec::new(), skipped_objects, skipped_samples: Vec::new(), times, progress: &progress, objects_done: 0, total_objects: planned.len(), poses: config.poses };
+    // Renderers (a GPU device each) are made once per worker and handed back after each object.
+    let scan_opts = ScanOptions { views: config.views, sensor: SensorModel::of_kind(config.sensor), ..Default::default() };
+    let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
+    if config.noisy {
+        let first = open_renderer(config.renderer);
+        eprintln!("khfarm: noisy scans: {} views, sensor {:?}, renderer {}", config.views, config.sensor, first.name());
+        renderers.lock().unwrap().push(first);
+    }
     let compute = |chunk: &[Planned]| -> Vec<Result<ObjectSamples, String>> {
         chunk
             .par_iter()
@@ -139,7 +151,15 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
                 let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
                 let load_meshes = clock.elapsed();
                 let info = ObjectInfo { id: &p.source.id, category: &p.category, source: &p.rel_source, split: p.split };
-                let mut result = clean_samples(&p.model, &geometry, &info, &sample_opts);
+                let mut result = if config.noisy {
+                    let taken = renderers.lock().unwrap().pop();
+                    let mut renderer = taken.unwrap_or_else(|| open_renderer(config.renderer));
+                    let result = object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Noisy { opts: &scan_opts, renderer: &mut renderer });
+                    renderers.lock().unwrap().push(renderer);
+                    result
+                } else {
+                    object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Clean)
+                };
                 result.times.load_meshes = load_meshes;
                 Ok(result)
             })

@@ -7,6 +7,7 @@
 //! knows nothing of MCAP (the shard module encodes what it returns).
 
 pub mod graph;
+pub mod noisy;
 
 use std::collections::BTreeMap;
 
@@ -117,8 +118,11 @@ pub struct KinematicsRecord {
     pub graph_violations: u32,
     /// Pose draws rejected for interpenetration before this one was accepted.
     pub rejected_draws: u32,
-    /// Points each part with surface was given before the area-weighted rest.
+    /// Points each part with surface was given before the area-weighted rest (clean data).
     pub min_part_points: u32,
+    /// Scan details of noisy samples; absent from clean ones.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noisy: Option<noisy::NoisyInfo>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -202,7 +206,7 @@ impl StageTimes {
             ("load meshes", self.load_meshes.as_secs_f64()),
             ("collision set-up", self.collision_setup.as_secs_f64()),
             ("poses (draw, FK, interpenetration)", self.poses.as_secs_f64()),
-            ("surface sampling", self.sampling.as_secs_f64()),
+            ("clouds (surface sampling or scans)", self.sampling.as_secs_f64()),
             ("part graph", self.graph.as_secs_f64()),
             ("records", self.records.as_secs_f64()),
             ("encode, compress, hash, write", self.write.as_secs_f64()),
@@ -218,7 +222,17 @@ pub struct ObjectInfo<'a> {
     pub split: Split,
 }
 
-pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &ObjectInfo, opts: &SampleOptions) -> ObjectSamples {
+/// How the points of a sample are made.
+pub enum Cloud<'a> {
+    /// Area-weighted samples of the posed surface.
+    Clean,
+    /// A simulated multi-view scan, fused.
+    Noisy { opts: &'a noisy::ScanOptions, renderer: &'a mut crate::render::Renderer },
+}
+
+/// Every pose of one object: pose draws with interpenetration re-draws (shared by clean and
+/// noisy data, so both pair up), then the cloud, the part graph and the record.
+pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &ObjectInfo, opts: &SampleOptions, mut cloud_kind: Cloud) -> ObjectSamples {
     let clock = std::time::Instant::now();
     let checker = CollisionChecker::new(geometry, model);
     let mut times = StageTimes { collision_setup: clock.elapsed(), ..Default::default() };
@@ -259,8 +273,24 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
         };
         let clock = std::time::Instant::now();
         let world_from_part = model.part_poses(&world_from_link);
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, u64::MAX]));
-        let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
+        let sample_seed = derive_seed(opts.seed, &[object_key, pose, u64::MAX]);
+        let (cloud, floor, noisy_info) = match &mut cloud_kind {
+            Cloud::Clean => {
+                let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
+                let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
+                (cloud, floor, None)
+            }
+            Cloud::Noisy { opts: scan, renderer } => {
+                let motion_codes: Vec<u8> = motions.iter().map(|m| *m as u8).collect();
+                match noisy::scan_pose(geometry, &world_from_part, &motion_codes, opts.points, scan, renderer, sample_seed) {
+                    Ok((cloud, info, _)) => (cloud, 0, Some(info)),
+                    Err(reason) => {
+                        out.skipped.push((pose as u32, reason));
+                        continue;
+                    }
+                }
+            }
+        };
         if cloud.points.is_empty() {
             out.skipped.push((pose as u32, "the object has no surface to sample".into()));
             continue;
@@ -275,6 +305,10 @@ pub fn clean_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &O
         let clock = std::time::Instant::now();
         let mut record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
         record.min_part_points = floor as u32;
+        if let Some(info) = noisy_info {
+            record.data_type = "noisy";
+            record.noisy = Some(info);
+        }
         out.samples.push(Sample {
             record,
             cloud,
@@ -354,6 +388,7 @@ fn record(
         graph_violations,
         rejected_draws,
         min_part_points: 0,
+        noisy: None,
     }
 }
 

@@ -17,7 +17,7 @@ use serde::Serialize;
 use crate::render::{Camera, Frame, Intrinsics, FLOOR, NO_PART};
 use crate::scene::LabelledCloud;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SensorKind {
     /// Microsoft Kinect v1 (structured light), the default.
@@ -201,46 +201,53 @@ impl SensorModel {
         let r = self.window_px as isize / 2;
         let mut out = Frame::empty(clean.width, clean.height);
         let mut fill_weight = vec![0.0f64; w * h];
-        let dot = |i: usize, j: usize| dot_pattern(i, j) < self.dot_density;
+        let dots: Vec<bool> = (0..w * h).map(|n| dot_pattern(n % w, n / w) < self.dot_density).collect();
+        // Summed-area tables of dots, valid dots and their disparities: O(1) window counts.
+        let (iw, ih) = (w + 1, h + 1);
+        let (mut n_dots, mut n_valid, mut d_sum) = (vec![0u32; iw * ih], vec![0u32; iw * ih], vec![0f64; iw * ih]);
+        for j in 0..h {
+            for i in 0..w {
+                let (dot, d) = (dots[at(i, j)], disparity[at(i, j)]);
+                let lit = dot && d > 0.0;
+                let k = (j + 1) * iw + i + 1;
+                n_dots[k] = n_dots[k - 1] + n_dots[k - iw] - n_dots[k - iw - 1] + dot as u32;
+                n_valid[k] = n_valid[k - 1] + n_valid[k - iw] - n_valid[k - iw - 1] + lit as u32;
+                d_sum[k] = d_sum[k - 1] + d_sum[k - iw] - d_sum[k - iw - 1] + if lit { d } else { 0.0 };
+            }
+        }
+        let window = |i: usize, j: usize| {
+            let (x0, y0, x1, y1) = (i - r as usize, j - r as usize, i + r as usize + 1, j + r as usize + 1);
+            let q = |t: &[u32]| t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0];
+            let sum = d_sum[y1 * iw + x1] + d_sum[y0 * iw + x0] - d_sum[y0 * iw + x1] - d_sum[y1 * iw + x0];
+            (q(&n_dots) as usize, q(&n_valid) as usize, sum)
+        };
+        let weights: Vec<f64> = (-r..=r).flat_map(|dy| (-r..=r).map(move |dx| (dx, dy))).map(|(dx, dy)| {
+            let r2 = (dx * dx + dy * dy) as f64 * 1.44;
+            if r2 == 0.0 { 1.0 } else { 1.0 / r2 }
+        }).collect();
         for j in r as usize..h - r as usize {
             for i in r as usize..w - r as usize {
                 let c = at(i, j);
-                if !dot(i, j) || disparity[c] <= 0.0 {
+                if !dots[c] || disparity[c] <= 0.0 {
                     continue;
                 }
-                let (mut dots, mut valid_dots, mut sum) = (0usize, 0usize, 0.0);
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let (ii, jj) = ((i as isize + dx) as usize, (j as isize + dy) as usize);
-                        if dot(ii, jj) {
-                            dots += 1;
-                            let d = disparity[at(ii, jj)];
-                            if d > 0.0 {
-                                valid_dots += 1;
-                                sum += d;
-                            }
-                        }
-                    }
-                }
-                if (valid_dots as f64) <= dots as f64 / 1.2 {
+                let (dots_in, valid_dots, sum) = window(i, j);
+                if (valid_dots as f64) <= dots_in as f64 / 1.2 {
                     continue;
                 }
                 let mean = sum / valid_dots as f64;
                 let mut inliers = 0usize;
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let (ii, jj) = ((i as isize + dx) as usize, (j as isize + dy) as usize);
-                        let d = disparity[at(ii, jj)];
-                        if dot(ii, jj) && d > 0.0 {
-                            let r2 = (dx * dx + dy * dy) as f64 * 1.44;
-                            let weight = if r2 == 0.0 { 1.0 } else { 1.0 / r2 };
-                            if (d - mean).abs() * weight < 0.1 {
-                                inliers += 1;
-                            }
+                let side = self.window_px;
+                for (row, wrow) in weights.chunks(side).enumerate() {
+                    let start = at(i - r as usize, j - r as usize + row);
+                    for (k, &weight) in wrow.iter().enumerate() {
+                        let d = disparity[start + k];
+                        if dots[start + k] && d > 0.0 && (d - mean).abs() * weight < 0.1 {
+                            inliers += 1;
                         }
                     }
                 }
-                if (inliers as f64) <= dots as f64 / 1.2 {
+                if (inliers as f64) <= dots_in as f64 / 1.2 {
                     continue;
                 }
                 let z = fb / disparity[c];

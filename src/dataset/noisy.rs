@@ -1,0 +1,131 @@
+//! Noisy samples: a simulated robot scans the posed object from several viewpoints with a
+//! depth sensor, and the frames are fused into one labelled cloud. Same objects, poses and
+//! splits as clean data from the same seed (the pose draws are shared), so the two pair up.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::kinematics::pose::derive_seed;
+use crate::kinematics::Iso;
+use crate::render::{Camera, Frame, PosedScene, Renderer, FLOOR, NO_PART};
+use crate::scene::{LabelledCloud, ObjectGeometry};
+use crate::sensor::{fuse, SensorModel};
+
+/// The scanning rig and sensor. Every field documents its default.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScanOptions {
+    /// Viewpoints per sample, on a band around the object. Default: 8.
+    pub views: usize,
+    /// Camera distance to the object's centre, m, drawn uniformly. Default: 1.0 to 2.5.
+    pub distance_m: (f64, f64),
+    /// Camera elevation above the object's centre, degrees, drawn uniformly. Default: 15 to 45.
+    pub elevation_deg: (f64, f64),
+    /// Fusion voxel edge as a fraction of the object's rest diagonal (at least 2 mm). Default: 1/400.
+    pub voxel_rel: f64,
+    pub sensor: SensorModel,
+}
+
+impl Default for ScanOptions {
+    fn default() -> Self {
+        Self { views: 8, distance_m: (1.0, 2.5), elevation_deg: (15.0, 45.0), voxel_rel: 1.0 / 400.0, sensor: SensorModel::kinect_v1() }
+    }
+}
+
+/// What a noisy sample adds to `/kinematics`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NoisyInfo {
+    pub sensor: &'static str,
+    pub views: u32,
+    /// Views in which the sensor measured at least one pixel of the object.
+    pub views_with_object: u32,
+    /// Distinct fusion voxels observed before drawing the cloud's points.
+    pub observed_points: u32,
+    /// Parts with geometry that no view saw (they have no points).
+    pub unseen_parts: Vec<u16>,
+}
+
+/// `V` cameras on a band around `center`, seeded: evenly spread azimuths with jitter, random
+/// elevation and distance, each looking at the centre with z up.
+pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let offset = rng.random_range(0.0..std::f64::consts::TAU);
+    let target = parry3d::na::Point3::from(center);
+    (0..opts.views)
+        .map(|v| {
+            let az = offset + std::f64::consts::TAU * (v as f64 + rng.random_range(-0.25..0.25)) / opts.views as f64;
+            let el = rng.random_range(opts.elevation_deg.0..=opts.elevation_deg.1).to_radians();
+            let d = rng.random_range(opts.distance_m.0..=opts.distance_m.1);
+            let eye = target + parry3d::na::Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * d;
+            Camera::look_at(opts.sensor.intrinsics, eye, target, parry3d::na::Vector3::z())
+        })
+        .collect()
+}
+
+/// Renders, simulates and fuses one pose. `seed` is the sample's seed.
+pub fn scan_pose(
+    geometry: &ObjectGeometry,
+    world_from_part: &[Iso],
+    motions: &[u8],
+    points: usize,
+    opts: &ScanOptions,
+    renderer: &mut Renderer,
+    seed: u64,
+) -> Result<(LabelledCloud, NoisyInfo, Vec<(Frame, Camera)>), String> {
+    let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
+    let center = bbox_center(&scene);
+    let cameras = rig(center, opts, derive_seed(seed, &[0]));
+    let mut all = cameras.clone();
+    all.extend(cameras.iter().map(|c| opts.sensor.projector(c)));
+    let frames = renderer.render(&scene, &all).map_err(|e| format!("rendering failed: {e}"))?;
+    let (clean, projector) = frames.split_at(cameras.len());
+    let mut views = Vec::with_capacity(cameras.len());
+    for (v, cam) in cameras.iter().enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
+        views.push((opts.sensor.simulate(&clean[v], &projector[v], &mut rng), *cam));
+    }
+    let sees_object = |f: &Frame| f.depth_m.iter().zip(&f.part).any(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART);
+    let views_with_object = views.iter().filter(|(f, _)| sees_object(f)).count();
+    if views_with_object == 0 {
+        return Err(format!("none of the {} views measured any pixel of the object", views.len()));
+    }
+    let mut seen = vec![false; geometry.part_area_m2.len()];
+    for (f, _) in &views {
+        for (&d, &p) in f.depth_m.iter().zip(&f.part) {
+            if d > 0.0 && (p as usize) < seen.len() {
+                seen[p as usize] = true;
+            }
+        }
+    }
+    let unseen_parts = (0..seen.len()).filter(|&p| !seen[p] && geometry.part_area_m2[p] > 0.0).map(|p| p as u16).collect();
+    let voxel_m = (opts.voxel_rel * geometry.rest_diagonal_m).max(0.002);
+    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
+    let (cloud, observed) = fuse(&views, motions, voxel_m, points, &mut rng);
+    let info = NoisyInfo {
+        sensor: match opts.sensor.kind {
+            crate::sensor::SensorKind::Kinect => "kinect_v1",
+            crate::sensor::SensorKind::None => "none",
+        },
+        views: views.len() as u32,
+        views_with_object: views_with_object as u32,
+        observed_points: observed as u32,
+        unseen_parts,
+    };
+    Ok((cloud, info, views))
+}
+
+fn bbox_center(scene: &PosedScene) -> [f64; 3] {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for (t, &p) in scene.triangles.iter().zip(&scene.part) {
+        if p == FLOOR {
+            continue;
+        }
+        for v in t {
+            for k in 0..3 {
+                lo[k] = lo[k].min(v[k] as f64);
+                hi[k] = hi[k].max(v[k] as f64);
+            }
+        }
+    }
+    [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
+}
