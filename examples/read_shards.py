@@ -79,7 +79,8 @@ def main():
                 sys.exit(f"{path}: motion labels disagree with /kinematics for {kin['object_id']}")
             summary.append({
                 "shard": shard["path"], "log_time": log_time, "object_id": kin["object_id"],
-                "pose_index": kin["pose_index"], "split": kin["split"], "points": int(len(xyz)),
+                "pose_index": kin["pose_index"], "split": kin["split"], "data_type": kin["data_type"],
+                "joint_values": kin["joint_values"], "points": int(len(xyz)),
                 "bbox_min": xyz.min(axis=0).tolist(), "bbox_max": xyz.max(axis=0).tolist(),
                 "part_counts": {str(k): int(v) for k, v in zip(*np.unique(instance, return_counts=True))},
                 "motion_counts": {str(k): int(v) for k, v in zip(*np.unique(motion, return_counts=True))},

@@ -18,6 +18,52 @@ pub enum Command {
     Generate(GenerateArgs),
     /// Print the parsed kinematic model of a URDF or object folder.
     Inspect(InspectArgs),
+    /// Scan one posed object with the simulated depth sensor; write EXR, PNG and PLY files.
+    Scan(ScanArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ScanArgs {
+    /// A URDF file or an object folder holding mobility.urdf
+    pub path: PathBuf,
+    /// Output folder
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Set a joint value (radians or metres); others stay at rest
+    #[arg(long = "joint", value_name = "NAME=VALUE", value_parser = parse_joint)]
+    pub joints: Vec<(String, f64)>,
+    /// Rig viewpoints around the object
+    #[arg(long, default_value_t = 8, value_name = "V")]
+    pub views: usize,
+    /// Fixed rig distance to the object's centre, m [default: drawn in 1.0-2.5]
+    #[arg(long, value_name = "M")]
+    pub distance: Option<f64>,
+    /// One camera exactly here (object frame, z up), with --target
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, requires = "target")]
+    pub eye: Option<[f64; 3]>,
+    /// The point the --eye camera looks at
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, requires = "eye")]
+    pub target: Option<[f64; 3]>,
+    #[arg(long, value_enum, default_value = "kinect")]
+    pub sensor: crate::sensor::SensorKind,
+    #[arg(long, value_enum, default_value = "wgpu")]
+    pub renderer: crate::render::RendererKind,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Points in the fused cloud
+    #[arg(long, default_value_t = 10_000)]
+    pub points: usize,
+    /// An extra folder that mesh paths may resolve into; repeatable
+    #[arg(long, value_name = "DIR")]
+    pub mesh_root: Vec<PathBuf>,
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| format!("expected X,Y,Z, got '{s}'"))?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!("expected three finite numbers X,Y,Z, got '{s}'")),
+    }
 }
 
 /// Every field is optional so that a job file can supply it; defaults are in `job::JobSpec`.

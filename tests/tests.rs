@@ -7,3 +7,4 @@ mod util;
 mod bad_input;
 mod generate;
 mod inspect;
+mod scan;

@@ -31,11 +31,11 @@ pub fn shared_data() -> Option<PathBuf> {
 /// Runs a Python oracle script; None (with a note) when its packages are missing, unless
 /// KHFARM_REQUIRE_ORACLES is set (scripts/test sets it), in which case that is a failure.
 pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
-    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy"]).output();
+    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy, OpenEXR, PIL"]).output();
     let ok = probe.as_ref().map(|o| o.status.success()).unwrap_or(false);
     if !ok {
         if std::env::var_os("KHFARM_REQUIRE_ORACLES").is_some() {
-            panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy) are not installed; scripts/test installs them");
+            panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy, OpenEXR, Pillow) are not installed; scripts/test installs them");
         }
         eprintln!("SKIP: Python oracle packages missing (run ./scripts/test to install them)");
         return None;
@@ -74,4 +74,18 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
     }
     out.sort();
     out
+}
+
+/// True when the scan in `dir` was rendered by wgpu. When it fell back to the ray caster, the
+/// test is skipped with a note, or fails if KHFARM_REQUIRE_GPU is set (scripts/test sets it).
+pub fn rendered_by_wgpu(dir: &Path) -> bool {
+    let renderer = read_json(&dir.join("scan.json"))["renderer"].as_str().unwrap_or("").to_string();
+    if renderer.starts_with("wgpu") {
+        return true;
+    }
+    if std::env::var_os("KHFARM_REQUIRE_GPU").is_some() {
+        panic!("KHFARM_REQUIRE_GPU is set but the scan used {renderer}");
+    }
+    eprintln!("SKIP: no Vulkan adapter, the scan used {renderer}");
+    false
 }

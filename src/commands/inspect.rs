@@ -8,20 +8,12 @@ use serde_json::json;
 
 use super::Outcome;
 use crate::cli::InspectArgs;
-use crate::kinematics::{iso_to_rows, KinematicModel};
+use crate::kinematics::{iso_to_rows, JointValues, KinematicModel};
+use crate::urdf::object::ObjectSource;
 
 pub fn run(args: &InspectArgs) -> anyhow::Result<Outcome> {
-    let (model, category, filled) = load(&args.path)?;
-    let mut q = model.rest_values();
-    for (name, value) in &args.joints {
-        let Some(j) = model.joint_by_name(name) else { bail!("no joint named '{name}' in {}", model.source.display()) };
-        let joint = &model.joints[j.0];
-        if joint.mimic.is_some() {
-            bail!("joint '{name}' is a mimic joint: set its master '{}' instead", model.joints[joint.mimic.unwrap().joint.0].name);
-        }
-        q.0[j.0] = *value;
-    }
-    model.apply_mimic(&mut q);
+    let (_, model, category, filled) = load(&args.path)?;
+    let q = joint_values(&model, &args.joints)?;
     let world_from_link = model.forward(&q);
     if args.json {
         let links: BTreeMap<&str, [[f64; 4]; 4]> = model.links.iter().zip(&world_from_link).map(|(l, w)| (l.name.as_str(), iso_to_rows(w))).collect();
@@ -78,14 +70,30 @@ fn print_tree(model: &KinematicModel, part: usize, depth: usize) {
     }
 }
 
-/// Reads a URDF file or an object folder into its model, category and filled defaults.
-pub fn load(path: &Path) -> anyhow::Result<(KinematicModel, String, Vec<String>)> {
+/// Reads a URDF file or an object folder into its source, model, category and filled defaults.
+pub fn load(path: &Path) -> anyhow::Result<(ObjectSource, KinematicModel, String, Vec<String>)> {
     let objects = crate::urdf::object::discover(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let Some(obj) = objects.first() else { bail!("no URDF found in {}", path.display()) };
     if objects.len() > 1 {
-        bail!("{} holds {} objects; inspect takes one URDF or object folder", path.display(), objects.len());
+        bail!("{} holds {} objects; give one URDF or object folder", path.display(), objects.len());
     }
+    let Some(obj) = objects.into_iter().next() else { bail!("no URDF found in {}", path.display()) };
     let urdf = crate::urdf::read_file(&obj.urdf, &Default::default())?;
     let model = KinematicModel::from_urdf(&urdf)?;
-    Ok((model, crate::urdf::object::category(&obj.urdf), urdf.filled_defaults))
+    let category = crate::urdf::object::category(&obj.urdf);
+    Ok((obj, model, category, urdf.filled_defaults))
+}
+
+/// Rest values with `NAME=VALUE` overrides; mimic joints follow their masters.
+pub fn joint_values(model: &KinematicModel, overrides: &[(String, f64)]) -> anyhow::Result<JointValues> {
+    let mut q = model.rest_values();
+    for (name, value) in overrides {
+        let Some(j) = model.joint_by_name(name) else { bail!("no joint named '{name}' in {}", model.source.display()) };
+        let joint = &model.joints[j.0];
+        if let Some(m) = joint.mimic {
+            bail!("joint '{name}' is a mimic joint: set its master '{}' instead", model.joints[m.joint.0].name);
+        }
+        q.0[j.0] = *value;
+    }
+    model.apply_mimic(&mut q);
+    Ok(q)
 }

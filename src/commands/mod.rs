@@ -2,6 +2,7 @@
 
 pub mod generate;
 pub mod inspect;
+pub mod scan;
 
 use crate::cli::{Cli, Command};
 
@@ -27,5 +28,6 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Generate(args) => generate::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Scan(args) => scan::run(&args),
     }
 }

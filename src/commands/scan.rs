@@ -1,0 +1,108 @@
+//! `khfarm scan PATH --out DIR ...`: one posed object scanned by the simulated sensor, every
+//! view written as files a person can open (EXR depth, 16-bit PNG parts, PNG preview), the
+//! fused labelled cloud as PLY, and `scan.json` with the cameras.
+
+use anyhow::{bail, Context};
+use parry3d::na::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::inspect::{joint_values, load};
+use super::Outcome;
+use crate::cli::ScanArgs;
+use crate::dataset::noisy::{rig, ScanOptions};
+use crate::kinematics::pose::derive_seed;
+use crate::kinematics::iso_to_rows;
+use crate::output::{write_depth_exr, write_part_png, write_ply, write_preview_png};
+use crate::render::{open, Camera, PosedScene, FLOOR, NO_PART};
+use crate::scene::load_geometry;
+use crate::sensor::{fuse, SensorModel};
+use crate::urdf::mesh::MeshLimits;
+
+pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
+    let (source, model, category, _) = load(&args.path)?;
+    let q = joint_values(&model, &args.joints)?;
+    let mut roots = vec![source.root.clone()];
+    for r in &args.mesh_root {
+        roots.push(r.canonicalize().with_context(|| format!("--mesh-root {} does not exist", r.display()))?);
+    }
+    let geometry = load_geometry(&model, &roots, &MeshLimits::default())?;
+    let world_from_part = model.part_poses(&model.forward(&q));
+    let scene = PosedScene::new(&geometry, &world_from_part, Some(50.0));
+    let sensor = SensorModel::of_kind(args.sensor);
+    let cameras: Vec<Camera> = match (args.eye, args.target) {
+        (Some(eye), Some(target)) => vec![Camera::look_at(sensor.intrinsics, Point3::from(eye), Point3::from(target), Vector3::z())],
+        (None, None) => {
+            let mut opts = ScanOptions { views: args.views, sensor: sensor.clone(), ..Default::default() };
+            if let Some(d) = args.distance {
+                if !(d > 0.0 && d.is_finite()) {
+                    bail!("--distance must be a positive number of metres");
+                }
+                opts.distance_m = (d, d);
+            }
+            let center = centre(&scene);
+            rig(center, &opts, derive_seed(args.seed, &[0]))
+        }
+        _ => bail!("--eye and --target go together"),
+    };
+    let mut renderer = open(args.renderer);
+    eprintln!("khfarm: scanning {} ({category}) from {} views with {}", source.id, cameras.len(), renderer.name());
+    let mut all = cameras.clone();
+    all.extend(cameras.iter().map(|c| sensor.projector(c)));
+    let frames = renderer.render(&scene, &all)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut views = Vec::new();
+    let mut empty_views = Vec::new();
+    let mut view_json = Vec::new();
+    for (v, cam) in cameras.iter().enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(args.seed, &[1, v as u64]));
+        let frame = sensor.simulate(&frames[v], &frames[cameras.len() + v], &mut rng);
+        let object_pixels = frame.depth_m.iter().zip(&frame.part).filter(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART).count();
+        if object_pixels == 0 {
+            empty_views.push(v);
+        }
+        write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), &frame)?;
+        write_part_png(&args.out.join(format!("view_{v:02}_part.png")), &frame)?;
+        write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), &frame)?;
+        view_json.push(serde_json::json!({
+            "view": v,
+            "world_from_camera": iso_to_rows(&cam.world_from_camera),
+            "valid_pixels": frame.valid_pixels(),
+            "object_pixels": object_pixels,
+        }));
+        views.push((frame, *cam));
+    }
+    let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(args.seed, &[2]));
+    let voxel_m = (geometry.rest_diagonal_m / 400.0).max(0.002);
+    let (cloud, observed) = fuse(&views, &motions, voxel_m, args.points, &mut rng);
+    write_ply(&args.out.join("fused.ply"), &cloud)?;
+    let summary = serde_json::json!({
+        "object": source.id, "category": category, "renderer": renderer.name(),
+        "camera_frame": "OpenCV: x right, y down, z forward; depth is camera z in metres, 0 where invalid",
+        "sensor": sensor, "views": view_json, "fused_points": cloud.points.len(), "observed_points": observed,
+        "joint_values": model.joints.iter().enumerate().filter(|(_, j)| j.is_moving()).map(|(i, j)| (j.name.clone(), q.0[i])).collect::<std::collections::BTreeMap<_, _>>(),
+    });
+    crate::shard::write_atomic(&args.out.join("scan.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    eprintln!("khfarm: wrote {} views and fused.ply ({} points from {observed} observed) to {}", cameras.len(), cloud.points.len(), args.out.display());
+    if !empty_views.is_empty() {
+        eprintln!("khfarm: views {empty_views:?} measured no pixel of the object");
+        return Ok(Outcome::Partial);
+    }
+    Ok(Outcome::Success)
+}
+
+fn centre(scene: &PosedScene) -> [f64; 3] {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for (t, &p) in scene.triangles.iter().zip(&scene.part) {
+        if p != FLOOR {
+            for v in t {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(v[k] as f64);
+                    hi[k] = hi[k].max(v[k] as f64);
+                }
+            }
+        }
+    }
+    [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
+}

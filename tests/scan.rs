@@ -1,0 +1,125 @@
+//! `khfarm scan` and `generate --noisy` at the process boundary.
+
+use std::path::Path;
+
+use crate::util::*;
+
+const CUBE: &str = r#"<robot name="cube"><link name="base"><visual><geometry><box size="1 1 1"/></geometry></visual></link></robot>"#;
+
+fn scan(urdf: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["scan", urdf.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    khfarm(&args)
+}
+
+// EXR round trip: a unit cube's face seen straight on from 3 m reads 2.5 m in the PyPI OpenEXR
+// package; part PNG, depth EXR and fused PLY agree (tests/oracle/scan_files.py), for both
+// renderers.
+#[test]
+fn scan_files_read_back_with_openexr_pillow_and_numpy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let urdf = tmp.path().join("cube.urdf");
+    std::fs::write(&urdf, CUBE).unwrap();
+    for renderer in ["raycast", "wgpu"] {
+        let out = tmp.path().join(renderer);
+        let run = scan(&urdf, &out, &["--eye", "0,-3,0", "--target", "0,0,0", "--sensor", "none", "--renderer", renderer, "--points", "2000"]);
+        assert_success(&run, "scan");
+        if renderer == "wgpu" && !rendered_by_wgpu(&out) {
+            continue;
+        }
+        let Some(check) = python_oracle("tests/oracle/scan_files.py", &["check", out.to_str().unwrap(), "2.5"]) else { return };
+        assert_success(&check, "scan_files.py check");
+    }
+}
+
+// The wgpu renderer against the exact ray caster on every real object: clean depth within 1 mm
+// on at least 99% of the pixels both see, same part ids there.
+#[test]
+fn wgpu_depth_matches_raycast_on_real_objects() {
+    let Some(data) = shared_data() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let mut objects: Vec<_> = std::fs::read_dir(data.join("partnet-mobility")).unwrap().flatten().map(|e| e.path()).filter(|p| !p.to_string_lossy().contains("malformed")).collect();
+    objects.sort();
+    for obj in objects {
+        let name = obj.file_name().unwrap().to_string_lossy().to_string();
+        let (a, b) = (tmp.path().join(format!("{name}-raycast")), tmp.path().join(format!("{name}-wgpu")));
+        let common = ["--views", "2", "--distance", "3.0", "--sensor", "none", "--points", "500", "--seed", "3"];
+        let mut args = common.to_vec();
+        args.extend(["--renderer", "raycast"]);
+        assert_success(&scan(&obj, &a, &args), "scan --renderer raycast");
+        let mut args = common.to_vec();
+        args.extend(["--renderer", "wgpu"]);
+        assert_success(&scan(&obj, &b, &args), "scan --renderer wgpu");
+        if !rendered_by_wgpu(&b) {
+            return;
+        }
+        let Some(cmp) = python_oracle("tests/oracle/scan_files.py", &["compare", a.to_str().unwrap(), b.to_str().unwrap()]) else { return };
+        assert_success(&cmp, &format!("scan_files.py compare on {name}"));
+    }
+}
+
+// A camera inside the object measures nothing: the scan says so, exits 3, still writes its files.
+#[test]
+fn a_camera_inside_the_object_is_reported_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let urdf = tmp.path().join("cube.urdf");
+    std::fs::write(&urdf, CUBE).unwrap();
+    let out = tmp.path().join("inside");
+    let run = scan(&urdf, &out, &["--eye", "0,0.3,0", "--target", "0,1,0", "--renderer", "raycast"]);
+    assert_eq!(run.status.code(), Some(3), "{}", stderr(&run));
+    assert!(stderr(&run).contains("measured no pixel of the object"), "{}", stderr(&run));
+    assert!(out.join("view_00_depth.exr").is_file());
+    let bad = scan(&urdf, &out, &["--eye", "0,0,nan", "--target", "0,1,0"]);
+    assert_eq!(bad.status.code(), Some(2));
+}
+
+// generate --noisy pairs one to one with clean data from the same seed: same objects, poses,
+// splits and joint values; noisy records say so; shards read with the PyPI mcap readers.
+// Noisy output is byte-identical across thread counts.
+#[test]
+fn noisy_and_clean_datasets_pair_up() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let common = ["--objects", "3", "--poses", "2", "--points", "1500", "--seed", "5", "--cache", cache.to_str().unwrap()];
+    let (clean, noisy, noisy3) = (tmp.path().join("clean"), tmp.path().join("noisy"), tmp.path().join("noisy3"));
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["generate", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(&common);
+        args.extend_from_slice(extra);
+        khfarm(&args)
+    };
+    assert_success(&run(&clean, &[]), "generate");
+    assert_success(&run(&noisy, &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "1"]), "generate --noisy");
+    assert_success(&run(&noisy3, &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "3"]), "generate --noisy --threads 3");
+    let (ta, tb) = (tree_bytes(&noisy), tree_bytes(&noisy3));
+    assert_eq!(ta.len(), tb.len());
+    for ((pa, ba), (_, bb)) in ta.iter().zip(&tb) {
+        assert!(ba == bb, "{pa} differs between --threads 1 and --threads 3");
+    }
+    let summaries: Vec<serde_json::Value> = [&clean, &noisy]
+        .iter()
+        .filter_map(|dir| {
+            let s = dir.join("summary.json");
+            let out = python_oracle("examples/read_shards.py", &[dir.to_str().unwrap(), "--summary-json", s.to_str().unwrap()])?;
+            assert_success(&out, "read_shards.py");
+            Some(read_json(&s))
+        })
+        .collect();
+    if summaries.len() < 2 {
+        return;
+    }
+    let (c, n) = (summaries[0].as_array().unwrap(), summaries[1].as_array().unwrap());
+    assert_eq!(c.len(), 6);
+    assert_eq!(c.len(), n.len());
+    for (a, b) in c.iter().zip(n) {
+        for key in ["object_id", "pose_index", "split", "joint_values", "shard", "log_time"] {
+            assert_eq!(a[key], b[key], "{key}");
+        }
+        assert_eq!(a["data_type"], "clean");
+        assert_eq!(b["data_type"], "noisy");
+        assert_eq!(b["points"], 1500);
+    }
+    let m = read_json(&noisy.join("manifest.json"));
+    assert_eq!(m["config"]["noisy"], true);
+    assert_eq!(m["config"]["views"], 3);
+}
