@@ -49,7 +49,10 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     eprintln!("khfarm: scanning {} ({category}) from {} views with {}", source.id, cameras.len(), renderer.name());
     let mut all = cameras.clone();
     all.extend(cameras.iter().map(|c| sensor.projector(c)));
+    let clock = std::time::Instant::now();
     let frames = renderer.render(&scene, &all)?;
+    let render_ms = clock.elapsed().as_secs_f64() * 1e3;
+    eprintln!("khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)", all.len(), cameras.len(), render_ms / all.len() as f64);
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut views = Vec::new();
     let mut empty_views = Vec::new();
