@@ -33,23 +33,46 @@ def cloud_to_arrays(msg):
     return {name: records[name] for name in dtype.names}
 
 
-def iter_samples(path):
-    """Yields (log_time, cloud arrays, kinematics dict, transforms) per sample of one shard."""
-    pending = {}
+def iter_samples(path, with_views=False):
+    """Yields (log_time, cloud arrays, kinematics dict, transforms) per sample of one shard, or
+    with `with_views` also a list of (depth image HxW float32 metres, camera calibration) per
+    view (present when the dataset was generated with --save-depth).
+
+    A sample's messages share one log time and are stored one after another, so the shard is
+    read in file order and a sample ends where the log time changes."""
+    factory = DecoderFactory()
+    decoders = {}
+
+    def finish(entry):
+        if not {"/cloud", "kinematics", "/tf"} <= entry.keys():
+            raise ValueError(f"{path}: incomplete sample at log time {entry.get('t')}")
+        out = (entry["t"], cloud_to_arrays(entry["/cloud"]), entry["kinematics"], entry["/tf"])
+        if with_views:
+            views = [(np.frombuffer(img.data, dtype="<f4").reshape(img.height, img.width), cal) for img, cal in zip(entry.get("/depth", []), entry.get("/camera_info", []))]
+            out = out + (views,)
+        return out
+
+    entry = None
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            entry = pending.setdefault(message.log_time, {})
+        reader = make_reader(f, decoder_factories=[factory])
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if entry is not None and message.log_time != entry["t"]:
+                yield finish(entry)
+                entry = None
+            if entry is None:
+                entry = {"t": message.log_time}
             if channel.topic == "/kinematics":
                 entry["kinematics"] = json.loads(message.data)
+                continue
+            if channel.id not in decoders:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            decoded = decoders[channel.id](message.data)
+            if channel.topic in ("/depth", "/camera_info"):
+                entry.setdefault(channel.topic, []).append(decoded)
             else:
-                decoded = DecoderFactory().decoder_for(channel.message_encoding, schema)(message.data)
                 entry[channel.topic] = decoded
-            if len(entry) == 3:
-                del pending[message.log_time]
-                yield message.log_time, cloud_to_arrays(entry["/cloud"]), entry["kinematics"], entry["/tf"]
-    if pending:
-        raise ValueError(f"{path}: {len(pending)} incomplete samples")
+    if entry is not None:
+        yield finish(entry)
 
 
 def main():
@@ -69,7 +92,7 @@ def main():
         if digest != shard["sha256"]:
             sys.exit(f"{path}: sha256 {digest} does not match the manifest")
         count = 0
-        for log_time, cloud, kin, tf in iter_samples(path):
+        for log_time, cloud, kin, tf, views in iter_samples(path, with_views=True):
             xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1)
             instance, motion = cloud["instance"], cloud["motion"]
             parts = {p["id"]: p for p in kin["parts"]}
@@ -85,7 +108,9 @@ def main():
                 "part_counts": {str(k): int(v) for k, v in zip(*np.unique(instance, return_counts=True))},
                 "motion_counts": {str(k): int(v) for k, v in zip(*np.unique(motion, return_counts=True))},
                 "tree_edges": kin["tree_edges"], "graph_edges": len(kin["graph_edges"]),
-                "transforms": len(tf.transforms),
+                "transforms": len(tf.transforms), "depth_views": len(views),
+                "depth_valid": [int((d > 0).sum()) for d, _ in views],
+                "camera_k": [list(c.K) for _, c in views][:1],
             })
             count += 1
         if count != shard["samples"]:

@@ -127,6 +127,10 @@ pub struct GenerateArgs {
     /// Depth sensor model for noisy samples [default: kinect]
     #[arg(long, value_enum)]
     pub sensor: Option<crate::sensor::SensorKind>,
+    /// With --noisy: also write each view's depth (/depth, foxglove.RawImage 32FC1), camera
+    /// (/camera_info, foxglove.CameraCalibration) and camera pose (/tf)
+    #[arg(long)]
+    pub save_depth: bool,
     /// Print the thread time spent in each stage at the end
     #[arg(long)]
     pub timings: bool,

@@ -27,6 +27,7 @@ pub struct JobSpec {
     pub max_draws: Option<usize>,
     pub min_part_points: Option<usize>,
     pub noisy: Option<bool>,
+    pub save_depth: Option<bool>,
     pub views: Option<usize>,
     pub renderer: Option<crate::render::RendererKind>,
     pub sensor: Option<crate::sensor::SensorKind>,
@@ -62,6 +63,7 @@ pub struct GenerateConfig {
     pub max_draws: usize,
     pub min_part_points: usize,
     pub noisy: bool,
+    pub save_depth: bool,
     pub views: usize,
     pub renderer: crate::render::RendererKind,
     pub sensor: crate::sensor::SensorKind,
@@ -98,6 +100,7 @@ impl GenerateConfig {
             max_draws: args.max_draws.or(job.max_draws).unwrap_or(20),
             min_part_points: args.min_part_points.or(job.min_part_points).unwrap_or(50),
             noisy: args.noisy || job.noisy.unwrap_or(false),
+            save_depth: args.save_depth || job.save_depth.unwrap_or(false),
             views: args.views.or(job.views).unwrap_or(8),
             renderer: args.renderer.or(job.renderer).unwrap_or(crate::render::RendererKind::Wgpu),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
@@ -125,6 +128,9 @@ impl GenerateConfig {
         }
         if !(self.graph_threshold > 0.0 && self.graph_threshold.is_finite()) {
             bail!("--graph-threshold must be a positive number");
+        }
+        if self.save_depth && !self.noisy {
+            bail!("--save-depth needs --noisy");
         }
         if self.views == 0 || self.views > 64 {
             bail!("--views must be between 1 and 64");

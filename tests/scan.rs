@@ -123,3 +123,22 @@ fn noisy_and_clean_datasets_pair_up() {
     assert_eq!(m["config"]["noisy"], true);
     assert_eq!(m["config"]["views"], 3);
 }
+
+// Memory stays bounded on long noisy jobs: 12 objects (384 frames) peak within 40 MiB of
+// 2 objects (64 frames); a per-frame leak of GPU buffers or frames would show as growth.
+#[test]
+fn noisy_memory_does_not_grow_with_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let bin = khfarm_bin().display().to_string();
+    let peak = |objects: &str, out: &str| -> Option<u64> {
+        let out = tmp.path().join(out).display().to_string();
+        let args = [bin.as_str(), "generate", "--noisy", "--objects", objects, "--poses", "2", "--views", "8", "--points", "2000", "--threads", "1", "--cache", cache.to_str().unwrap(), "--out", out.as_str()];
+        let run = std::process::Command::new("python3").arg(repo_root().join("tests/oracle/peak_rss.py")).args(args).output().unwrap();
+        assert_success(&run, "generate --noisy");
+        Some(String::from_utf8_lossy(&run.stdout).trim().parse().unwrap())
+    };
+    let (small, large) = (peak("2", "a").unwrap(), peak("12", "b").unwrap());
+    eprintln!("peak RSS: {small} KiB for 64 frames, {large} KiB for 384 frames");
+    assert!(large < small + 40 * 1024, "peak RSS grew from {small} KiB to {large} KiB");
+}

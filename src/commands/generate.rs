@@ -127,7 +127,7 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         min_part_points: config.min_part_points,
         seed: config.seed,
     };
-    let shard_opts = ShardOptions { shard_samples: config.shard_samples, ..Default::default() };
+    let shard_opts = ShardOptions { shard_samples: config.shard_samples, save_depth: config.save_depth, ..Default::default() };
     std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
     let writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
     let total_samples = (planned.len() * config.poses) as u64;
@@ -154,7 +154,7 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
                 let mut result = if config.noisy {
                     let taken = renderers.lock().unwrap().pop();
                     let mut renderer = taken.unwrap_or_else(|| open_renderer(config.renderer));
-                    let result = object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Noisy { opts: &scan_opts, renderer: &mut renderer });
+                    let result = object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Noisy { opts: &scan_opts, renderer: &mut renderer, save_depth: config.save_depth });
                     renderers.lock().unwrap().push(renderer);
                     result
                 } else {
@@ -166,7 +166,8 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
             .collect()
     };
     // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
-    let batch = (threads * 2).max(1);
+    // Saved depth is about 10 MB a sample: keep fewer objects in flight.
+    let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
     let mut pending: Option<(&[Planned], Vec<Result<ObjectSamples, String>>)> = None;
     for chunk in planned.chunks(batch) {
         let (written, results) = rayon::join(|| pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)), || compute(chunk));

@@ -91,9 +91,18 @@ pub struct Sample {
     pub cloud: LabelledCloud,
     /// `world_from_link` per link, object frame = root link frame.
     pub world_from_link: Vec<Iso>,
-    /// `(parent link name, link name, parent_from_link)` for every non-root link, for `/tf`.
+    /// Link names and each link's parent link, for `/tf`.
     pub link_names: Vec<String>,
     pub link_parents: Vec<Option<usize>>,
+    /// Each view's sensor depth and camera, when noisy samples save their depth.
+    pub views: Vec<SavedView>,
+}
+
+/// One view's sensor depth (metres, 0 invalid) and its camera.
+#[derive(Debug, Clone)]
+pub struct SavedView {
+    pub depth_m: Vec<f32>,
+    pub camera: crate::render::Camera,
 }
 
 /// The `/kinematics` message: everything a trainer needs besides the points.
@@ -227,7 +236,7 @@ pub enum Cloud<'a> {
     /// Area-weighted samples of the posed surface.
     Clean,
     /// A simulated multi-view scan, fused.
-    Noisy { opts: &'a noisy::ScanOptions, renderer: &'a mut crate::render::Renderer },
+    Noisy { opts: &'a noisy::ScanOptions, renderer: &'a mut crate::render::Renderer, save_depth: bool },
 }
 
 /// Every pose of one object: pose draws with interpenetration re-draws (shared by clean and
@@ -274,16 +283,22 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
         let clock = std::time::Instant::now();
         let world_from_part = model.part_poses(&world_from_link);
         let sample_seed = derive_seed(opts.seed, &[object_key, pose, u64::MAX]);
+        let mut saved = Vec::new();
         let (cloud, floor, noisy_info) = match &mut cloud_kind {
             Cloud::Clean => {
                 let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
                 let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
                 (cloud, floor, None)
             }
-            Cloud::Noisy { opts: scan, renderer } => {
+            Cloud::Noisy { opts: scan, renderer, save_depth } => {
                 let motion_codes: Vec<u8> = motions.iter().map(|m| *m as u8).collect();
                 match noisy::scan_pose(geometry, &world_from_part, &motion_codes, opts.points, scan, renderer, sample_seed) {
-                    Ok((cloud, info, _)) => (cloud, 0, Some(info)),
+                    Ok((cloud, info, views)) => {
+                        if *save_depth {
+                            saved = views.into_iter().map(|(f, camera)| SavedView { depth_m: f.depth_m, camera }).collect();
+                        }
+                        (cloud, 0, Some(info))
+                    }
                     Err(reason) => {
                         out.skipped.push((pose as u32, reason));
                         continue;
@@ -315,6 +330,7 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
             world_from_link,
             link_names: model.links.iter().map(|l| l.name.clone()).collect(),
             link_parents: model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect(),
+            views: saved,
         });
         times.records += clock.elapsed();
     }

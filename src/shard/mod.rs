@@ -17,16 +17,18 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use foxglove::messages::{packed_element_field::NumericType, FrameTransform, FrameTransforms, PackedElementField, PointCloud, Pose, Quaternion, Timestamp, Vector3};
+use foxglove::messages::{packed_element_field::NumericType, CameraCalibration, FrameTransform, FrameTransforms, PackedElementField, PointCloud, Pose, Quaternion, RawImage, Timestamp, Vector3};
 use foxglove::Encode;
 use sha2::{Digest, Sha256};
 
-use crate::dataset::{Sample, Split};
+use crate::dataset::{SavedView, Sample, Split};
 pub use manifest::{Manifest, ShardEntry};
 
 pub const CLOUD_TOPIC: &str = "/cloud";
 pub const KINEMATICS_TOPIC: &str = "/kinematics";
 pub const TF_TOPIC: &str = "/tf";
+pub const DEPTH_TOPIC: &str = "/depth";
+pub const CAMERA_INFO_TOPIC: &str = "/camera_info";
 pub const KINEMATICS_SCHEMA_NAME: &str = "khfarm.Kinematics";
 /// Bytes per point in `/cloud`.
 pub const POINT_STRIDE: u32 = 15;
@@ -46,11 +48,14 @@ pub struct ShardOptions {
     pub shard_samples: usize,
     /// zstd level. Default: 1 (level 3 costs 20% more time for 7% smaller float clouds).
     pub zstd_level: u32,
+    /// Add `/depth` (foxglove.RawImage, 32FC1) and `/camera_info` (foxglove.CameraCalibration)
+    /// per view, and the cameras in `/tf`. Default: false.
+    pub save_depth: bool,
 }
 
 impl Default for ShardOptions {
     fn default() -> Self {
-        Self { shard_samples: 256, zstd_level: 1 }
+        Self { shard_samples: 256, zstd_level: 1, save_depth: false }
     }
 }
 
@@ -61,6 +66,8 @@ struct OpenShard {
     cloud: u16,
     kinematics: u16,
     tf: u16,
+    /// `/depth` and `/camera_info`, when depth is saved.
+    depth: Option<(u16, u16)>,
     samples: usize,
     first_sample: u64,
 }
@@ -99,6 +106,13 @@ impl SplitWriter {
         let json = serde_json::to_vec(&sample.record).expect("records serialise");
         shard.writer.write_to_known_channel(&header(shard.kinematics), &json).map_err(mcap_err)?;
         shard.writer.write_to_known_channel(&header(shard.tf), &encode_tf(sample, stamp)).map_err(mcap_err)?;
+        if let Some((depth, info)) = shard.depth {
+            for (v, view) in sample.views.iter().enumerate() {
+                let (image, calibration) = encode_view(view, v, stamp);
+                shard.writer.write_to_known_channel(&header(depth), &image).map_err(mcap_err)?;
+                shard.writer.write_to_known_channel(&header(info), &calibration).map_err(mcap_err)?;
+            }
+        }
         shard.samples += 1;
         self.next_index += 1;
         if shard.samples >= self.opts.shard_samples {
@@ -138,7 +152,19 @@ impl SplitWriter {
         let cloud = writer.add_channel(s_cloud, CLOUD_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
         let kinematics = writer.add_channel(s_kin, KINEMATICS_TOPIC, "json", &no_meta).map_err(mcap_err)?;
         let tf = writer.add_channel(s_tf, TF_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
-        Ok(OpenShard { writer, tmp, path, cloud, kinematics, tf, samples: 0, first_sample: self.next_index })
+        let depth = if self.opts.save_depth {
+            let image = RawImage::get_schema().expect("foxglove schema");
+            let calibration = CameraCalibration::get_schema().expect("foxglove schema");
+            let s_image = writer.add_schema(&image.name, &image.encoding, &image.data).map_err(mcap_err)?;
+            let s_cal = writer.add_schema(&calibration.name, &calibration.encoding, &calibration.data).map_err(mcap_err)?;
+            Some((
+                writer.add_channel(s_image, DEPTH_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?,
+                writer.add_channel(s_cal, CAMERA_INFO_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?,
+            ))
+        } else {
+            None
+        };
+        Ok(OpenShard { writer, tmp, path, cloud, kinematics, tf, depth, samples: 0, first_sample: self.next_index })
     }
 
     fn finish_shard(&mut self) -> Result<(), ShardError> {
@@ -192,20 +218,56 @@ fn encode_tf(sample: &Sample, stamp: Timestamp) -> Vec<u8> {
     for (i, name) in sample.link_names.iter().enumerate() {
         let Some(parent) = sample.link_parents[i] else { continue };
         let parent_from_link = sample.world_from_link[parent].inv_mul(&sample.world_from_link[i]);
-        let t = parent_from_link.translation.vector;
-        let r = parent_from_link.rotation;
-        transforms.push(FrameTransform {
-            timestamp: Some(stamp),
-            parent_frame_id: sample.link_names[parent].clone(),
-            child_frame_id: name.clone(),
-            translation: Some(Vector3 { x: t.x, y: t.y, z: t.z }),
-            rotation: Some(Quaternion { x: r.i, y: r.j, z: r.k, w: r.w }),
-        });
+        transforms.push(frame_transform(stamp, &sample.link_names[parent], name, &parent_from_link));
+    }
+    for (v, view) in sample.views.iter().enumerate() {
+        transforms.push(frame_transform(stamp, &sample.link_names[0], &camera_frame(v), &view.camera.world_from_camera));
     }
     let msg = FrameTransforms { transforms };
     let mut buf = Vec::new();
     msg.encode(&mut buf).expect("a Vec grows");
     buf
+}
+
+/// `camera_NN`: the OpenCV optical frame of view NN (x right, y down, z forward).
+pub fn camera_frame(view: usize) -> String {
+    format!("camera_{view:02}")
+}
+
+fn frame_transform(stamp: Timestamp, parent: &str, child: &str, parent_from_child: &crate::kinematics::Iso) -> FrameTransform {
+    let t = parent_from_child.translation.vector;
+    let r = parent_from_child.rotation;
+    FrameTransform {
+        timestamp: Some(stamp),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: Some(Vector3 { x: t.x, y: t.y, z: t.z }),
+        rotation: Some(Quaternion { x: r.i, y: r.j, z: r.k, w: r.w }),
+    }
+}
+
+fn encode_view(view: &SavedView, v: usize, stamp: Timestamp) -> (Vec<u8>, Vec<u8>) {
+    let k = view.camera.intrinsics;
+    let mut data = Vec::with_capacity(view.depth_m.len() * 4);
+    for d in &view.depth_m {
+        data.extend_from_slice(&d.to_le_bytes());
+    }
+    let image = RawImage { timestamp: Some(stamp), frame_id: camera_frame(v), width: k.width, height: k.height, encoding: "32FC1".into(), step: 4 * k.width, data: data.into() };
+    let calibration = CameraCalibration {
+        timestamp: Some(stamp),
+        frame_id: camera_frame(v),
+        width: k.width,
+        height: k.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    };
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    image.encode(&mut a).expect("a Vec grows");
+    calibration.encode(&mut b).expect("a Vec grows");
+    (a, b)
 }
 
 pub fn hex(bytes: &[u8]) -> String {
