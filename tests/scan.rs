@@ -142,3 +142,19 @@ fn noisy_memory_does_not_grow_with_frames() {
     eprintln!("peak RSS: {small} KiB for 64 frames, {large} KiB for 384 frames");
     assert!(large < small + 40 * 1024, "peak RSS grew from {small} KiB to {large} KiB");
 }
+
+// --save-depth: every view's depth, calibration and camera pose are in the shard, and
+// back-projecting the depth with them reproduces the fused cloud (tests/oracle/saved_depth.py).
+#[test]
+fn saved_depth_agrees_with_the_fused_cloud() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("d");
+    let cache = tmp.path().join("c");
+    let run = khfarm(&["generate", "--noisy", "--save-depth", "--objects", "2", "--poses", "1", "--views", "3", "--points", "3000", "--renderer", "raycast", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()]);
+    assert_success(&run, "generate --noisy --save-depth");
+    let Some(check) = python_oracle("tests/oracle/saved_depth.py", &[out.to_str().unwrap(), "3"]) else { return };
+    assert_success(&check, "saved_depth.py");
+    let bad = khfarm(&["generate", "--save-depth", "--out", out.to_str().unwrap()]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(stderr(&bad).contains("--save-depth needs --noisy"));
+}
