@@ -29,6 +29,10 @@ pub struct JobSpec {
     pub noisy: Option<bool>,
     pub save_depth: Option<bool>,
     pub views: Option<usize>,
+    /// Rig camera distance range to the object's centre, m: [min, max].
+    pub distance_m: Option<[f64; 2]>,
+    /// Rig camera elevation range, degrees: [min, max].
+    pub elevation_deg: Option<[f64; 2]>,
     pub renderer: Option<crate::render::RendererKind>,
     pub sensor: Option<crate::sensor::SensorKind>,
     pub mesh_root: Option<Vec<PathBuf>>,
@@ -65,6 +69,8 @@ pub struct GenerateConfig {
     pub noisy: bool,
     pub save_depth: bool,
     pub views: usize,
+    pub distance_m: [f64; 2],
+    pub elevation_deg: [f64; 2],
     pub renderer: crate::render::RendererKind,
     pub sensor: crate::sensor::SensorKind,
     pub mesh_root: Vec<PathBuf>,
@@ -102,6 +108,8 @@ impl GenerateConfig {
             noisy: args.noisy || job.noisy.unwrap_or(false),
             save_depth: args.save_depth || job.save_depth.unwrap_or(false),
             views: args.views.or(job.views).unwrap_or(8),
+            distance_m: job.distance_m.unwrap_or([1.0, 2.5]),
+            elevation_deg: job.elevation_deg.unwrap_or([15.0, 45.0]),
             renderer: args.renderer.or(job.renderer).unwrap_or(crate::render::RendererKind::Wgpu),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
             mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
@@ -134,6 +142,12 @@ impl GenerateConfig {
         }
         if self.views == 0 || self.views > 64 {
             bail!("--views must be between 1 and 64");
+        }
+        if !(self.distance_m[0] > 0.0 && self.distance_m[0] <= self.distance_m[1] && self.distance_m[1].is_finite()) {
+            bail!("distance_m must be [min, max] with 0 < min <= max");
+        }
+        if !(-90.0..=90.0).contains(&self.elevation_deg[0]) || !(-90.0..=90.0).contains(&self.elevation_deg[1]) || self.elevation_deg[0] > self.elevation_deg[1] {
+            bail!("elevation_deg must be [min, max] within [-90, 90]");
         }
         if self.max_draws == 0 {
             bail!("--max-draws must be at least 1");

@@ -134,7 +134,13 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let progress = progress_bar(total_samples);
     let mut state = RunState { writers, objects: Vec::new(), skipped_objects, skipped_samples: Vec::new(), times, progress: &progress, objects_done: 0, total_objects: planned.len(), poses: config.poses };
     // Renderers (a GPU device each) are made once per worker and handed back after each object.
-    let scan_opts = ScanOptions { views: config.views, sensor: SensorModel::of_kind(config.sensor), ..Default::default() };
+    let scan_opts = ScanOptions {
+        views: config.views,
+        distance_m: (config.distance_m[0], config.distance_m[1]),
+        elevation_deg: (config.elevation_deg[0], config.elevation_deg[1]),
+        sensor: SensorModel::of_kind(config.sensor),
+        ..Default::default()
+    };
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
     if config.noisy {
         let first = open_renderer(config.renderer);

@@ -226,7 +226,10 @@ impl GpuRenderer {
                 buffer.slice(..).map_async(wgpu::MapMode::Read, |_| {});
             }
         }
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| RenderError::Device(e.to_string()))?;
+        // Bounded, so that a lost or stuck device becomes a reported error, never a hang.
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(std::time::Duration::from_secs(120)) })
+            .map_err(|e| RenderError::Device(e.to_string()))?;
         let mut frames = Vec::with_capacity(cameras.len());
         for slot in &self.slots[..cameras.len()] {
             let mut frame = Frame::empty(slot.width, slot.height);
