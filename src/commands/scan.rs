@@ -40,7 +40,7 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
                 }
                 opts.distance_m = (d, d);
             }
-            let center = centre(&scene);
+            let center = scene.object_centre();
             rig(center, &opts, derive_seed(args.seed, &[0]))
         }
         _ => bail!("--eye and --target go together"),
@@ -93,19 +93,4 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Partial);
     }
     Ok(Outcome::Success)
-}
-
-fn centre(scene: &PosedScene) -> [f64; 3] {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for (t, &p) in scene.triangles.iter().zip(&scene.part) {
-        if p != FLOOR {
-            for v in t {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(v[k] as f64);
-                    hi[k] = hi[k].max(v[k] as f64);
-                }
-            }
-        }
-    }
-    [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
 }

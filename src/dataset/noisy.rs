@@ -73,7 +73,7 @@ pub fn scan_pose(
     seed: u64,
 ) -> Result<(LabelledCloud, NoisyInfo, Vec<(Frame, Camera)>), String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
-    let center = bbox_center(&scene);
+    let center = scene.object_centre();
     let cameras = rig(center, opts, derive_seed(seed, &[0]));
     let mut all = cameras.clone();
     all.extend(cameras.iter().map(|c| opts.sensor.projector(c)));
@@ -112,20 +112,4 @@ pub fn scan_pose(
         unseen_parts,
     };
     Ok((cloud, info, views))
-}
-
-fn bbox_center(scene: &PosedScene) -> [f64; 3] {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for (t, &p) in scene.triangles.iter().zip(&scene.part) {
-        if p == FLOOR {
-            continue;
-        }
-        for v in t {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v[k] as f64);
-                hi[k] = hi[k].max(v[k] as f64);
-            }
-        }
-    }
-    [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
 }

@@ -133,6 +133,23 @@ impl PosedScene {
         scene
     }
 
+    /// Centre of the bounding box of everything but the floor.
+    pub fn object_centre(&self) -> [f64; 3] {
+        let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+        for (t, &p) in self.triangles.iter().zip(&self.part) {
+            if p == FLOOR {
+                continue;
+            }
+            for v in t {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(v[k] as f64);
+                    hi[k] = hi[k].max(v[k] as f64);
+                }
+            }
+        }
+        [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
+    }
+
     /// Two triangles covering [-h, h]^2 at height z, normal +z.
     pub fn add_floor(&mut self, z: f64, h: f64) {
         let (z, h) = (z as f32, h as f32);
