@@ -25,9 +25,19 @@ impl Outcome {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
+    quiet_headless_vulkan();
     match cli.command {
         Command::Generate(args) => generate::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Scan(args) => scan::run(&args),
+    }
+}
+
+/// Mesa's Vulkan loader probes for a Wayland display and prints "error: XDG_RUNTIME_DIR is
+/// invalid or not set" on headless machines, where nothing is wrong. Point it at the temporary
+/// folder before any thread or device exists; an existing value is left alone.
+fn quiet_headless_vulkan() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     }
 }
