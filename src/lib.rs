@@ -7,6 +7,7 @@ pub mod commands;
 pub mod dataset;
 pub mod job;
 pub mod kinematics;
+pub mod learn;
 pub mod output;
 pub mod render;
 pub mod scene;
