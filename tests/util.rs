@@ -31,11 +31,11 @@ pub fn shared_data() -> Option<PathBuf> {
 /// Runs a Python oracle script; None (with a note) when its packages are missing, unless
 /// KHFARM_REQUIRE_ORACLES is set (scripts/test sets it), in which case that is a failure.
 pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
-    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy, OpenEXR, PIL"]).output();
+    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy, scipy, OpenEXR, PIL"]).output();
     let ok = probe.as_ref().map(|o| o.status.success()).unwrap_or(false);
     if !ok {
         if std::env::var_os("KHFARM_REQUIRE_ORACLES").is_some() {
-            panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy, OpenEXR, Pillow) are not installed; scripts/test installs them");
+            panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy, scipy, OpenEXR, Pillow) are not installed; scripts/test installs them");
         }
         eprintln!("SKIP: Python oracle packages missing (run ./scripts/test to install them)");
         return None;
