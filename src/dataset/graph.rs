@@ -2,12 +2,12 @@
 //! come within a threshold, labelled with whether it is a tree edge and, if so, which end is
 //! the parent.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::kinematics::PartId;
 use crate::scene::LabelledCloud;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GraphEdge {
     /// Smaller part id.
     pub a: u16,

@@ -106,14 +106,15 @@ pub struct SavedView {
 }
 
 /// The `/kinematics` message: everything a trainer needs besides the points.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct KinematicsRecord {
     pub object_id: String,
     pub category: String,
     pub source: String,
     pub pose_index: u32,
     pub split: Split,
-    pub data_type: &'static str,
+    /// "clean" or "noisy".
+    pub data_type: String,
     /// Bounding-box diagonal of the rest pose (m); points are in metres, not normalised.
     pub scale_m: f64,
     pub joint_values: BTreeMap<String, f64>,
@@ -130,16 +131,16 @@ pub struct KinematicsRecord {
     /// Points each part with surface was given before the area-weighted rest (clean data).
     pub min_part_points: u32,
     /// Scan details of noisy samples; absent from clean ones.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noisy: Option<noisy::NoisyInfo>,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct PartRecord {
     pub id: u16,
     pub links: Vec<String>,
     pub motion: u8,
-    pub motion_name: &'static str,
+    pub motion_name: String,
     pub parent: Option<u16>,
     /// "none" for the root, else the chain's joint types joined by '+' ("prismatic+continuous").
     pub joint_type: String,
@@ -151,11 +152,11 @@ pub struct PartRecord {
     pub points: u32,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct JointRecord {
     pub name: String,
     #[serde(rename = "type")]
-    pub kind: &'static str,
+    pub kind: String,
     /// Unit axis in the object frame at this pose.
     pub axis: [f64; 3],
     /// Joint frame origin in the object frame at this pose (m).
@@ -321,7 +322,7 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
         let mut record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
         record.min_part_points = floor as u32;
         if let Some(info) = noisy_info {
-            record.data_type = "noisy";
+            record.data_type = "noisy".into();
             record.noisy = Some(info);
         }
         out.samples.push(Sample {
@@ -368,7 +369,7 @@ fn record(
                     let world_from_joint = world_from_link[j.parent.0] * j.parent_from_joint;
                     let axis = world_from_joint.rotation * j.axis.into_inner();
                     let o = world_from_joint.translation.vector;
-                    JointRecord { name: j.name.clone(), kind: j.kind.name(), axis: [axis.x, axis.y, axis.z], origin: [o.x, o.y, o.z], limits: [j.lower, j.upper], value: q.0[jid.0] }
+                    JointRecord { name: j.name.clone(), kind: j.kind.name().into(), axis: [axis.x, axis.y, axis.z], origin: [o.x, o.y, o.z], limits: [j.lower, j.upper], value: q.0[jid.0] }
                 })
                 .collect();
             let last = joints.last();
@@ -376,9 +377,9 @@ fn record(
                 id: p.id.0 as u16,
                 links: p.links.iter().map(|l| model.links[l.0].name.clone()).collect(),
                 motion: p.motion as u8,
-                motion_name: p.motion.name(),
+                motion_name: p.motion.name().into(),
                 parent: p.parent.map(|x| x.0 as u16),
-                joint_type: if joints.is_empty() { "none".into() } else { joints.iter().map(|j| j.kind).collect::<Vec<_>>().join("+") },
+                joint_type: if joints.is_empty() { "none".into() } else { joints.iter().map(|j| j.kind.as_str()).collect::<Vec<_>>().join("+") },
                 axis: last.map(|j| j.axis),
                 origin: last.map(|j| j.origin),
                 limits: last.map(|j| j.limits),
@@ -393,7 +394,7 @@ fn record(
         source: info.source.to_string(),
         pose_index,
         split: info.split,
-        data_type: "clean",
+        data_type: "clean".into(),
         scale_m,
         joint_values: model.joints.iter().enumerate().filter(|(_, j)| j.is_moving()).map(|(i, j)| (j.name.clone(), q.0[i])).collect(),
         parts,

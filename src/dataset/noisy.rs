@@ -4,7 +4,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::kinematics::pose::derive_seed;
 use crate::kinematics::Iso;
@@ -33,9 +33,9 @@ impl Default for ScanOptions {
 }
 
 /// What a noisy sample adds to `/kinematics`.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct NoisyInfo {
-    pub sensor: &'static str,
+    pub sensor: String,
     pub views: u32,
     /// Views in which the sensor measured at least one pixel of the object.
     pub views_with_object: u32,
@@ -105,7 +105,8 @@ pub fn scan_pose(
         sensor: match opts.sensor.kind {
             crate::sensor::SensorKind::Kinect => "kinect_v1",
             crate::sensor::SensorKind::None => "none",
-        },
+        }
+        .into(),
         views: views.len() as u32,
         views_with_object: views_with_object as u32,
         observed_points: observed as u32,

@@ -11,6 +11,7 @@
 //! so the bytes depend on the inputs alone.
 
 pub mod manifest;
+pub mod reader;
 
 use std::collections::BTreeMap;
 use std::fs::File;

@@ -1,0 +1,154 @@
+//! Reading shards back: each sample's `/cloud` (decoded by field name and offset, not by
+//! assuming khfarm's layout), `/kinematics` record and `/tf` transforms. This is what `train`
+//! and `eval` read; external trainers use the public MCAP libraries instead.
+
+use std::path::{Path, PathBuf};
+
+use foxglove::messages::{packed_element_field::NumericType, FrameTransforms, PointCloud};
+use foxglove::Decode;
+use sha2::{Digest, Sha256};
+
+use super::{hex, CLOUD_TOPIC, KINEMATICS_TOPIC, TF_TOPIC};
+use crate::dataset::KinematicsRecord;
+use crate::scene::LabelledCloud;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: sha256 {found} does not match the manifest's {expected}")]
+    Checksum { path: PathBuf, found: String, expected: String },
+    #[error("{path}: not a readable MCAP file: {source}")]
+    Mcap { path: PathBuf, source: mcap::McapError },
+    #[error("{path}: sample at log time {log_time}: {msg}")]
+    Sample { path: PathBuf, log_time: u64, msg: String },
+}
+
+/// One sample as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredSample {
+    pub log_time: u64,
+    pub record: KinematicsRecord,
+    pub cloud: LabelledCloud,
+    /// (parent frame, child frame) of every `/tf` transform, in order.
+    pub frames: Vec<(String, String)>,
+}
+
+/// Reads every sample of one shard; with `sha256`, first checks the file against it.
+pub fn read_shard(path: &Path, sha256: Option<&str>) -> Result<Vec<StoredSample>, ReadError> {
+    let bytes = std::fs::read(path).map_err(|source| ReadError::Io { path: path.into(), source })?;
+    if let Some(expected) = sha256 {
+        let found = hex(&Sha256::digest(&bytes));
+        if found != expected {
+            return Err(ReadError::Checksum { path: path.into(), found, expected: expected.into() });
+        }
+    }
+    let mcap_err = |source| ReadError::Mcap { path: path.into(), source };
+    let mut out: Vec<StoredSample> = Vec::new();
+    let mut cloud: Option<LabelledCloud> = None;
+    let mut record: Option<KinematicsRecord> = None;
+    let mut frames: Option<Vec<(String, String)>> = None;
+    let mut current = None;
+    let mut flush = |t: u64, cloud: &mut Option<LabelledCloud>, record: &mut Option<KinematicsRecord>, frames: &mut Option<Vec<(String, String)>>| -> Result<(), ReadError> {
+        let bad = |msg: &str| ReadError::Sample { path: path.into(), log_time: t, msg: msg.into() };
+        let (Some(c), Some(r), Some(f)) = (cloud.take(), record.take(), frames.take()) else { return Err(bad("missing /cloud, /kinematics or /tf")) };
+        out.push(StoredSample { log_time: t, record: r, cloud: c, frames: f });
+        Ok(())
+    };
+    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+        let message = message.map_err(mcap_err)?;
+        let t = message.log_time;
+        if current.is_some_and(|c| c != t) {
+            flush(current.unwrap(), &mut cloud, &mut record, &mut frames)?;
+        }
+        current = Some(t);
+        let bad = |msg: String| ReadError::Sample { path: path.into(), log_time: t, msg };
+        match message.channel.topic.as_str() {
+            CLOUD_TOPIC => cloud = Some(decode_cloud(&message.data).map_err(bad)?),
+            KINEMATICS_TOPIC => record = Some(serde_json::from_slice(&message.data).map_err(|e| bad(format!("/kinematics: {e}")))?),
+            TF_TOPIC => {
+                let tf = FrameTransforms::decode(&message.data[..]).map_err(|e| bad(format!("/tf: {e}")))?;
+                frames = Some(tf.transforms.into_iter().map(|t| (t.parent_frame_id, t.child_frame_id)).collect());
+            }
+            _ => {}
+        }
+    }
+    if let Some(t) = current {
+        flush(t, &mut cloud, &mut record, &mut frames)?;
+    }
+    Ok(out)
+}
+
+/// A foxglove.PointCloud with fields x, y, z (FLOAT32), instance (UINT16), motion (UINT8).
+fn decode_cloud(data: &[u8]) -> Result<LabelledCloud, String> {
+    let msg = PointCloud::decode(data).map_err(|e| format!("/cloud: {e}"))?;
+    let field = |name: &str, ty: NumericType| -> Result<usize, String> {
+        let f = msg.fields.iter().find(|f| f.name == name).ok_or_else(|| format!("/cloud has no field '{name}'"))?;
+        if f.r#type != ty as i32 {
+            return Err(format!("/cloud field '{name}' has type {}, expected {:?}", f.r#type, ty));
+        }
+        Ok(f.offset as usize)
+    };
+    let (x, y, z) = (field("x", NumericType::Float32)?, field("y", NumericType::Float32)?, field("z", NumericType::Float32)?);
+    let (instance, motion) = (field("instance", NumericType::Uint16)?, field("motion", NumericType::Uint8)?);
+    let stride = msg.point_stride as usize;
+    if stride == 0 || msg.data.len() % stride != 0 || [x + 4, y + 4, z + 4, instance + 2, motion + 1].iter().any(|&end| end > stride) {
+        return Err(format!("/cloud: {} bytes do not hold points of stride {stride}", msg.data.len()));
+    }
+    let n = msg.data.len() / stride;
+    let mut cloud = LabelledCloud { points: Vec::with_capacity(n), part: Vec::with_capacity(n), motion: Vec::with_capacity(n) };
+    for p in msg.data.chunks_exact(stride) {
+        let f = |o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
+        cloud.points.push([f(x), f(y), f(z)]);
+        cloud.part.push(u16::from_le_bytes([p[instance], p[instance + 1]]));
+        cloud.motion.push(p[motion]);
+    }
+    Ok(cloud)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{object_samples, Cloud, ObjectInfo, SampleOptions, Split};
+    use crate::kinematics::KinematicModel;
+    use crate::shard::{ShardOptions, SplitWriter};
+
+    // Round trip: samples of a catalog object written into two shards read back equal, in order,
+    // with the manifest's checksums; a corrupted shard is refused.
+    #[test]
+    fn shards_read_back_what_was_written() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = crate::catalog::write_catalog(tmp.path(), &crate::catalog::CatalogOptions { objects: 3, seed: 2, ..Default::default() }).unwrap();
+        let obj = &crate::urdf::object::discover(&root).unwrap()[2];
+        let model = KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
+        let geometry = crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
+        let info = ObjectInfo { id: &obj.id, category: "StorageFurniture", source: "x/mobility.urdf", split: Split::Train };
+        let opts = SampleOptions { poses: 3, points: 700, ..Default::default() };
+        let samples = object_samples(&model, &geometry, &info, &opts, Cloud::Clean).samples;
+        assert_eq!(samples.len(), 3);
+        let out = tmp.path().join("out");
+        let mut writer = SplitWriter::new(&out, Split::Train, ShardOptions { shard_samples: 2, ..Default::default() });
+        for s in &samples {
+            writer.write(s).unwrap();
+        }
+        let shards = writer.finish().unwrap();
+        assert_eq!(shards.iter().map(|s| s.samples).collect::<Vec<_>>(), vec![2, 1]);
+        let mut read = Vec::new();
+        for s in &shards {
+            read.extend(read_shard(&out.join(&s.path), Some(&s.sha256)).unwrap());
+        }
+        assert_eq!(read.len(), 3);
+        for (i, (r, s)) in read.iter().zip(&samples).enumerate() {
+            assert_eq!(r.log_time, i as u64 * 1_000_000_000);
+            assert_eq!(r.record, s.record);
+            assert_eq!(r.cloud, s.cloud);
+            assert_eq!(r.frames.len(), model.links.len() - 1);
+        }
+        let path = out.join(&shards[0].path);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xff;
+        std::fs::write(&path, &bytes).unwrap();
+        assert!(matches!(read_shard(&path, Some(&shards[0].sha256)), Err(ReadError::Checksum { .. })));
+    }
+}
