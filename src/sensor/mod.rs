@@ -434,6 +434,37 @@ mod tests {
         assert!(exact.depth_m[240 * w + edge - 2] > 1.9);
     }
 
+    // Grazing dropout: a wall seen at 60 degrees of incidence keeps its pixels, at 80 degrees
+    // (past the 75-degree limit) it loses them; the exact model keeps both.
+    #[test]
+    fn grazing_surfaces_drop_out_past_the_incidence_limit() {
+        let model = SensorModel::kinect_v1();
+        let kept = |incidence_deg: f64, m: &SensorModel| -> f64 {
+            let mut scene = PosedScene::default();
+            scene.add_floor(0.0, 50.0);
+            // The camera looks at the origin from 2 m at `incidence_deg` from the floor's normal.
+            let a = incidence_deg.to_radians();
+            let eye = Point3::new(0.0, -2.0 * a.sin(), 2.0 * a.cos());
+            let cam = Camera::look_at(Intrinsics::kinect_v1(), eye, Point3::origin(), Vector3::z());
+            let frames = RaycastRenderer.render(&scene, &[cam, m.projector(&cam)]);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let out = m.simulate(&frames[0], &frames[1], &mut rng);
+            // The central 40x40 pixels, where the incidence angle is close to the nominal one.
+            let w = out.width as usize;
+            let (mut valid, mut total) = (0, 0);
+            for j in 220..260 {
+                for i in 300..340 {
+                    total += 1;
+                    valid += (out.depth_m[j * w + i] > 0.0) as usize;
+                }
+            }
+            valid as f64 / total as f64
+        };
+        assert!(kept(60.0, &model) > 0.95, "{}", kept(60.0, &model));
+        assert!(kept(80.0, &model) < 0.05, "{}", kept(80.0, &model));
+        assert_eq!(kept(80.0, &SensorModel::of_kind(SensorKind::None)), 1.0);
+    }
+
     // Fusion keeps labels: points from two views of a labelled scene land on their part's
     // surface and carry that part's motion; the floor is never in the cloud.
     #[test]
