@@ -84,16 +84,18 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         .collect::<anyhow::Result<_>>()?;
 
     // Plan: parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
-    let parse_clock = Instant::now();
-    let parsed: Vec<Result<(KinematicModel, Vec<String>), String>> = sources
+    let parsed: Vec<(Result<(KinematicModel, Vec<String>), String>, std::time::Duration)> = sources
         .par_iter()
         .map(|s| {
-            let urdf = crate::urdf::read_file(&s.urdf, &Default::default()).map_err(|e| e.to_string())?;
-            let model = KinematicModel::from_urdf(&urdf).map_err(|e| e.to_string())?;
-            Ok((model, urdf.filled_defaults))
+            let clock = Instant::now();
+            let result = crate::urdf::read_file(&s.urdf, &Default::default())
+                .map_err(|e| e.to_string())
+                .and_then(|urdf| KinematicModel::from_urdf(&urdf).map(|m| (m, urdf.filled_defaults)).map_err(|e| e.to_string()));
+            (result, clock.elapsed())
         })
         .collect();
-    let times = StageTimes { parse: parse_clock.elapsed() * threads as u32, ..Default::default() };
+    let times = StageTimes { parse: parsed.iter().map(|(_, t)| *t).sum(), ..Default::default() };
+    let parsed = parsed.into_iter().map(|(r, _)| r);
     let mut skipped_objects: Vec<SkippedObject> = Vec::new();
     let mut planned = Vec::new();
     for (source, result) in sources.into_iter().zip(parsed) {
