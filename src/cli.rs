@@ -20,6 +20,41 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Scan one posed object with the simulated depth sensor; write EXR, PNG and PLY files.
     Scan(ScanArgs),
+    /// Train from a dataset's train split (burn, CPU); resumes from RUN_DIR.
+    Train(TrainArgs),
+}
+
+/// Training stages implemented so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Stage {
+    /// The part autoencoder (PointNet encoder, Chamfer loss): the graph network's node encoder.
+    Ae,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// A dataset folder written by `khfarm generate`
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// The run folder: config.json, checkpoints, metrics.jsonl
+    #[arg(long, value_name = "RUN_DIR")]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "ae")]
+    pub stage: Stage,
+    /// Epochs in total (a resumed run trains up to this many) [default: 10]
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Parts per step [default: 32]
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Learning rate [default: 1e-3]
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Points per part
+    #[arg(long, default_value_t = 256)]
+    pub points: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

@@ -8,3 +8,4 @@ mod bad_input;
 mod generate;
 mod inspect;
 mod scan;
+mod train;

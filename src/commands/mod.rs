@@ -3,6 +3,7 @@
 pub mod generate;
 pub mod inspect;
 pub mod scan;
+pub mod train;
 
 use crate::cli::{Cli, Command};
 
@@ -30,6 +31,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Generate(args) => generate::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Scan(args) => scan::run(&args),
+        Command::Train(args) => train::run(&args),
     }
 }
 

@@ -3,6 +3,7 @@
 //! farthest-point sampling and ball query, and the graph examples built from stored samples.
 //! The burn models, datasets and training will live here too, and only here.
 
+pub mod ae;
 pub mod graph_data;
 pub mod hierarchy;
 pub mod matching;

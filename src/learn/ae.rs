@@ -1,0 +1,251 @@
+//! The part autoencoder: a PointNet encoder over a part's normalised points (shared per-point
+//! MLP 3-64-128-256, max-pool, linear to the latent) and an MLP decoder back to a fixed number
+//! of points, trained with the symmetric Chamfer distance and Nesterov SGD (lr 1e-3). Its
+//! encoder is the graph network's node encoder (the method's pre-training stage).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig, Relu};
+use burn::tensor::{Device, Tensor};
+
+/// Sizes of the autoencoder. Every field documents its default.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct AeConfig {
+    /// Points per part, in and out. Default: 256.
+    pub points: usize,
+    /// Latent size (the node feature). Default: 128.
+    pub latent: usize,
+}
+
+impl Default for AeConfig {
+    fn default() -> Self {
+        Self { points: 256, latent: 128 }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PointNetEncoder {
+    mlp1: Linear,
+    mlp2: Linear,
+    mlp3: Linear,
+    head: Linear,
+    relu: Relu,
+}
+
+impl PointNetEncoder {
+    pub fn new(latent: usize, device: &Device) -> Self {
+        Self {
+            mlp1: LinearConfig::new(3, 64).init(device),
+            mlp2: LinearConfig::new(64, 128).init(device),
+            mlp3: LinearConfig::new(128, 256).init(device),
+            head: LinearConfig::new(256, latent).init(device),
+            relu: Relu::new(),
+        }
+    }
+
+    /// [batch, points, 3] -> [batch, latent]
+    pub fn forward(&self, points: Tensor<3>) -> Tensor<2> {
+        let x = self.relu.forward(self.mlp1.forward(points)); // [b, n, 64]
+        let x = self.relu.forward(self.mlp2.forward(x)); // [b, n, 128]
+        let x = self.relu.forward(self.mlp3.forward(x)); // [b, n, 256]
+        let pooled: Tensor<2> = x.max_dim(1).squeeze_dim(1); // [b, 256]
+        self.head.forward(pooled) // [b, latent]
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PartAutoencoder {
+    pub encoder: PointNetEncoder,
+    dec1: Linear,
+    dec2: Linear,
+    dec3: Linear,
+    relu: Relu,
+    points: usize,
+}
+
+impl PartAutoencoder {
+    pub fn new(config: &AeConfig, device: &Device) -> Self {
+        Self {
+            encoder: PointNetEncoder::new(config.latent, device),
+            dec1: LinearConfig::new(config.latent, 256).init(device),
+            dec2: LinearConfig::new(256, 512).init(device),
+            dec3: LinearConfig::new(512, config.points * 3).init(device),
+            relu: Relu::new(),
+            points: config.points,
+        }
+    }
+
+    /// [batch, points, 3] -> [batch, points, 3]
+    pub fn forward(&self, points: Tensor<3>) -> Tensor<3> {
+        let [b, _, _] = points.dims();
+        let z = self.encoder.forward(points); // [b, latent]
+        let y = self.relu.forward(self.dec1.forward(z));
+        let y = self.relu.forward(self.dec2.forward(y));
+        self.dec3.forward(y).reshape([b, self.points, 3])
+    }
+}
+
+/// Symmetric Chamfer distance (mean squared nearest-neighbour distance both ways), averaged
+/// over the batch. x: [b, n, 3], y: [b, m, 3] -> scalar.
+pub fn chamfer(x: Tensor<3>, y: Tensor<3>) -> Tensor<1> {
+    let xx = x.clone().powi_scalar(2).sum_dim(2); // [b, n, 1]
+    let yy = y.clone().powi_scalar(2).sum_dim(2).swap_dims(1, 2); // [b, 1, m]
+    let xy = x.matmul(y.swap_dims(1, 2)); // [b, n, m]
+    let d = (xx + yy - xy.mul_scalar(2.0)).clamp_min(0.0); // squared distances
+    let x_to_y = d.clone().min_dim(2).mean();
+    let y_to_x = d.min_dim(1).mean();
+    x_to_y + y_to_x
+}
+
+/// How the autoencoder is trained. Every field documents its default.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct AeTrainOptions {
+    /// Passes over the training parts. Default: 10.
+    pub epochs: usize,
+    /// Parts per step. Default: 32.
+    pub batch: usize,
+    /// Learning rate of Nesterov SGD (momentum 0.9). Default: 1e-3.
+    pub lr: f64,
+    /// Seed of part sampling and shuffling. Default: 0.
+    pub seed: u64,
+}
+
+impl Default for AeTrainOptions {
+    fn default() -> Self {
+        Self { epochs: 10, batch: 32, lr: 1e-3, seed: 0 }
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct EpochLog {
+    pub stage: String,
+    pub epoch: usize,
+    pub loss: f64,
+    pub steps: usize,
+    pub parts_per_s: f64,
+}
+
+/// The training state written after every epoch, for resuming.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+struct AeState {
+    epochs_done: usize,
+    config: AeConfig,
+}
+
+/// Trains (or resumes training of) the autoencoder on `parts` (each `config.points` normalised
+/// points) in `run_dir/ae/`, appending one `EpochLog` per epoch to `run_dir/metrics.jsonl`.
+/// Returns the logs of the epochs run now.
+pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
+    use anyhow::Context;
+    use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+
+    anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
+    let dir = run_dir.join("ae");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let device = Device::flex().autodiff();
+    let mut model = PartAutoencoder::new(config, &device);
+    let mut optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
+    let state_path = dir.join("state.json");
+    let mut start = 0;
+    if let Ok(text) = std::fs::read_to_string(&state_path) {
+        let state: AeState = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?}", dir.display(), state.config, config);
+        model = model.try_load_file(dir.join("model.bpk")).with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
+        optim = optim.load(dir.join("optim.bin")).with_context(|| format!("cannot load {}", dir.join("optim.bin").display()))?;
+        start = state.epochs_done;
+    }
+    let mut logs = Vec::new();
+    let mut order: Vec<usize> = (0..parts.len()).collect();
+    for epoch in start..opts.epochs {
+        let clock = std::time::Instant::now();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::kinematics::pose::derive_seed(opts.seed, &[epoch as u64]));
+        order.sort_unstable();
+        order.shuffle(&mut rng);
+        let (mut sum, mut steps) = (0.0, 0);
+        for chunk in order.chunks(opts.batch.max(1)) {
+            let mut flat: Vec<f32> = Vec::with_capacity(chunk.len() * config.points * 3);
+            for &i in chunk {
+                flat.extend(parts[i].iter().flatten());
+            }
+            let x = Tensor::<3>::from_data(burn::tensor::TensorData::new(flat, [chunk.len(), config.points, 3]), &device);
+            let loss = chamfer(x.clone(), model.forward(x));
+            let value: f64 = loss.clone().into_scalar::<f32>() as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(opts.lr, model, grads);
+            sum += value;
+            steps += 1;
+            on_step(epoch, steps, value);
+        }
+        let secs = clock.elapsed().as_secs_f64();
+        let log = EpochLog { stage: "ae".into(), epoch, loss: sum / steps.max(1) as f64, steps, parts_per_s: parts.len() as f64 / secs.max(1e-9) };
+        model.clone().save_file(dir.join("model.bpk")).with_context(|| format!("cannot save {}", dir.join("model.bpk").display()))?;
+        optim.save(dir.join("optim.bin")).with_context(|| format!("cannot save {}", dir.join("optim.bin").display()))?;
+        crate::shard::write_atomic(&state_path, serde_json::to_string(&AeState { epochs_done: epoch + 1, config: config.clone() })?.as_bytes())?;
+        append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        logs.push(log);
+    }
+    Ok(logs)
+}
+
+fn append_line(path: &std::path::Path, line: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    writeln!(f, "{line}")?;
+    f.sync_all()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Chamfer distance by hand: x = {(0,0,0), (1,0,0)}, y = {(0,0,0)}: x->y mean (0 + 1) / 2,
+    // y->x 0: 0.5. Identical sets: 0.
+    #[test]
+    fn chamfer_by_hand() {
+        let device = Device::flex();
+        let x = Tensor::<3>::from_data(burn::tensor::TensorData::new(vec![0f32, 0., 0., 1., 0., 0.], [1, 2, 3]), &device);
+        let y = Tensor::<3>::from_data(burn::tensor::TensorData::new(vec![0f32, 0., 0.], [1, 1, 3]), &device);
+        let v: f32 = chamfer(x.clone(), y).into_scalar();
+        assert!((v - 0.5).abs() < 1e-6, "{v}");
+        let v: f32 = chamfer(x.clone(), x).into_scalar();
+        assert!(v.abs() < 1e-6, "{v}");
+    }
+
+    // Overfitting a handful of parts: the loss falls by more than half, and a resumed run
+    // continues from the saved epoch instead of starting over.
+    #[test]
+    fn training_lowers_the_loss_and_resumes() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let config = AeConfig { points: 64, latent: 32 };
+        // Four parts: points on segments along x, y, z and a diagonal, in the unit ball.
+        let parts: Vec<Vec<[f32; 3]>> = (0..4)
+            .map(|k| {
+                (0..64)
+                    .map(|_| {
+                        let t: f32 = rng.random_range(-1.0..1.0);
+                        match k {
+                            0 => [t, 0.0, 0.0],
+                            1 => [0.0, t, 0.0],
+                            2 => [0.0, 0.0, t],
+                            _ => [t * 0.57, t * 0.57, t * 0.57],
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let tmp = tempfile::tempdir().unwrap();
+        let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0 };
+        let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), |_, _, _| {}).unwrap();
+        assert_eq!(logs.len(), 30);
+        let resumed = train_ae(&parts, &config, &opts, tmp.path(), |_, _, _| {}).unwrap();
+        assert_eq!(resumed.first().unwrap().epoch, 30, "resumes after the saved epoch");
+        let (first, last) = (logs[0].loss, resumed.last().unwrap().loss);
+        assert!(last < 0.5 * first, "loss {first} -> {last}");
+        let lines = std::fs::read_to_string(tmp.path().join("metrics.jsonl")).unwrap();
+        assert_eq!(lines.lines().count(), 60);
+    }
+}
