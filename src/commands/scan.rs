@@ -78,7 +78,7 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(args.seed, &[2]));
     let voxel_m = (geometry.rest_diagonal_m / 400.0).max(0.002);
-    let (cloud, observed) = fuse(&views, &motions, voxel_m, args.points, &mut rng);
+    let (cloud, observed, _) = fuse(&views, &motions, voxel_m, args.points, 50, &mut rng);
     write_ply(&args.out.join("fused.ply"), &cloud)?;
     let summary = serde_json::json!({
         "object": source.id, "category": category, "renderer": renderer.name(),

@@ -293,12 +293,12 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
             }
             Cloud::Noisy { opts: scan, renderer, save_depth } => {
                 let motion_codes: Vec<u8> = motions.iter().map(|m| *m as u8).collect();
-                match noisy::scan_pose(geometry, &world_from_part, &motion_codes, opts.points, scan, renderer, sample_seed) {
-                    Ok((cloud, info, views)) => {
+                match noisy::scan_pose(geometry, &world_from_part, &motion_codes, opts.points, opts.min_part_points, scan, renderer, sample_seed) {
+                    Ok((cloud, info, floor, views)) => {
                         if *save_depth {
                             saved = views.into_iter().map(|(f, camera)| SavedView { depth_m: f.depth_m, camera }).collect();
                         }
-                        (cloud, 0, Some(info))
+                        (cloud, floor, Some(info))
                     }
                     Err(reason) => {
                         out.skipped.push((pose as u32, reason));

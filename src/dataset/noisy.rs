@@ -63,15 +63,17 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
 }
 
 /// Renders, simulates and fuses one pose. `seed` is the sample's seed.
+#[allow(clippy::too_many_arguments)]
 pub fn scan_pose(
     geometry: &ObjectGeometry,
     world_from_part: &[Iso],
     motions: &[u8],
     points: usize,
+    min_part_points: usize,
     opts: &ScanOptions,
     renderer: &mut Renderer,
     seed: u64,
-) -> Result<(LabelledCloud, NoisyInfo, Vec<(Frame, Camera)>), String> {
+) -> Result<(LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>), String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
     let center = scene.object_centre();
     let cameras = rig(center, opts, derive_seed(seed, &[0]));
@@ -100,7 +102,7 @@ pub fn scan_pose(
     let unseen_parts = (0..seen.len()).filter(|&p| !seen[p] && geometry.part_area_m2[p] > 0.0).map(|p| p as u16).collect();
     let voxel_m = (opts.voxel_rel * geometry.rest_diagonal_m).max(0.002);
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
-    let (cloud, observed) = fuse(&views, motions, voxel_m, points, &mut rng);
+    let (cloud, observed, floor) = fuse(&views, motions, voxel_m, points, min_part_points, &mut rng);
     let info = NoisyInfo {
         sensor: match opts.sensor.kind {
             crate::sensor::SensorKind::Kinect => "kinect_v1",
@@ -112,5 +114,5 @@ pub fn scan_pose(
         observed_points: observed as u32,
         unseen_parts,
     };
-    Ok((cloud, info, views))
+    Ok((cloud, info, floor, views))
 }

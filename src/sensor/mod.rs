@@ -287,9 +287,9 @@ fn dot_pattern(i: usize, j: usize) -> f64 {
 
 /// Back-projects every pixel that sees a part (not the floor) into the object frame, fuses the
 /// views, thins them on a voxel grid and draws exactly `n` points (without replacement when
-/// enough were seen, else all of them plus repeats). Returns the cloud and how many distinct
-/// voxels were observed.
-pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: usize, rng: &mut R) -> (LabelledCloud, usize) {
+/// enough were seen, each seen part first getting up to `min_per_part`; else all of them plus
+/// repeats). Returns the cloud, how many distinct voxels were observed, and the floor used.
+pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: usize, min_per_part: usize, rng: &mut R) -> (LabelledCloud, usize, usize) {
     let mut points: Vec<([f32; 3], u16)> = Vec::new();
     let mut seen_voxels = std::collections::HashSet::new();
     for (frame, camera) in views {
@@ -312,27 +312,55 @@ pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: 
     let observed = points.len();
     let mut cloud = LabelledCloud::default();
     if observed == 0 || n == 0 {
-        return (cloud, observed);
+        return (cloud, observed, 0);
     }
-    let mut chosen: Vec<usize> = (0..observed).collect();
-    if observed >= n {
-        for k in 0..n {
-            let m = rng.random_range(k..observed);
-            chosen.swap(k, m);
+    let mut floor = 0;
+    let chosen: Vec<usize> = if observed >= n {
+        // Every seen part first gets up to `min_per_part` of its voxels (capped so that floors
+        // take at most half the cloud), so small parts survive the draw; the rest are drawn
+        // uniformly from the remaining voxels; then the cloud is shuffled.
+        let mut by_part: std::collections::BTreeMap<u16, Vec<usize>> = std::collections::BTreeMap::new();
+        for (i, (_, part)) in points.iter().enumerate() {
+            by_part.entry(*part).or_default().push(i);
         }
-        chosen.truncate(n);
+        floor = min_per_part.min(n / (2 * by_part.len().max(1)));
+        let mut taken = vec![false; observed];
+        let mut chosen = Vec::with_capacity(n);
+        for members in by_part.values_mut() {
+            let k = floor.min(members.len());
+            for j in 0..k {
+                let m = rng.random_range(j..members.len());
+                members.swap(j, m);
+                taken[members[j]] = true;
+                chosen.push(members[j]);
+            }
+        }
+        let mut rest: Vec<usize> = (0..observed).filter(|&i| !taken[i]).collect();
+        let need = n - chosen.len();
+        for j in 0..need {
+            let m = rng.random_range(j..rest.len());
+            rest.swap(j, m);
+            chosen.push(rest[j]);
+        }
+        for i in (1..chosen.len()).rev() {
+            let j = rng.random_range(0..=i);
+            chosen.swap(i, j);
+        }
+        chosen
     } else {
+        let mut chosen: Vec<usize> = (0..observed).collect();
         while chosen.len() < n {
             chosen.push(rng.random_range(0..observed));
         }
-    }
+        chosen
+    };
     for c in chosen {
         let (p, part) = points[c];
         cloud.points.push(p);
         cloud.part.push(part);
         cloud.motion.push(motions[part as usize]);
     }
-    (cloud, observed)
+    (cloud, observed, floor)
 }
 
 #[cfg(test)]
@@ -478,7 +506,11 @@ mod tests {
         let frames = RaycastRenderer.render(&scene, &cams);
         let views: Vec<(Frame, Camera)> = frames.into_iter().zip(cams).collect();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let (cloud, observed) = fuse(&views, &[0, 1, 2], 0.004, 5000, &mut rng);
+        let (cloud, observed, floor) = fuse(&views, &[0, 1, 2], 0.004, 5000, 400, &mut rng);
+        assert_eq!(floor, 400);
+        for part in 0..3u16 {
+            assert!(cloud.part.iter().filter(|&&p| p == part).count() >= 400, "part {part} under its floor");
+        }
         assert!(observed > 5000);
         assert_eq!(cloud.points.len(), 5000);
         let boxes = [([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]), ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]), ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8])];
