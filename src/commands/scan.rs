@@ -4,19 +4,17 @@
 
 use anyhow::{bail, Context};
 use parry3d::na::{Point3, Vector3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 use super::inspect::{joint_values, load};
 use super::Outcome;
 use crate::cli::ScanArgs;
-use crate::dataset::noisy::{rig, ScanOptions};
+use crate::dataset::noisy::{fuse_views, object_pixels, render_with_projectors, rig, simulate_views, ScanOptions};
 use crate::kinematics::pose::derive_seed;
 use crate::kinematics::iso_to_rows;
 use crate::output::{write_depth_exr, write_part_png, write_ply, write_preview_png};
-use crate::render::{open, Camera, PosedScene, FLOOR, NO_PART};
+use crate::render::{open, Camera, PosedScene};
 use crate::scene::load_geometry;
-use crate::sensor::{fuse, SensorModel};
+use crate::sensor::SensorModel;
 use crate::urdf::mesh::MeshLimits;
 
 pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
@@ -30,55 +28,49 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     let world_from_part = model.part_poses(&model.forward(&q));
     let scene = PosedScene::new(&geometry, &world_from_part, Some(50.0));
     let sensor = SensorModel::of_kind(args.sensor);
+    let opts = ScanOptions { views: args.views, sensor: sensor.clone(), ..Default::default() };
     let cameras: Vec<Camera> = match (args.eye, args.target) {
         (Some(eye), Some(target)) => vec![Camera::look_at(sensor.intrinsics, Point3::from(eye), Point3::from(target), Vector3::z())],
         (None, None) => {
-            let mut opts = ScanOptions { views: args.views, sensor: sensor.clone(), ..Default::default() };
+            let mut opts = opts.clone();
             if let Some(d) = args.distance {
                 if !(d > 0.0 && d.is_finite()) {
                     bail!("--distance must be a positive number of metres");
                 }
                 opts.distance_m = (d, d);
             }
-            let center = scene.object_centre();
-            rig(center, &opts, derive_seed(args.seed, &[0]))
+            rig(scene.object_centre(), &opts, derive_seed(args.seed, &[0]))
         }
         _ => bail!("--eye and --target go together"),
     };
     let mut renderer = open(args.renderer);
     eprintln!("khfarm: scanning {} ({category}) from {} views with {}", source.id, cameras.len(), renderer.name());
-    let mut all = cameras.clone();
-    all.extend(cameras.iter().map(|c| sensor.projector(c)));
     let clock = std::time::Instant::now();
-    let frames = renderer.render(&scene, &all)?;
+    let frames = render_with_projectors(&scene, &cameras, &sensor, &mut renderer)?;
     let render_ms = clock.elapsed().as_secs_f64() * 1e3;
-    eprintln!("khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)", all.len(), cameras.len(), render_ms / all.len() as f64);
+    eprintln!("khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)", frames.len(), cameras.len(), render_ms / frames.len() as f64);
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut views = Vec::new();
+    let views = simulate_views(&frames, &cameras, &sensor, args.seed);
     let mut empty_views = Vec::new();
     let mut view_json = Vec::new();
-    for (v, cam) in cameras.iter().enumerate() {
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(args.seed, &[1, v as u64]));
-        let frame = sensor.simulate(&frames[v], &frames[cameras.len() + v], &mut rng);
-        let object_pixels = frame.depth_m.iter().zip(&frame.part).filter(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART).count();
-        if object_pixels == 0 {
+    for (v, (frame, cam)) in views.iter().enumerate() {
+        let seen = object_pixels(frame);
+        if seen == 0 {
             empty_views.push(v);
         }
-        write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), &frame)?;
-        write_part_png(&args.out.join(format!("view_{v:02}_part.png")), &frame)?;
-        write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), &frame)?;
+        write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
+        write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
+        write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
         view_json.push(serde_json::json!({
             "view": v,
             "world_from_camera": iso_to_rows(&cam.world_from_camera),
             "valid_pixels": frame.valid_pixels(),
-            "object_pixels": object_pixels,
+            "object_pixels": seen,
         }));
-        views.push((frame, *cam));
     }
     let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(args.seed, &[2]));
-    let voxel_m = (geometry.rest_diagonal_m / 400.0).max(0.002);
-    let (cloud, observed, _) = fuse(&views, &motions, voxel_m, args.points, 50, &mut rng);
+    let min_part_points = crate::dataset::SampleOptions::default().min_part_points;
+    let (cloud, observed, _) = fuse_views(&views, &motions, geometry.rest_diagonal_m, args.points, min_part_points, &opts, args.seed);
     write_ply(&args.out.join("fused.ply"), &cloud)?;
     let summary = serde_json::json!({
         "object": source.id, "category": category, "renderer": renderer.name(),

@@ -62,6 +62,40 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
         .collect()
 }
 
+/// Renders `cameras` and their projector views in one submission.
+pub fn render_with_projectors(scene: &PosedScene, cameras: &[Camera], sensor: &SensorModel, renderer: &mut Renderer) -> Result<Vec<Frame>, crate::render::RenderError> {
+    let mut all = cameras.to_vec();
+    all.extend(cameras.iter().map(|c| sensor.projector(c)));
+    renderer.render(scene, &all)
+}
+
+/// Turns the frames of `render_with_projectors` into sensor frames, view `v` seeded by
+/// (`seed`, 1, v).
+pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel, seed: u64) -> Vec<(Frame, Camera)> {
+    let (clean, projector) = frames.split_at(cameras.len());
+    cameras
+        .iter()
+        .enumerate()
+        .map(|(v, cam)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
+            (sensor.simulate(&clean[v], &projector[v], &mut rng), *cam)
+        })
+        .collect()
+}
+
+/// Pixels of a sensor frame that measured the object (not the floor, not nothing).
+pub fn object_pixels(frame: &Frame) -> usize {
+    frame.depth_m.iter().zip(&frame.part).filter(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART).count()
+}
+
+/// Fuses sensor views into exactly `points` points, seeded by (`seed`, 2). Returns the cloud,
+/// the observed voxels and the per-part floor used.
+pub fn fuse_views(views: &[(Frame, Camera)], motions: &[u8], rest_diagonal_m: f64, points: usize, min_part_points: usize, opts: &ScanOptions, seed: u64) -> (LabelledCloud, usize, usize) {
+    let voxel_m = (opts.voxel_rel * rest_diagonal_m).max(0.002);
+    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
+    fuse(views, motions, voxel_m, points, min_part_points, &mut rng)
+}
+
 /// Renders, simulates and fuses one pose. `seed` is the sample's seed.
 #[allow(clippy::too_many_arguments)]
 pub fn scan_pose(
@@ -75,19 +109,10 @@ pub fn scan_pose(
     seed: u64,
 ) -> Result<(LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>), String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
-    let center = scene.object_centre();
-    let cameras = rig(center, opts, derive_seed(seed, &[0]));
-    let mut all = cameras.clone();
-    all.extend(cameras.iter().map(|c| opts.sensor.projector(c)));
-    let frames = renderer.render(&scene, &all).map_err(|e| format!("rendering failed: {e}"))?;
-    let (clean, projector) = frames.split_at(cameras.len());
-    let mut views = Vec::with_capacity(cameras.len());
-    for (v, cam) in cameras.iter().enumerate() {
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
-        views.push((opts.sensor.simulate(&clean[v], &projector[v], &mut rng), *cam));
-    }
-    let sees_object = |f: &Frame| f.depth_m.iter().zip(&f.part).any(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART);
-    let views_with_object = views.iter().filter(|(f, _)| sees_object(f)).count();
+    let cameras = rig(scene.object_centre(), opts, derive_seed(seed, &[0]));
+    let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer).map_err(|e| format!("rendering failed: {e}"))?;
+    let views = simulate_views(&frames, &cameras, &opts.sensor, seed);
+    let views_with_object = views.iter().filter(|(f, _)| object_pixels(f) > 0).count();
     if views_with_object == 0 {
         return Err(format!("none of the {} views measured any pixel of the object", views.len()));
     }
@@ -100,9 +125,7 @@ pub fn scan_pose(
         }
     }
     let unseen_parts = (0..seen.len()).filter(|&p| !seen[p] && geometry.part_area_m2[p] > 0.0).map(|p| p as u16).collect();
-    let voxel_m = (opts.voxel_rel * geometry.rest_diagonal_m).max(0.002);
-    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
-    let (cloud, observed, floor) = fuse(&views, motions, voxel_m, points, min_part_points, &mut rng);
+    let (cloud, observed, floor) = fuse_views(&views, motions, geometry.rest_diagonal_m, points, min_part_points, opts, seed);
     let info = NoisyInfo {
         sensor: match opts.sensor.kind {
             crate::sensor::SensorKind::Kinect => "kinect_v1",
