@@ -15,9 +15,11 @@ pub fn write_depth_exr(path: &Path, frame: &Frame) -> anyhow::Result<()> {
     use exr::prelude::*;
     let w = frame.width as usize;
     let channels = SpecificChannels::build().with_channel("Z").with_pixel_fn(|p: Vec2<usize>| (frame.depth_m[p.y() * w + p.x()],));
-    let image = Image::from_channels((frame.width as usize, frame.height as usize), channels);
+    // ZIP scan lines in increasing order, written by one thread: the default encoding's
+    // unspecified block order made the bytes differ from run to run.
+    let image = Image::from_encoded_channels((frame.width as usize, frame.height as usize), Encoding::SMALL_LOSSLESS, channels);
     let mut bytes = Cursor::new(Vec::new());
-    image.write().to_buffered(&mut bytes).with_context(|| format!("cannot encode {}", path.display()))?;
+    image.write().non_parallel().to_buffered(&mut bytes).with_context(|| format!("cannot encode {}", path.display()))?;
     write_atomic(path, bytes.get_ref()).with_context(|| format!("cannot write {}", path.display()))
 }
 

@@ -158,3 +158,17 @@ fn saved_depth_agrees_with_the_fused_cloud() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("--save-depth needs --noisy"));
 }
+
+// Regression: scan files are byte-reproducible (the exr crate's default encoding wrote blocks
+// in thread order, so EXR bytes differed from run to run).
+#[test]
+fn scan_output_is_byte_reproducible() {
+    let tmp = tempfile::tempdir().unwrap();
+    let urdf = tmp.path().join("cube.urdf");
+    std::fs::write(&urdf, CUBE).unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    for out in [&a, &b] {
+        assert_success(&scan(&urdf, out, &["--views", "2", "--renderer", "raycast", "--points", "1000"]), "scan");
+    }
+    assert_eq!(tree_bytes(&a), tree_bytes(&b));
+}
