@@ -91,9 +91,9 @@ pub struct Sample {
     pub cloud: LabelledCloud,
     /// `world_from_link` per link, object frame = root link frame.
     pub world_from_link: Vec<Iso>,
-    /// Link names and each link's parent link, for `/tf`.
-    pub link_names: Vec<String>,
-    pub link_parents: Vec<Option<usize>>,
+    /// Link names and each link's parent link, for `/tf`; shared by all samples of an object.
+    pub link_names: std::sync::Arc<[String]>,
+    pub link_parents: std::sync::Arc<[Option<usize>]>,
     /// Each view's sensor depth and camera, when noisy samples save their depth.
     pub views: Vec<SavedView>,
 }
@@ -252,6 +252,8 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
     let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
     let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
     let object_key = hash_str(info.id);
+    let link_names: std::sync::Arc<[String]> = model.links.iter().map(|l| l.name.clone()).collect();
+    let link_parents: std::sync::Arc<[Option<usize>]> = model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect();
     let mut out = ObjectSamples { touching_pairs_at_rest: checker.touching_at_rest, checked_pairs: checker.checked_pairs(), ..Default::default() };
     for pose in 0..opts.poses as u64 {
         let clock = std::time::Instant::now();
@@ -329,8 +331,8 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
             record,
             cloud,
             world_from_link,
-            link_names: model.links.iter().map(|l| l.name.clone()).collect(),
-            link_parents: model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect(),
+            link_names: link_names.clone(),
+            link_parents: link_parents.clone(),
             views: saved,
         });
         times.records += clock.elapsed();
