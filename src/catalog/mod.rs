@@ -46,10 +46,19 @@ impl Default for CatalogOptions {
     }
 }
 
-/// Writes the catalog under `cache_dir/procedural/seed-S/` and returns that folder.
-pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result<PathBuf> {
+/// What `write_catalog` wrote: its folder and exactly the object folders of this catalog
+/// (the folder may hold more from an earlier, larger run with the same seed; they are not
+/// part of this one).
+pub struct WrittenCatalog {
+    pub root: PathBuf,
+    pub objects: Vec<PathBuf>,
+}
+
+/// Writes the catalog under `cache_dir/procedural/seed-S/`.
+pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result<WrittenCatalog> {
     let root = cache_dir.join("procedural").join(format!("seed-{}", opts.seed));
     std::fs::create_dir_all(&root)?;
+    let mut objects = Vec::with_capacity(opts.objects);
     for i in 0..opts.objects {
         let category = opts.categories[i % opts.categories.len()].as_str();
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[hash_str("catalog"), i as u64]));
@@ -66,8 +75,9 @@ pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result
         };
         let id = format!("{short}-{i:05}");
         object.write(&root.join(&id), &id, category)?;
+        objects.push(root.join(&id));
     }
-    Ok(root)
+    Ok(WrittenCatalog { root, objects })
 }
 
 /// Triangles in one link's frame.
@@ -470,7 +480,10 @@ mod tests {
     #[test]
     fn catalog_objects_ingest_and_cover_motion_types() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = write_catalog(tmp.path(), &CatalogOptions { objects: 30, seed: 5, ..Default::default() }).unwrap();
+        let root = write_catalog(tmp.path(), &CatalogOptions { objects: 30, seed: 5, ..Default::default() }).unwrap().root;
+        // A smaller catalog written over it names only its own objects.
+        let small = write_catalog(tmp.path(), &CatalogOptions { objects: 4, seed: 5, ..Default::default() }).unwrap();
+        assert_eq!(small.objects.len(), 4);
         let objects = crate::urdf::object::discover(&root).unwrap();
         assert_eq!(objects.len(), 30);
         let mut motions = std::collections::BTreeSet::new();

@@ -55,9 +55,12 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let mut sources = Vec::new();
     if config.input.is_empty() {
         let opts = CatalogOptions { objects: config.objects.unwrap_or(DEFAULT_CATALOG_OBJECTS), seed: config.seed, categories: config.categories.clone() };
-        let root = write_catalog(&config.cache, &opts).with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
-        eprintln!("khfarm: wrote {} procedural objects to {}", opts.objects, root.display());
-        sources.extend(discover(&root).with_context(|| format!("cannot list {}", root.display()))?);
+        let written = write_catalog(&config.cache, &opts).with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
+        eprintln!("khfarm: wrote {} procedural objects to {}", opts.objects, written.root.display());
+        // Only this catalog's objects: the folder may hold more from an earlier, larger run.
+        let canonical = |p: &std::path::Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+        let ours: std::collections::BTreeSet<PathBuf> = written.objects.iter().map(|p| canonical(p)).collect();
+        sources.extend(discover(&written.root).with_context(|| format!("cannot list {}", written.root.display()))?.into_iter().filter(|s| s.urdf.parent().is_some_and(|dir| ours.contains(&canonical(dir)))));
     } else {
         for input in &config.input {
             let found = discover(input).with_context(|| format!("cannot read input {}", input.display()))?;

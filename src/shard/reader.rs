@@ -118,7 +118,7 @@ mod tests {
     #[test]
     fn shards_read_back_what_was_written() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = crate::catalog::write_catalog(tmp.path(), &crate::catalog::CatalogOptions { objects: 3, seed: 2, ..Default::default() }).unwrap();
+        let root = crate::catalog::write_catalog(tmp.path(), &crate::catalog::CatalogOptions { objects: 3, seed: 2, ..Default::default() }).unwrap().root;
         let obj = &crate::urdf::object::discover(&root).unwrap()[2];
         let model = KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
         let geometry = crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
