@@ -146,6 +146,71 @@ fn collect(found: &[bool], parts: usize) -> Vec<(u16, u16)> {
     out
 }
 
+/// Completes `pairs` so that the parts that have points form one connected graph: while it
+/// falls apart into components, the closest pair of parts in different components is added
+/// (Kruskal over part-to-part distances, each part's points strided to at most
+/// `CONNECT_POINTS`). A connected proximity graph is returned unchanged. Noisy scans leave
+/// gaps (a caster hidden under a seat, a shadow band across a hinge) wider than the
+/// proximity threshold; the method's over-complete graph has to contain the tree to recover it.
+pub fn connect_components(cloud: &LabelledCloud, parts: usize, pairs: &[(u16, u16)]) -> Vec<(u16, u16)> {
+    const CONNECT_POINTS: usize = 512;
+    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
+    for (p, &q) in cloud.part.iter().zip(&cloud.points) {
+        if (*p as usize) < parts {
+            members[*p as usize].push(q);
+        }
+    }
+    let seen: Vec<usize> = (0..parts).filter(|&p| !members[p].is_empty()).collect();
+    let mut root: Vec<usize> = (0..parts).collect();
+    fn find(root: &mut [usize], mut x: usize) -> usize {
+        while root[x] != x {
+            root[x] = root[root[x]];
+            x = root[x];
+        }
+        x
+    }
+    for &(a, b) in pairs {
+        let (ra, rb) = (find(&mut root, a as usize), find(&mut root, b as usize));
+        root[ra] = rb;
+    }
+    let components = {
+        let mut r: Vec<usize> = seen.iter().map(|&p| find(&mut root, p)).collect();
+        r.sort_unstable();
+        r.dedup();
+        r.len()
+    };
+    let mut out = pairs.to_vec();
+    if components <= 1 {
+        return out;
+    }
+    let strided: Vec<Vec<[f32; 3]>> = members.iter().map(|m| m.iter().step_by(m.len().div_ceil(CONNECT_POINTS).max(1)).copied().collect()).collect();
+    let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
+    for (i, &a) in seen.iter().enumerate() {
+        for &b in &seen[i + 1..] {
+            if find(&mut root, a) == find(&mut root, b) {
+                continue;
+            }
+            let mut best = f32::MAX;
+            for p in &strided[a] {
+                for q in &strided[b] {
+                    best = best.min((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2));
+                }
+            }
+            candidates.push((best, a, b));
+        }
+    }
+    candidates.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+    for (_, a, b) in candidates {
+        let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+        if ra != rb {
+            root[ra] = rb;
+            out.push((a as u16, b as u16));
+        }
+    }
+    out.sort_unstable();
+    out
+}
+
 /// Labels proximity pairs against the ground-truth tree; returns the edges and how many tree
 /// edges the graph misses.
 pub fn label_edges(pairs: &[(u16, u16)], tree: &[(PartId, PartId)]) -> (Vec<GraphEdge>, usize) {
@@ -212,5 +277,21 @@ mod tests {
         assert_eq!(edges[0], GraphEdge { a: 0, b: 1, in_tree: true, parent: Some(0) });
         assert_eq!(edges[1], GraphEdge { a: 0, b: 2, in_tree: false, parent: None });
         assert_eq!(edges[2].parent, Some(1));
+    }
+
+    // Parts on a line at x = 0, 1, 3, 3.5 (one point each) and part 4 without points. With
+    // pairs {(2, 3)} only, the completion adds (0, 1) (distance 1) and (1, 2) (distance 2),
+    // not (0, 2) or anything touching part 4; a connected graph comes back unchanged.
+    #[test]
+    fn connect_components_adds_the_closest_links() {
+        let mut cloud = LabelledCloud::default();
+        for (part, x) in [(0u16, 0.0f32), (1, 1.0), (2, 3.0), (3, 3.5)] {
+            cloud.points.push([x, 0.0, 0.0]);
+            cloud.part.push(part);
+            cloud.motion.push(0);
+        }
+        assert_eq!(connect_components(&cloud, 5, &[(2, 3)]), vec![(0, 1), (1, 2), (2, 3)]);
+        let connected = [(0, 1), (0, 2), (2, 3)];
+        assert_eq!(connect_components(&cloud, 5, &connected), connected.to_vec());
     }
 }

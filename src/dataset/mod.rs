@@ -316,7 +316,7 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
         times.sampling += clock.elapsed();
         let clock = std::time::Instant::now();
         let tree = model.tree_edges();
-        let pairs = graph::proximity_pairs(&cloud, model.parts.len(), threshold_m);
+        let pairs = graph::connect_components(&cloud, model.parts.len(), &graph::proximity_pairs(&cloud, model.parts.len(), threshold_m));
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
         times.graph += clock.elapsed();
