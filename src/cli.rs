@@ -22,34 +22,54 @@ pub enum Command {
     Scan(ScanArgs),
     /// Train from a dataset's train split (burn, CPU); resumes from RUN_DIR.
     Train(TrainArgs),
+    /// Evaluate a trained run on a dataset's test split: the method's metrics per category.
+    Eval(EvalArgs),
 }
 
-/// Training stages implemented so far.
+/// Training stages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Stage {
     /// The part autoencoder (PointNet encoder, Chamfer loss): the graph network's node encoder.
     Ae,
+    /// The kinematic graph network (GraphSAGE + EdgePooling) on ground-truth parts; needs `ae`.
+    Gnn,
+    /// The part segmentation network (PointNet++ backbone, 24 instance masks, motion types).
+    Seg,
+    /// Every stage in order: ae, gnn, seg.
+    All,
 }
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// A dataset folder written by `khfarm generate`
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
+    /// A dataset folder written by `khfarm generate`; repeatable (e.g. clean and noisy)
+    #[arg(long, value_name = "DIR", required = true)]
+    pub data: Vec<PathBuf>,
     /// The run folder: config.json, checkpoints, metrics.jsonl
     #[arg(long, value_name = "RUN_DIR")]
     pub out: PathBuf,
-    #[arg(long, value_enum, default_value = "ae")]
+    #[arg(long, value_enum, default_value = "all")]
     pub stage: Stage,
-    /// Epochs in total (a resumed run trains up to this many) [default: 10]
+    /// Epochs in total per stage (a resumed run trains up to this many) [default: ae 10, gnn 30, seg 20]
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Parts per step [default: 32]
+    /// Items per step [default: ae 32 parts, gnn 16 graphs, seg 8 clouds]
     #[arg(long)]
     pub batch: Option<usize>,
-    /// Learning rate [default: 1e-3]
+    /// Learning rate [default: ae 1e-3 (Nesterov SGD), gnn 1e-3 (Adam), seg 1e-4 (Adam)]
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Learning rate of the seg stage (overrides --lr for it)
+    #[arg(long)]
+    pub seg_lr: Option<f64>,
+    /// Epochs of the seg stage (overrides --epochs for it)
+    #[arg(long)]
+    pub seg_epochs: Option<usize>,
+    /// Points per cloud given to the segmentation network
+    #[arg(long, default_value_t = 1024)]
+    pub seg_points: usize,
+    /// Augment: rotation about z and scale jitter per axis (gnn: the part layout; seg: the cloud)
+    #[arg(long)]
+    pub augment: bool,
     /// Points per part
     #[arg(long, default_value_t = 256)]
     pub points: usize,
@@ -172,6 +192,35 @@ pub struct GenerateArgs {
     /// Folder the procedural catalog is written to [default: urdf_cache]
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A run folder written by `khfarm train`
+    #[arg(long, value_name = "RUN_DIR")]
+    pub run: PathBuf,
+    /// A dataset folder written by `khfarm generate` (its test split is evaluated)
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// The data are noisy scans (`generate --noisy`): compare with the paper's noisy rows
+    #[arg(long)]
+    pub noisy: bool,
+    /// Only the graph network on ground-truth segmentation (the paper's Table II)
+    #[arg(long)]
+    pub gt_segmentation: bool,
+    /// Evaluate the train split instead of the test split
+    #[arg(long)]
+    pub train_split: bool,
+    /// Write the metrics as JSON here
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+    /// Write per-sample predictions (parts, types, edges with probabilities, tree, root, and
+    /// the ground truth) as JSON lines here
+    #[arg(long, value_name = "FILE")]
+    pub dump_predictions: Option<PathBuf>,
+    /// Seed of the per-part point draws given to the node encoder
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

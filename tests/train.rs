@@ -18,9 +18,54 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     assert_eq!(lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect::<Vec<_>>(), vec![0, 1, 2]);
     assert!(lines.iter().all(|l| l["loss"].as_f64().unwrap().is_finite()));
     let config = read_json(&run.join("config.json"));
-    assert_eq!(config["ae"]["points"], 64);
+    assert_eq!(config["ae"]["model"]["points"], 64);
+    assert_eq!(config["backend"], "burn 0.22.1 flex (CPU)");
     assert!(run.join("ae/model.bpk").is_file());
     let bad = khfarm(&["train", "--data", tmp.path().join("missing").to_str().unwrap(), "--out", run.to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("manifest.json"), "{}", stderr(&bad));
+}
+
+// The whole learning half at the process boundary: generate a tiny set, train one short epoch
+// of every stage, evaluate. The tables are printed in the paper's layouts, the JSON report and
+// the dumped predictions agree (E_root recomputed here from the dump), and --noisy on clean
+// data is refused with a one-line reason.
+#[test]
+fn train_all_stages_then_eval_prints_the_tables() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
+    assert_success(&khfarm(&["generate", "--objects", "6", "--poses", "2", "--points", "1500", "--out", data.to_str().unwrap(), "--cache", cache.to_str().unwrap()]), "generate");
+    let out = khfarm(&["train", "--data", data.to_str().unwrap(), "--out", run.to_str().unwrap(), "--stage", "all", "--epochs", "1", "--points", "64", "--batch", "4", "--seg-points", "256"]);
+    assert_success(&out, "train --stage all");
+    for stage in ["ae", "gnn", "seg"] {
+        assert!(run.join(stage).join("model.bpk").is_file(), "{stage} checkpoint");
+        assert!(stderr(&out).contains(&format!("{stage} epoch 0:")), "{}", stderr(&out));
+    }
+    let (json, dump) = (tmp.path().join("eval.json"), tmp.path().join("pred.jsonl"));
+    let out = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--json", json.to_str().unwrap(), "--dump-predictions", dump.to_str().unwrap()]);
+    assert_success(&out, "eval");
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    for expected in ["Table II layout", "Table I layout", "end to end", "E_root", "Tree F1", "Overall", "99.73"] {
+        assert!(text.contains(expected), "missing {expected:?} in\n{text}");
+    }
+    let report = read_json(&json);
+    let overall = &report["gt_segmentation"]["Overall"];
+    let samples = overall["samples"].as_u64().unwrap() as usize;
+    assert!(samples > 0);
+    let map = report["segmentation"]["Overall"]["map_50"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&map), "{map}");
+    assert!(report["predicted_segmentation"]["Overall"]["tree_f1"].as_f64().unwrap() >= 0.0);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&dump).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let gt: Vec<&serde_json::Value> = lines.iter().filter(|l| l["segmentation"] == "ground_truth").collect();
+    assert_eq!(gt.len(), samples);
+    let wrong_roots = gt.iter().filter(|l| l["predicted"]["root"] != l["truth"]["root"]).count();
+    let e_root = 100.0 * wrong_roots as f64 / samples as f64;
+    assert!((e_root - overall["e_root"].as_f64().unwrap()).abs() < 1e-9, "E_root from the dump {e_root} vs the report {}", overall["e_root"]);
+    for l in &gt {
+        let parents = l["predicted"]["parent"].as_array().unwrap();
+        assert_eq!(parents.iter().filter(|p| p.is_null()).count(), 1, "one root per predicted tree");
+    }
+    let bad = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--noisy"]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(stderr(&bad).contains("holds clean samples"), "{}", stderr(&bad));
 }

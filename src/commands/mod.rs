@@ -1,5 +1,6 @@
 //! One module per subcommand, each `run(args) -> Outcome`: resolve, plan, then run.
 
+pub mod eval;
 pub mod generate;
 pub mod inspect;
 pub mod scan;
@@ -32,6 +33,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Inspect(args) => inspect::run(&args),
         Command::Scan(args) => scan::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
     }
 }
 

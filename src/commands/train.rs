@@ -1,9 +1,11 @@
-//! `khfarm train --data DIR --out RUN_DIR [--stage ae] [--epochs N] ...`: trains from a
-//! dataset's train split with burn's flex CPU backend, writing `config.json`, checkpoints and
-//! `metrics.jsonl` into RUN_DIR and resuming from the last checkpoint there.
+//! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|all] [--epochs N] ...`: trains from a
+//! dataset's train split with burn's flex CPU backend, writing `config.json` (the resolved
+//! configuration of every stage run), checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl`
+//! into RUN_DIR, resuming each stage from its last checkpoint there.
 //!
-//! Stages so far: `ae`, the part autoencoder whose encoder gives the graph network its node
-//! features. The segmentation and graph-network stages are still to come (issue 4).
+//! Stages: `ae`, the part autoencoder whose encoder gives the graph network its node
+//! features; `gnn`, the kinematic graph network on ground-truth parts (frozen encoder);
+//! `seg`, the part segmentation network.
 
 use std::io::IsTerminal;
 
@@ -13,45 +15,133 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::Outcome;
 use crate::cli::{Stage, TrainArgs};
 use crate::dataset::Split;
-use crate::kinematics::pose::{derive_seed, hash_str};
-use crate::learn::ae::{train_ae, AeConfig, AeTrainOptions};
-use crate::learn::graph_data::graph_example;
-use crate::shard::manifest::Manifest;
-use crate::shard::reader::read_shard;
+use crate::learn::ae::{load_encoder, train_ae, AeConfig, AeTrainOptions};
+use crate::learn::gnn::GnnConfig;
+use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
+use crate::learn::graph_data::load_split;
+
+pub const BACKEND: &str = "burn 0.22.1 flex (CPU)";
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
-    let manifest = Manifest::read(&args.data.join("manifest.json"))?;
-    match args.stage {
-        Stage::Ae => {
-            let config = AeConfig { points: args.points, ..Default::default() };
-            let defaults = AeTrainOptions::default();
-            let opts = AeTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), seed: args.seed };
-            let mut parts = Vec::new();
-            for shard in manifest.shards.iter().filter(|s| s.split == Split::Train) {
-                for sample in read_shard(&args.data.join(&shard.path), Some(&shard.sha256))? {
-                    let seed = derive_seed(opts.seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
-                    parts.extend(graph_example(&sample, config.points, seed).nodes.into_iter().map(|n| n.points));
-                }
-            }
-            std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-            let resolved = serde_json::json!({ "stage": "ae", "data": args.data, "backend": "burn flex (CPU)", "ae": config, "train": opts, "parts": parts.len() });
-            crate::shard::write_atomic(&args.out.join("config.json"), serde_json::to_string_pretty(&resolved)?.as_bytes())?;
-            eprintln!("khfarm: training the part autoencoder on {} parts from {} ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), args.data.display(), opts.epochs, opts.batch, opts.lr);
-            let steps_per_epoch = parts.len().div_ceil(opts.batch.max(1)) as u64;
-            let bar = if std::io::stderr().is_terminal() { ProgressBar::new(steps_per_epoch * opts.epochs as u64) } else { ProgressBar::hidden() };
-            bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
-            let logs = train_ae(&parts, &config, &opts, &args.out, |epoch, step, loss| {
-                bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
-                bar.set_message(format!("epoch {epoch} loss {loss:.5}"));
-            })?;
-            bar.finish_and_clear();
-            for log in &logs {
-                eprintln!("khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)", log.epoch, log.loss, log.steps, log.parts_per_s);
-            }
-            if logs.is_empty() {
-                eprintln!("khfarm: {} already holds {} epochs; nothing to do", args.out.display(), opts.epochs);
-            }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let stages: &[Stage] = match args.stage {
+        Stage::All => &[Stage::Ae, Stage::Gnn, Stage::Seg],
+        Stage::Ae => &[Stage::Ae],
+        Stage::Gnn => &[Stage::Gnn],
+        Stage::Seg => &[Stage::Seg],
+    };
+    for stage in stages {
+        match stage {
+            Stage::Ae => train_ae_stage(args)?,
+            Stage::Gnn => train_gnn_stage(args)?,
+            Stage::Seg => train_seg_stage(args)?,
+            Stage::All => unreachable!("expanded above"),
         }
     }
     Ok(Outcome::Success)
+}
+
+/// Records the stage's resolved configuration in RUN_DIR/config.json (other stages kept).
+fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> anyhow::Result<()> {
+    let path = args.out.join("config.json");
+    let mut all: serde_json::Map<String, serde_json::Value> = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    all.insert("backend".into(), BACKEND.into());
+    all.insert("data".into(), serde_json::json!(args.data));
+    all.insert(stage.into(), resolved);
+    Ok(crate::shard::write_atomic(&path, serde_json::to_string_pretty(&all)?.as_bytes())?)
+}
+
+/// The train split of every `--data` folder, in the order given.
+fn train_graphs(args: &TrainArgs, points: usize, seed: u64) -> anyhow::Result<Vec<crate::learn::graph_data::GraphExample>> {
+    let mut out = Vec::new();
+    for dir in &args.data {
+        out.extend(load_split(dir, Split::Train, points, seed)?);
+    }
+    Ok(out)
+}
+
+fn progress(total_steps: u64) -> ProgressBar {
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(total_steps) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
+    bar
+}
+
+fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
+    let config = AeConfig { points: args.points, ..Default::default() };
+    let defaults = AeTrainOptions::default();
+    let opts = AeTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), seed: args.seed, ..defaults };
+    let parts: Vec<Vec<[f32; 3]>> = train_graphs(args, config.points, opts.seed)?.into_iter().filter(|e| e.pose_index < opts.poses_per_object).flat_map(|e| e.nodes.into_iter().map(|n| n.points)).collect();
+    record_config(args, "ae", serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }))?;
+    eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
+    let steps_per_epoch = parts.len().div_ceil(opts.batch.max(1)) as u64;
+    let bar = progress(steps_per_epoch * opts.epochs as u64);
+    let logs = train_ae(&parts, &config, &opts, &args.out, |epoch, step, loss| {
+        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
+        bar.set_message(format!("ae epoch {epoch} loss {loss:.5}"));
+    })?;
+    bar.finish_and_clear();
+    for log in &logs {
+        eprintln!("khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)", log.epoch, log.loss, log.steps, log.parts_per_s);
+    }
+    if logs.is_empty() {
+        eprintln!("khfarm: {} already holds {} ae epochs; nothing to do", args.out.display(), opts.epochs);
+    }
+    Ok(())
+}
+
+fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
+    let device = burn::tensor::Device::flex();
+    let (encoder, ae) = load_encoder(&args.out, &device)?;
+    let config = GnnConfig { latent: ae.latent, ..Default::default() };
+    let defaults = GnnTrainOptions::default();
+    let opts = GnnTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
+    let clock = std::time::Instant::now();
+    let examples = encode(&encoder, train_graphs(args, ae.points, opts.seed)?, ae.latent, &device);
+    let nodes: usize = examples.iter().map(|e| e.nodes()).sum();
+    eprintln!("khfarm: encoded {} graphs ({} parts) in {:.1} s", examples.len(), nodes, clock.elapsed().as_secs_f64());
+    record_config(args, "gnn", serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }))?;
+    eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
+    let steps_per_epoch = examples.len().div_ceil(opts.batch.max(1)) as u64;
+    let bar = progress(steps_per_epoch * opts.epochs as u64);
+    let logs = train_gnn(&examples, &config, &opts, &args.out, |epoch, step, loss| {
+        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
+        bar.set_message(format!("gnn epoch {epoch} loss {loss:.4}"));
+    })?;
+    bar.finish_and_clear();
+    for log in &logs {
+        let [m, r, e, d] = log.parts;
+        eprintln!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s);
+    }
+    if logs.is_empty() {
+        eprintln!("khfarm: {} already holds {} gnn epochs; nothing to do", args.out.display(), opts.epochs);
+    }
+    Ok(())
+}
+
+fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
+    use crate::learn::seg::{load_seg_split, train_seg, SegConfig, SegTrainOptions};
+    let config = SegConfig { points: args.seg_points, ..Default::default() };
+    let defaults = SegTrainOptions::default();
+    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
+    let mut samples = Vec::new();
+    for dir in &args.data {
+        samples.extend(load_seg_split(dir, Split::Train, config.points, opts.seed)?);
+    }
+    record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
+    eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
+    let steps_per_epoch = samples.len().div_ceil(opts.batch.max(1)) as u64;
+    let bar = progress(steps_per_epoch * opts.epochs as u64);
+    let logs = train_seg(&samples, &config, &opts, &args.out, |epoch, step, loss| {
+        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
+        bar.set_message(format!("seg epoch {epoch} loss {loss:.4}"));
+    })?;
+    bar.finish_and_clear();
+    for log in &logs {
+        let [m, i, c] = log.parts;
+        eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
+    }
+    if logs.is_empty() {
+        eprintln!("khfarm: {} already holds {} seg epochs; nothing to do", args.out.display(), opts.epochs);
+    }
+    Ok(())
 }

@@ -7,6 +7,8 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::{Device, Tensor};
 
+use super::checkpoint::{append_line, Checkpoint};
+
 /// Sizes of the autoencoder. Every field documents its default.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct AeConfig {
@@ -107,11 +109,14 @@ pub struct AeTrainOptions {
     pub lr: f64,
     /// Seed of part sampling and shuffling. Default: 0.
     pub seed: u64,
+    /// Poses per object whose parts are used (a part's shape repeats across poses; only its
+    /// orientation changes). Default: 3.
+    pub poses_per_object: u32,
 }
 
 impl Default for AeTrainOptions {
     fn default() -> Self {
-        Self { epochs: 10, batch: 32, lr: 1e-3, seed: 0 }
+        Self { epochs: 10, batch: 32, lr: 1e-3, seed: 0, poses_per_object: 3 }
     }
 }
 
@@ -125,37 +130,20 @@ pub struct EpochLog {
     pub parts_per_s: f64,
 }
 
-/// The training state written after every epoch, for resuming.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
-struct AeState {
-    epochs_done: usize,
-    config: AeConfig,
-}
-
 /// Trains (or resumes training of) the autoencoder on `parts` (each `config.points` normalised
 /// points) in `run_dir/ae/`, appending one `EpochLog` per epoch to `run_dir/metrics.jsonl`.
 /// Returns the logs of the epochs run now.
 pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
-    use anyhow::Context;
     use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
 
     anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
-    let dir = run_dir.join("ae");
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let checkpoint = Checkpoint::create(run_dir, "ae")?;
     let device = Device::flex().autodiff();
-    let mut model = PartAutoencoder::new(config, &device);
-    let mut optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
-    let state_path = dir.join("state.json");
-    let mut start = 0;
-    if let Ok(text) = std::fs::read_to_string(&state_path) {
-        let state: AeState = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
-        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?}", dir.display(), state.config, config);
-        model = model.try_load_file(dir.join("model.bpk")).with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
-        optim = optim.load(dir.join("optim.bin")).with_context(|| format!("cannot load {}", dir.join("optim.bin").display()))?;
-        start = state.epochs_done;
-    }
+    let model = PartAutoencoder::new(config, &device);
+    let optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
+    let (mut model, mut optim, start) = checkpoint.resume(model, optim, config)?;
     let mut logs = Vec::new();
     let mut order: Vec<usize> = (0..parts.len()).collect();
     for epoch in start..opts.epochs {
@@ -180,21 +168,17 @@ pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOption
         }
         let secs = clock.elapsed().as_secs_f64();
         let log = EpochLog { stage: "ae".into(), epoch, loss: sum / steps.max(1) as f64, steps, parts_per_s: parts.len() as f64 / secs.max(1e-9) };
-        model.clone().save_file(dir.join("model.bpk")).with_context(|| format!("cannot save {}", dir.join("model.bpk").display()))?;
-        optim.save(dir.join("optim.bin")).with_context(|| format!("cannot save {}", dir.join("optim.bin").display()))?;
-        crate::shard::write_atomic(&state_path, serde_json::to_string(&AeState { epochs_done: epoch + 1, config: config.clone() })?.as_bytes())?;
+        checkpoint.save(&model, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
         logs.push(log);
     }
     Ok(logs)
 }
 
-fn append_line(path: &std::path::Path, line: &str) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
-    writeln!(f, "{line}")?;
-    f.sync_all()?;
-    Ok(())
+/// The trained autoencoder's encoder and configuration, on `device`.
+pub fn load_encoder(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(PointNetEncoder, AeConfig)> {
+    let (model, config, _) = Checkpoint::load_trained(run_dir, "ae", |c: &AeConfig| PartAutoencoder::new(c, device))?;
+    Ok((model.encoder, config))
 }
 
 #[cfg(test)]
@@ -238,7 +222,7 @@ mod tests {
             })
             .collect();
         let tmp = tempfile::tempdir().unwrap();
-        let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0 };
+        let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0, poses_per_object: 1 };
         let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), |_, _, _| {}).unwrap();
         assert_eq!(logs.len(), 30);
         let resumed = train_ae(&parts, &config, &opts, tmp.path(), |_, _, _| {}).unwrap();

@@ -26,7 +26,11 @@ pub struct NodeInput {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraphExample {
+    pub object_id: String,
+    pub pose_index: u32,
     pub category: String,
+    /// "clean" or "noisy".
+    pub data_type: String,
     pub nodes: Vec<NodeInput>,
     /// Candidate edges between node indices.
     pub edges: Vec<(usize, usize)>,
@@ -38,12 +42,12 @@ pub struct GraphExample {
     pub tree: Tree,
 }
 
-/// Builds the example; points are drawn per part with replacement, seeded by `seed`.
-pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -> GraphExample {
-    let record = &sample.record;
-    let parts = record.parts.len();
+/// One node per label that has points (in label order): its points drawn with replacement
+/// (seeded), centred and scaled into the unit ball, with centroid and extent. Also returns the
+/// node of each label (`None` for labels without points).
+pub fn nodes_from_cloud(points: &[[f32; 3]], labels: &[u16], parts: usize, points_per_part: usize, seed: u64) -> (Vec<NodeInput>, Vec<Option<usize>>) {
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); parts];
-    for (i, &p) in sample.cloud.part.iter().enumerate() {
+    for (i, &p) in labels.iter().enumerate() {
         if (p as usize) < parts {
             members[p as usize].push(i);
         }
@@ -54,12 +58,11 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut nodes = Vec::new();
-    let mut motion = Vec::new();
     for (p, m) in members.iter().enumerate() {
         if m.is_empty() {
             continue;
         }
-        let pts: Vec<[f32; 3]> = m.iter().map(|&i| sample.cloud.points[i]).collect();
+        let pts: Vec<[f32; 3]> = m.iter().map(|&i| points[i]).collect();
         let (mut lo, mut hi, mut sum) = ([f32::MAX; 3], [f32::MIN; 3], [0f64; 3]);
         for q in &pts {
             for k in 0..3 {
@@ -77,8 +80,16 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
             })
             .collect();
         nodes.push(NodeInput { part: p as u16, points, centroid, extent: [0, 1, 2].map(|k| hi[k] - lo[k]) });
-        motion.push(record.parts[p].motion);
     }
+    (nodes, node_of)
+}
+
+/// Builds the example; points are drawn per part with replacement, seeded by `seed`.
+pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -> GraphExample {
+    let record = &sample.record;
+    let parts = record.parts.len();
+    let (nodes, node_of) = nodes_from_cloud(&sample.cloud.points, &sample.cloud.part, parts, points_per_part, seed);
+    let motion: Vec<u8> = nodes.iter().map(|n| record.parts[n.part as usize].motion).collect();
     // The tree over nodes: each node's parent is its nearest ancestor part that has a node.
     let part_parent: Vec<Option<usize>> = record.parts.iter().map(|p| p.parent.map(|x| x as usize)).collect();
     let nearest_node_ancestor = |mut p: usize| -> Option<usize> {
@@ -115,7 +126,24 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
         edge_in_tree.push(in_tree);
         edge_first_is_parent.push(tree.parent[b] == Some(a));
     }
-    GraphExample { category: record.category.clone(), nodes, edges, edge_in_tree, edge_first_is_parent, motion, tree }
+    GraphExample { object_id: record.object_id.clone(), pose_index: record.pose_index, category: record.category.clone(), data_type: record.data_type.clone(), nodes, edges, edge_in_tree, edge_first_is_parent, motion, tree }
+}
+
+/// Every sample of `split` in the dataset at `data_dir` as a graph example, read shard by
+/// shard (a sample's cloud is dropped once its example is built). Part points are drawn with
+/// a seed derived from `seed`, the object and the pose.
+pub fn load_split(data_dir: &std::path::Path, split: crate::dataset::Split, points_per_part: usize, seed: u64) -> anyhow::Result<Vec<GraphExample>> {
+    use crate::kinematics::pose::{derive_seed, hash_str};
+    let manifest = crate::shard::manifest::Manifest::read(&data_dir.join("manifest.json"))?;
+    let mut out = Vec::new();
+    for shard in manifest.shards.iter().filter(|s| s.split == split) {
+        let path = data_dir.join(&shard.path);
+        for sample in crate::shard::reader::read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
+            let example_seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
+            out.push(graph_example(&sample, points_per_part, example_seed));
+        }
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

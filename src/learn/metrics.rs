@@ -116,12 +116,32 @@ pub struct StructureErrors {
 
 impl StructureErrors {
     pub fn add(&mut self, truth: &GraphTruth, pred: &GraphPrediction) {
-        let n = truth.motion.len();
-        self.nodes += n;
-        self.type_wrong += (0..n).filter(|&i| truth.motion[i] != pred.motion[i]).count();
-        let truth_edges = truth.tree.edges();
-        for (k, &(a, b)) in truth.candidates.iter().enumerate() {
-            let parent = truth_edges.iter().find_map(|&(p, c)| ((p, c) == (a, b) || (p, c) == (b, a)).then_some(p));
+        let identity: Vec<Option<usize>> = (0..truth.motion.len()).map(Some).collect();
+        self.add_matched(truth, pred, &truth.candidates, &identity);
+    }
+
+    /// With predicted segmentation: `pred` is over its own nodes and candidate edges
+    /// (`pred_edges`), `pred_to_truth[i]` the ground-truth node predicted node `i` was matched
+    /// to. E_type counts the matched predicted nodes; E_exist the candidate edges whose both
+    /// ends are matched (a tree edge when their counterparts are parent and child); E_dir those
+    /// of them that are tree edges; E_root is wrong unless the predicted root is matched to the
+    /// ground-truth root; Tree F1 traverses through the matching.
+    pub fn add_matched(&mut self, truth: &GraphTruth, pred: &GraphPrediction, pred_edges: &[(usize, usize)], pred_to_truth: &[Option<usize>]) {
+        for (i, t) in pred_to_truth.iter().enumerate() {
+            if let Some(t) = *t {
+                self.nodes += 1;
+                self.type_wrong += (truth.motion[t] != pred.motion[i]) as usize;
+            }
+        }
+        for (k, &(a, b)) in pred_edges.iter().enumerate() {
+            let (Some(ta), Some(tb)) = (pred_to_truth[a], pred_to_truth[b]) else { continue };
+            let parent = if truth.tree.parent[tb] == Some(ta) {
+                Some(a)
+            } else if truth.tree.parent[ta] == Some(tb) {
+                Some(b)
+            } else {
+                None
+            };
             self.candidates += 1;
             self.exist_wrong += ((pred.p_exist[k] >= 0.5) != parent.is_some()) as usize;
             if let Some(p) = parent {
@@ -131,9 +151,8 @@ impl StructureErrors {
             }
         }
         self.objects += 1;
-        self.root_wrong += (pred.root != truth.tree.root) as usize;
-        let identity: Vec<Option<usize>> = (0..n).map(Some).collect();
-        self.tree_f1_sum += tree_f1(&pred.tree, &truth.tree, &identity);
+        self.root_wrong += (pred_to_truth.get(pred.root).copied().flatten() != Some(truth.tree.root)) as usize;
+        self.tree_f1_sum += tree_f1(&pred.tree, &truth.tree, pred_to_truth);
     }
 
     /// (E_type, E_exist, E_dir, E_root, Tree F1), all in percent.
@@ -260,5 +279,27 @@ mod tests {
         assert_eq!(r, 0.0);
         // Predicted tree 0->1, 0->2 against 0->1->2: root + (1 and its edge) = 3 of 5 each way.
         assert!((f1 - 60.0).abs() < 1e-9);
+    }
+
+    // Predicted segmentation: predicted nodes [x, y, z] matched to truth [1, 0, none]; truth
+    // tree 0 -> 1 -> 2. Predicted edges (x, y) (matched: truth 1-0, a tree edge with parent y)
+    // and (y, z) (z unmatched: not counted).
+    #[test]
+    fn structure_errors_with_a_matching_by_hand() {
+        let truth = GraphTruth { motion: vec![0, 1, 2], tree: tree(0, &[None, Some(0), Some(1)]), candidates: vec![] };
+        let pred = GraphPrediction {
+            motion: vec![1, 3, 0], // x -> truth 1 (motion 1): right; y -> truth 0 (0): wrong
+            root: 1,               // y, matched to the truth root
+            p_exist: vec![0.7, 0.9],
+            p_a_parent: vec![0.8, 0.5], // (x, y): says x is the parent; truth: y
+            tree: tree(1, &[Some(1), None, Some(0)]),
+        };
+        let mut e = StructureErrors::default();
+        e.add_matched(&truth, &pred, &[(0, 1), (1, 2)], &[Some(1), Some(0), None]);
+        assert_eq!((e.nodes, e.type_wrong, e.candidates, e.exist_wrong, e.tree_edges, e.dir_wrong, e.root_wrong), (2, 1, 1, 0, 1, 1, 0));
+        // Tree F1: predicted y -> x -> z maps to 0 -> 1 -> (unmatched): precision 3 of 5;
+        // recall: truth 0 -> 1 matched (3 items), 2 has no counterpart: 3 of 5. F1 = 0.6.
+        let [.., f1] = e.percent();
+        assert!((f1 - 60.0).abs() < 1e-9, "{f1}");
     }
 }

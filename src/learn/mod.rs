@@ -4,8 +4,13 @@
 //! The burn models, datasets and training will live here too, and only here.
 
 pub mod ae;
+pub mod checkpoint;
+pub mod gnn;
+pub mod gnn_train;
 pub mod graph_data;
 pub mod hierarchy;
 pub mod matching;
 pub mod metrics;
+pub mod paper;
 pub mod sampling;
+pub mod seg;

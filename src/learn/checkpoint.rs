@@ -1,0 +1,78 @@
+//! One training stage's checkpoint folder, `RUN_DIR/<stage>/`: the model (`model.bpk`, burn's
+//! burnpack), the optimizer state (`optim.bin`) and `state.json` (epochs done and the stage's
+//! configuration). Files are written to a temporary name and renamed, so a run killed mid-save
+//! keeps its previous checkpoint; resuming with another configuration is refused.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+#[derive(Serialize, serde::Deserialize)]
+struct State<C> {
+    epochs_done: usize,
+    config: C,
+}
+
+pub struct Checkpoint {
+    dir: PathBuf,
+}
+
+impl Checkpoint {
+    /// Creates `run_dir/stage/` if needed.
+    pub fn create(run_dir: &Path, stage: &str) -> anyhow::Result<Self> {
+        let dir = run_dir.join(stage);
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(Self { dir })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Loads model and optimizer state if this stage was trained before (with the same
+    /// configuration); returns the number of epochs already done (0 for a fresh stage).
+    pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(&self, model: M, optim: ModuleOptimizer, config: &C) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
+        let state_path = self.dir.join("state.json");
+        let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok((model, optim, 0)) };
+        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", self.dir.display(), state.config, config);
+        let model = model.try_load_file(self.dir.join("model.bpk")).with_context(|| format!("cannot load {}", self.dir.join("model.bpk").display()))?;
+        let optim = optim.load(self.dir.join("optim.bin")).with_context(|| format!("cannot load {}", self.dir.join("optim.bin").display()))?;
+        Ok((model, optim, state.epochs_done))
+    }
+
+    pub fn save<M: Module, C: Serialize>(&self, model: &M, optim: &ModuleOptimizer, config: &C, epochs_done: usize) -> anyhow::Result<()> {
+        let renamed = |name: &str, write: &dyn Fn(&Path) -> anyhow::Result<()>| -> anyhow::Result<()> {
+            let tmp = self.dir.join(format!("{name}.tmp"));
+            write(&tmp).with_context(|| format!("cannot save {}", tmp.display()))?;
+            std::fs::rename(&tmp, self.dir.join(name)).with_context(|| format!("cannot rename {}", tmp.display()))
+        };
+        renamed("model.bpk", &|p| Ok(model.clone().save_file(p)?))?;
+        renamed("optim.bin", &|p| Ok(optim.save(p)?))?;
+        crate::shard::write_atomic(&self.dir.join("state.json"), serde_json::to_string(&State { epochs_done, config })?.as_bytes())?;
+        Ok(())
+    }
+
+    /// For inference: the trained model of `run_dir/stage/` and its configuration.
+    pub fn load_trained<M: Module, C: DeserializeOwned>(run_dir: &Path, stage: &str, build: impl FnOnce(&C) -> M) -> anyhow::Result<(M, C, usize)> {
+        let dir = run_dir.join(stage);
+        let state_path = dir.join("state.json");
+        let text = std::fs::read_to_string(&state_path).with_context(|| format!("{} has no trained `{stage}` stage (missing {}); run `khfarm train --stage {stage}` first", run_dir.display(), state_path.display()))?;
+        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        let model = build(&state.config).try_load_file(dir.join("model.bpk")).with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
+        Ok((model, state.config, state.epochs_done))
+    }
+}
+
+/// Appends one line to `path` (the run's `metrics.jsonl`) and syncs it.
+pub fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    writeln!(f, "{line}")?;
+    f.sync_all()?;
+    Ok(())
+}

@@ -1,0 +1,342 @@
+//! Training and inference of the kinematic graph network on ground-truth segmentation.
+//!
+//! Each stored sample becomes a `GnnExample`: the pre-trained part encoder's latent per node
+//! (the encoder is frozen: its features are computed once), the node's centroid and extent
+//! in the object's normalised frame (centre of the parts' bounding box at 0, half-diagonal
+//! 1), the candidate edges and the labels. Training: Adam (lr 1e-3), loss = motion
+//! cross-entropy + root cross-entropy (softmax over each graph's nodes) + edge-existence BCE
+//! over all candidate edges + edge-direction BCE over the tree edges. Optional augmentation
+//! rotates the layout about the object's z (up) axis and jitters its scale per axis.
+
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::ae::PointNetEncoder;
+use super::checkpoint::{append_line, Checkpoint};
+use super::gnn::{bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY, MOTION_CLASSES};
+use super::graph_data::{GraphExample, NodeInput};
+use super::hierarchy::{mst_hierarchy, Tree};
+use super::metrics::GraphPrediction;
+use crate::kinematics::pose::derive_seed;
+
+/// A graph example with its node latents computed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GnnExample {
+    pub category: String,
+    pub latents: Vec<f32>,
+    pub geometry: Vec<[f32; GEOMETRY]>,
+    pub edges: Vec<(usize, usize)>,
+    pub edge_in_tree: Vec<bool>,
+    pub edge_first_is_parent: Vec<bool>,
+    pub motion: Vec<u8>,
+    pub tree: Tree,
+}
+
+impl GnnExample {
+    pub fn nodes(&self) -> usize {
+        self.geometry.len()
+    }
+}
+
+/// Centroid and extent of each node in the object's normalised frame.
+pub fn normalised_geometry(nodes: &[NodeInput]) -> Vec<[f32; GEOMETRY]> {
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for n in nodes {
+        for k in 0..3 {
+            lo[k] = lo[k].min(n.centroid[k] - 0.5 * n.extent[k]);
+            hi[k] = hi[k].max(n.centroid[k] + 0.5 * n.extent[k]);
+        }
+    }
+    let centre: [f32; 3] = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
+    let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt().max(1e-9) * 0.5;
+    nodes.iter().map(|n| [(n.centroid[0] - centre[0]) / scale, (n.centroid[1] - centre[1]) / scale, (n.centroid[2] - centre[2]) / scale, n.extent[0] / scale, n.extent[1] / scale, n.extent[2] / scale]).collect()
+}
+
+/// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time.
+pub fn encode(encoder: &PointNetEncoder, examples: Vec<GraphExample>, latent: usize, device: &Device) -> Vec<GnnExample> {
+    const CHUNK: usize = 512;
+    let parts: Vec<&NodeInput> = examples.iter().flat_map(|e| &e.nodes).collect();
+    let mut latents: Vec<f32> = Vec::with_capacity(parts.len() * latent);
+    for chunk in parts.chunks(CHUNK) {
+        let n = chunk[0].points.len();
+        let flat: Vec<f32> = chunk.iter().flat_map(|p| p.points.iter().flatten().copied()).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(flat, [chunk.len(), n, 3]), device);
+        latents.extend(encoder.forward(x).into_data().try_to_vec::<f32>().expect("f32 latents"));
+    }
+    let mut offset = 0;
+    examples
+        .into_iter()
+        .map(|e| {
+            let n = e.nodes.len();
+            let out = GnnExample { category: e.category, latents: latents[offset * latent..(offset + n) * latent].to_vec(), geometry: normalised_geometry(&e.nodes), edges: e.edges, edge_in_tree: e.edge_in_tree, edge_first_is_parent: e.edge_first_is_parent, motion: e.motion, tree: e.tree };
+            offset += n;
+            out
+        })
+        .collect()
+}
+
+/// Rotation about z by a uniform angle and per-axis scale in [0.9, 1.1] of a layout.
+fn augment(geometry: &[[f32; GEOMETRY]], rng: &mut ChaCha8Rng) -> Vec<[f32; GEOMETRY]> {
+    let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+    let s: [f32; 3] = [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)];
+    let (sin, cos) = angle.sin_cos();
+    geometry
+        .iter()
+        .map(|g| {
+            let (x, y) = (cos * g[0] - sin * g[1], sin * g[0] + cos * g[1]);
+            // The axis-aligned box around the rotated box.
+            let (ex, ey) = (cos.abs() * g[3] + sin.abs() * g[4], sin.abs() * g[3] + cos.abs() * g[4]);
+            [x * s[0], y * s[1], g[2] * s[2], ex * s[0], ey * s[1], g[5] * s[2]]
+        })
+        .collect()
+}
+
+/// A batch on the device: inputs and targets.
+pub struct Batch {
+    pub graph: GraphBatch,
+    pub latents: Tensor<2>,
+    pub geometry: Tensor<2>,
+    motion_one_hot: Tensor<2>,
+    membership: Tensor<2>,
+    root_one_hot: Tensor<2>,
+    edge_exists: Tensor<2>,
+    edge_first_parent: Tensor<2>,
+    edge_is_tree: Tensor<2>,
+    all_edges: Tensor<2>,
+}
+
+pub fn make_batch(examples: &[&GnnExample], latent: usize, mut rng: Option<&mut ChaCha8Rng>, device: &Device) -> Batch {
+    let nodes: usize = examples.iter().map(|e| e.nodes()).sum();
+    let graphs = examples.len();
+    let (mut latents, mut geometry, mut motion) = (Vec::with_capacity(nodes * latent), Vec::with_capacity(nodes * GEOMETRY), vec![0f32; nodes * MOTION_CLASSES]);
+    let (mut membership, mut root) = (vec![0f32; graphs * nodes], vec![0f32; graphs * nodes]);
+    let (mut edges, mut graph_of) = (Vec::new(), Vec::with_capacity(nodes));
+    let (mut exists, mut first_parent) = (Vec::new(), Vec::new());
+    let mut offset = 0;
+    for (g, e) in examples.iter().enumerate() {
+        latents.extend_from_slice(&e.latents);
+        let layout = match rng.as_deref_mut() {
+            Some(rng) => augment(&e.geometry, rng),
+            None => e.geometry.clone(),
+        };
+        geometry.extend(layout.iter().flatten());
+        for (i, &m) in e.motion.iter().enumerate() {
+            motion[(offset + i) * MOTION_CLASSES + (m as usize).min(MOTION_CLASSES - 1)] = 1.0;
+            membership[g * nodes + offset + i] = 1.0;
+            graph_of.push(g);
+        }
+        root[g * nodes + offset + e.tree.root] = 1.0;
+        for (k, &(a, b)) in e.edges.iter().enumerate() {
+            edges.push((offset + a, offset + b));
+            exists.push(e.edge_in_tree[k] as u8 as f32);
+            first_parent.push(e.edge_first_is_parent[k] as u8 as f32);
+        }
+        offset += e.nodes();
+    }
+    let f2 = |v: Vec<f32>, shape: [usize; 2]| Tensor::<2>::from_data(TensorData::new(v, shape), device);
+    let e = edges.len();
+    Batch {
+        graph: GraphBatch { nodes, edges, graph_of, graphs },
+        latents: f2(latents, [nodes, latent]),
+        geometry: f2(geometry, [nodes, GEOMETRY]),
+        motion_one_hot: f2(motion, [nodes, MOTION_CLASSES]),
+        membership: f2(membership, [graphs, nodes]),
+        root_one_hot: f2(root, [graphs, nodes]),
+        edge_is_tree: f2(exists.clone(), [e, 1]),
+        edge_exists: f2(exists, [e, 1]),
+        edge_first_parent: f2(first_parent, [e, 1]),
+        all_edges: Tensor::<2>::ones([e, 1], device),
+    }
+}
+
+/// The four losses of a batch, summed; also returned one by one (motion, root, exist, dir).
+pub fn batch_loss(net: &KinematicGnn, batch: &Batch) -> (Tensor<1>, [f32; 4]) {
+    let out = net.forward(batch.latents.clone(), batch.geometry.clone(), &batch.graph);
+    let motion = cross_entropy(out.motion, batch.motion_one_hot.clone());
+    let root = root_loss(out.root, batch.membership.clone(), batch.root_one_hot.clone());
+    let mut total = motion.clone() + root.clone();
+    let mut parts = [motion.into_scalar::<f32>(), root.into_scalar::<f32>(), 0.0, 0.0];
+    if !batch.graph.edges.is_empty() {
+        let exist = bce_with_logits(out.exist, batch.edge_exists.clone(), batch.all_edges.clone());
+        let dir = bce_with_logits(out.direction, batch.edge_first_parent.clone(), batch.edge_is_tree.clone());
+        parts[2] = exist.clone().into_scalar();
+        parts[3] = dir.clone().into_scalar();
+        total = total + exist + dir;
+    }
+    (total, parts)
+}
+
+/// How the graph network is trained. Every field documents its default.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct GnnTrainOptions {
+    /// Default: 30.
+    pub epochs: usize,
+    /// Graphs per step. Default: 16.
+    pub batch: usize,
+    /// Adam's learning rate. Default: 1e-3.
+    pub lr: f64,
+    /// Rotate about z and jitter the scale of each graph's layout. Default: false.
+    pub augment: bool,
+    pub seed: u64,
+}
+
+impl Default for GnnTrainOptions {
+    fn default() -> Self {
+        Self { epochs: 30, batch: 16, lr: 1e-3, augment: false, seed: 0 }
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct GnnEpochLog {
+    pub stage: String,
+    pub epoch: usize,
+    pub loss: f64,
+    /// Mean motion, root, existence and direction losses.
+    pub parts: [f64; 4],
+    pub steps: usize,
+    pub graphs_per_s: f64,
+}
+
+/// Trains (or resumes) the graph network in `run_dir/gnn/`; one `GnnEpochLog` per epoch to
+/// `run_dir/metrics.jsonl`.
+pub fn train_gnn(examples: &[GnnExample], config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
+    anyhow::ensure!(!examples.is_empty(), "no training graphs: the dataset's train split has no sample with parts");
+    let checkpoint = Checkpoint::create(run_dir, "gnn")?;
+    let device = Device::flex().autodiff();
+    let net = KinematicGnn::new(config, &device);
+    let optim = burn::optim::AdamConfig::new().init();
+    let (mut net, mut optim, start) = checkpoint.resume(net, optim, config)?;
+    let mut logs = Vec::new();
+    let mut order: Vec<usize> = (0..examples.len()).collect();
+    for epoch in start..opts.epochs {
+        let clock = std::time::Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[0x676e6e, epoch as u64]));
+        order.sort_unstable();
+        order.shuffle(&mut rng);
+        let (mut sum, mut part_sums, mut steps) = (0.0, [0.0f64; 4], 0);
+        for chunk in order.chunks(opts.batch.max(1)) {
+            let picked: Vec<&GnnExample> = chunk.iter().map(|&i| &examples[i]).collect();
+            let batch = make_batch(&picked, config.latent, opts.augment.then_some(&mut rng), &device);
+            let (loss, parts) = batch_loss(&net, &batch);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(opts.lr, net, grads);
+            sum += value;
+            for k in 0..4 {
+                part_sums[k] += parts[k] as f64;
+            }
+            steps += 1;
+            on_step(epoch, steps, value);
+        }
+        let secs = clock.elapsed().as_secs_f64();
+        let n = steps.max(1) as f64;
+        let log = GnnEpochLog { stage: "gnn".into(), epoch, loss: sum / n, parts: part_sums.map(|s| s / n), steps, graphs_per_s: examples.len() as f64 / secs.max(1e-9) };
+        checkpoint.save(&net, &optim, config, epoch + 1)?;
+        append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        logs.push(log);
+    }
+    Ok(logs)
+}
+
+/// Predictions for `examples` (any device; `net` without autodiff for speed), `batch` graphs
+/// at a time: argmax motion, argmax root, sigmoid edge probabilities, MST tree from the root.
+pub fn predict(net: &KinematicGnn, examples: &[GnnExample], latent: usize, batch: usize, device: &Device) -> Vec<GraphPrediction> {
+    let mut out = Vec::with_capacity(examples.len());
+    for chunk in examples.chunks(batch.max(1)) {
+        let picked: Vec<&GnnExample> = chunk.iter().collect();
+        let b = make_batch(&picked, latent, None, device);
+        let o = net.forward(b.latents.clone(), b.geometry.clone(), &b.graph);
+        let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
+        let root: Vec<f32> = o.root.into_data().try_to_vec().expect("f32");
+        let (exist, dir): (Vec<f32>, Vec<f32>) = if b.graph.edges.is_empty() { (Vec::new(), Vec::new()) } else { (sigmoid(o.exist).into_data().try_to_vec().expect("f32"), sigmoid(o.direction).into_data().try_to_vec().expect("f32")) };
+        let p_root = root_probabilities(&root, &b.graph);
+        let (mut node0, mut edge0) = (0, 0);
+        for e in chunk {
+            let n = e.nodes();
+            let motion_n: Vec<u8> = (0..n).map(|i| argmax(&motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES]) as u8).collect();
+            let root_n = argmax(&p_root[node0..node0 + n]);
+            let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
+            let p_a_parent: Vec<f64> = dir[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
+            let weighted: Vec<(usize, usize, f64)> = e.edges.iter().zip(&p_exist).map(|(&(a, b), &p)| (a, b, p)).collect();
+            let tree = mst_hierarchy(n, root_n, &weighted);
+            out.push(GraphPrediction { motion: motion_n, root: root_n, p_exist, p_a_parent, tree });
+            node0 += n;
+            edge0 += e.edges.len();
+        }
+    }
+    out
+}
+
+/// Index of the largest value (the first of equals).
+pub fn argmax(values: &[f32]) -> usize {
+    values.iter().enumerate().fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) }).0
+}
+
+/// Loads the trained graph network of `run_dir` on the plain CPU device.
+pub fn load_gnn(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(KinematicGnn, GnnConfig)> {
+    let (net, config, _) = Checkpoint::load_trained(run_dir, "gnn", |c: &GnnConfig| KinematicGnn::new(c, device))?;
+    Ok((net, config))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::metrics::tree_f1;
+
+    /// A graph whose labels the network can only learn from its inputs: random latents and
+    /// layouts, a chain tree with the root at a random node, every pair a candidate edge.
+    fn random_example(rng: &mut ChaCha8Rng, nodes: usize, latent: usize) -> GnnExample {
+        let root = rng.random_range(0..nodes);
+        let mut order: Vec<usize> = (0..nodes).collect();
+        order.shuffle(rng);
+        order.retain(|&n| n != root);
+        order.insert(0, root);
+        let mut parent = vec![None; nodes];
+        for w in order.windows(2) {
+            parent[w[1]] = Some(w[0]);
+        }
+        let tree = Tree { root, parent };
+        let mut edges = Vec::new();
+        for a in 0..nodes {
+            for b in a + 1..nodes {
+                edges.push((a, b));
+            }
+        }
+        let edge_in_tree = edges.iter().map(|&(a, b)| tree.parent[b] == Some(a) || tree.parent[a] == Some(b)).collect();
+        let edge_first_is_parent = edges.iter().map(|&(a, b)| tree.parent[b] == Some(a)).collect();
+        GnnExample {
+            category: "Test".into(),
+            latents: (0..nodes * latent).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            geometry: (0..nodes).map(|_| [0; GEOMETRY].map(|_| rng.random_range(-1.0..1.0))).collect(),
+            edges,
+            edge_in_tree,
+            edge_first_is_parent,
+            motion: (0..nodes).map(|_| rng.random_range(0..4u8)).collect(),
+            tree,
+        }
+    }
+
+    // Overfitting a handful of graphs: the loss falls by more than 90% and the predicted
+    // trees (MST from the predicted root) match the ground truth exactly.
+    #[test]
+    fn overfits_a_handful_of_graphs_to_tree_f1_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let config = GnnConfig { latent: 16, hidden: 32, levels: 3 };
+        let examples: Vec<GnnExample> = (0..4).map(|k| random_example(&mut rng, 4 + k, config.latent)).collect();
+        let tmp = tempfile::tempdir().unwrap();
+        let opts = GnnTrainOptions { epochs: 300, batch: 4, lr: 3e-3, augment: false, seed: 1 };
+        let logs = train_gnn(&examples, &config, &opts, tmp.path(), |_, _, _| {}).unwrap();
+        let (first, last) = (logs[0].loss, logs.last().unwrap().loss);
+        assert!(last < 0.1 * first, "loss {first} -> {last}");
+        let (net, _) = load_gnn(tmp.path(), &Device::flex()).unwrap();
+        let predictions = predict(&net, &examples, config.latent, 4, &Device::flex());
+        for (e, p) in examples.iter().zip(&predictions) {
+            let identity: Vec<Option<usize>> = (0..e.nodes()).map(Some).collect();
+            assert_eq!(tree_f1(&p.tree, &e.tree, &identity), 1.0, "{:?} vs {:?}", p.tree, e.tree);
+            assert_eq!(p.motion, e.motion);
+        }
+    }
+}

@@ -1,0 +1,527 @@
+//! The part segmentation network (PartNet-style instance segmentation on a PointNet++
+//! backbone, sized for CPU training):
+//! - SA1: 256 centres by farthest-point sampling, 32 neighbours by ball query (radius 0.2 of
+//!   the object's half-diagonal), shared MLP 3-32-32-64 on relative coordinates, max-pool;
+//! - SA2: 64 centres, 32 neighbours (radius 0.4), MLP (3 + 64)-64-64-128, max-pool;
+//! - SA3: global, MLP (3 + 128)-128-256, max-pool;
+//! - feature propagation back to every point (inverse-distance interpolation from the 3
+//!   nearest centres, concatenated with the skip features, MLP): 128 features per point.
+//!
+//! Heads: motion type per point (4 classes, cross-entropy); instance masks (softmax over
+//! `masks` = 24 per point) with a confidence per mask from the global feature. The mask loss
+//! matches predicted masks to ground-truth parts by Hungarian assignment on soft IoU and
+//! maximises the matched IoU; the confidence is trained (squared error) toward each mask's
+//! matched IoU (0 for unmatched masks). Inference: argmax mask per point; masks with fewer
+//! than `min_points` points or confidence under `min_confidence` are dropped.
+//!
+//! Neighbour indices and interpolation weights depend on coordinates only and are computed on
+//! the host per sample; the network gathers features with `select`.
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{log_softmax, relu, sigmoid, softmax};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+use super::matching::max_weight_assignment;
+use super::sampling::{ball_query, farthest_point_sampling};
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct SegConfig {
+    /// Points per cloud given to the network. Default: 1024.
+    pub points: usize,
+    /// Instance masks. Default: 24.
+    pub masks: usize,
+    /// SA1 / SA2 centres. Default: 256 / 64.
+    pub centres: [usize; 2],
+    /// Neighbours per centre. Default: 32.
+    pub neighbours: usize,
+    /// Ball radii (object half-diagonal = 1). Default: 0.2 / 0.4.
+    pub radii: [f32; 2],
+}
+
+impl Default for SegConfig {
+    fn default() -> Self {
+        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4] }
+    }
+}
+
+/// One cloud, normalised (centre of its bounding box at 0, half-diagonal 1), with labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegSample {
+    pub points: Vec<[f32; 3]>,
+    /// Ground-truth part per point, dense ids 0..parts.
+    pub part: Vec<u16>,
+    pub motion: Vec<u8>,
+    pub parts: usize,
+}
+
+/// Normalises `points` in place; returns (centre, half-diagonal) used.
+pub fn normalise(points: &mut [[f32; 3]]) -> ([f32; 3], f32) {
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in points.iter() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
+    let scale = 0.5 * (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt().max(1e-9);
+    for p in points.iter_mut() {
+        for k in 0..3 {
+            p[k] = (p[k] - centre[k]) / scale;
+        }
+    }
+    (centre, scale)
+}
+
+/// Host-side structure of one sample: neighbour indices, relative coordinates, interpolation.
+struct Levels {
+    /// Per SA level: neighbour index (into the level's input) per centre x neighbour.
+    groups: [Vec<usize>; 2],
+    /// Per SA level: relative coordinates / radius, per centre x neighbour x 3.
+    relative: [Vec<f32>; 2],
+    /// SA2 centres' coordinates (SA3's input).
+    sa2_xyz: Vec<f32>,
+    /// FP2 (SA2 -> SA1 centres) and FP1 (SA1 centres -> points): 3 nearest, weights.
+    interp: [(Vec<usize>, Vec<f32>); 2],
+}
+
+fn three_nn(from: &[[f32; 3]], to: &[[f32; 3]]) -> (Vec<usize>, Vec<f32>) {
+    let mut idx = Vec::with_capacity(to.len() * 3);
+    let mut w = Vec::with_capacity(to.len() * 3);
+    for q in to {
+        let mut best = [(f32::MAX, 0usize); 3];
+        for (i, p) in from.iter().enumerate() {
+            let d = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+            if d < best[2].0 {
+                best[2] = (d, i);
+                best.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            }
+        }
+        let inv: Vec<f32> = best.iter().map(|(d, _)| 1.0 / (d.max(0.0) + 1e-8)).collect();
+        let sum: f32 = inv.iter().sum();
+        for k in 0..3 {
+            idx.push(if best[k].0 == f32::MAX { best[0].1 } else { best[k].1 });
+            w.push(if best[k].0 == f32::MAX { 0.0 } else { inv[k] / sum });
+        }
+    }
+    (idx, w)
+}
+
+fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
+    let c1 = farthest_point_sampling(points, config.centres[0], 0);
+    let xyz1: Vec<[f32; 3]> = c1.iter().map(|&i| points[i]).collect();
+    let c2 = farthest_point_sampling(&xyz1, config.centres[1], 0);
+    let xyz2: Vec<[f32; 3]> = c2.iter().map(|&i| xyz1[i]).collect();
+    let group = |input: &[[f32; 3]], centres: &[[f32; 3]], radius: f32| {
+        let g = ball_query(input, centres, radius, config.neighbours);
+        let mut rel = Vec::with_capacity(centres.len() * config.neighbours * 3);
+        for (c, members) in centres.iter().zip(&g) {
+            for &m in members {
+                rel.extend((0..3).map(|k| (input[m][k] - c[k]) / radius));
+            }
+        }
+        (g.into_iter().flatten().collect::<Vec<_>>(), rel)
+    };
+    let (g1, r1) = group(points, &xyz1, config.radii[0]);
+    let (g2, r2) = group(&xyz1, &xyz2, config.radii[1]);
+    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)] }
+}
+
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    pub fn new(sizes: &[usize], device: &Device) -> Self {
+        Self { layers: sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect() }
+    }
+
+    /// ReLU after every layer.
+    pub fn forward<const D: usize>(&self, mut x: Tensor<D>) -> Tensor<D> {
+        for l in &self.layers {
+            x = relu(l.forward(x));
+        }
+        x
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct SegNet {
+    sa1: Mlp,
+    sa2: Mlp,
+    sa3: Mlp,
+    fp3: Mlp,
+    fp2: Mlp,
+    fp1: Mlp,
+    motion_hidden: Linear,
+    motion_out: Linear,
+    mask_hidden: Linear,
+    mask_out: Linear,
+    confidence: Linear,
+    masks: usize,
+}
+
+pub struct SegOutput {
+    /// [b, n, 4] motion logits, [b, n, masks] mask probabilities, [b, masks] confidences.
+    pub motion: Tensor<3>,
+    pub masks: Tensor<3>,
+    pub confidence: Tensor<2>,
+}
+
+fn index(values: Vec<i64>, device: &Device) -> Tensor<1, Int> {
+    let n = values.len();
+    Tensor::<1, Int>::from_data(TensorData::new(values, [n]), device)
+}
+
+/// Gathers rows of `features` [b * m, c] by per-sample indices (each sample's rows offset by
+/// `rows_per_sample`), giving [b * groups, k, c].
+fn gather(features: Tensor<2>, per_sample: &[&Vec<usize>], rows_per_sample: usize, k: usize) -> Tensor<3> {
+    let device = features.device();
+    let [_, c] = features.dims();
+    let idx: Vec<i64> = per_sample.iter().enumerate().flat_map(|(s, v)| v.iter().map(move |&i| (s * rows_per_sample + i) as i64)).collect();
+    let total = idx.len();
+    features.select(0, index(idx, &device)).reshape([total / k, k, c])
+}
+
+impl SegNet {
+    pub fn new(config: &SegConfig, device: &Device) -> Self {
+        Self {
+            sa1: Mlp::new(&[3, 32, 32, 64], device),
+            sa2: Mlp::new(&[3 + 64, 64, 64, 128], device),
+            sa3: Mlp::new(&[3 + 128, 128, 256], device),
+            fp3: Mlp::new(&[128 + 256, 128], device),
+            fp2: Mlp::new(&[128 + 64, 128], device),
+            fp1: Mlp::new(&[128 + 3, 128, 128], device),
+            motion_hidden: LinearConfig::new(128, 64).init(device),
+            motion_out: LinearConfig::new(64, 4).init(device),
+            mask_hidden: LinearConfig::new(128, 64).init(device),
+            mask_out: LinearConfig::new(64, config.masks).init(device),
+            confidence: LinearConfig::new(256 + 128, config.masks).init(device),
+            masks: config.masks,
+        }
+    }
+
+    fn forward_levels(&self, clouds: &[&[[f32; 3]]], lv: &[Levels], config: &SegConfig, device: &Device) -> SegOutput {
+        let b = clouds.len();
+        let n = config.points;
+        let [m1, m2] = config.centres;
+        let k = config.neighbours;
+        let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
+        // SA1 on relative coordinates only.
+        let rel1 = f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3]);
+        let sa1: Tensor<2> = self.sa1.forward(rel1).max_dim(1).reshape([b * m1, 64]);
+        // SA2 on relative coordinates and SA1 features.
+        let rel2 = f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3]);
+        let grouped = gather(sa1.clone(), &lv.iter().map(|l| &l.groups[1]).collect::<Vec<_>>(), m1, k);
+        let sa2: Tensor<2> = self.sa2.forward(Tensor::cat(vec![rel2, grouped], 2)).max_dim(1).reshape([b * m2, 128]);
+        // SA3: global.
+        let xyz2 = f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]);
+        let global: Tensor<2> = self.sa3.forward(Tensor::cat(vec![xyz2, sa2.clone().reshape([b, m2, 128])], 2)).max_dim(1).reshape([b, 256]);
+        // FP3: the global feature to every SA2 centre.
+        let g2 = global.clone().reshape([b, 1, 256]).expand([b, m2, 256]).reshape([b * m2, 256]);
+        let fp3 = self.fp3.forward(Tensor::cat(vec![sa2, g2], 1)); // [b m2, 128]
+        let interpolate = |coarse: Tensor<2>, level: usize, rows: usize, fine: usize| -> Tensor<2> {
+            let [_, c] = coarse.dims();
+            let near = gather(coarse, &lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, 3); // [b fine, 3, c]
+            let w = f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]);
+            (near * w).sum_dim(1).reshape([b * fine, c])
+        };
+        let fp2 = self.fp2.forward(Tensor::cat(vec![interpolate(fp3, 0, m2, m1), sa1], 1)); // [b m1, 128]
+        let xyz = Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device);
+        let per_point = self.fp1.forward(Tensor::cat(vec![interpolate(fp2, 1, m1, n), xyz], 1)); // [b n, 128]
+        let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
+        let mask_logits = self.mask_out.forward(relu(self.mask_hidden.forward(per_point.clone()))).reshape([b, n, self.masks]);
+        let pooled: Tensor<2> = per_point.reshape([b, n, 128]).max_dim(1).reshape([b, 128]);
+        let confidence = sigmoid(self.confidence.forward(Tensor::cat(vec![global, pooled], 1)));
+        SegOutput { motion, masks: softmax(mask_logits, 2), confidence }
+    }
+
+    pub fn forward(&self, clouds: &[&[[f32; 3]]], config: &SegConfig, device: &Device) -> SegOutput {
+        let lv: Vec<Levels> = clouds.iter().map(|c| levels(c, config)).collect();
+        self.forward_levels(clouds, &lv, config, device)
+    }
+}
+
+/// Soft IoU between every mask and every ground-truth part: masks [b, n, m], one-hot parts
+/// [b, n, p] -> [b, m, p].
+pub fn soft_iou(masks: Tensor<3>, parts: Tensor<3>) -> Tensor<3> {
+    let inter = masks.clone().swap_dims(1, 2).matmul(parts.clone()); // [b, m, p]
+    let mask_size = masks.sum_dim(1).swap_dims(1, 2); // [b, m, 1]
+    let part_size = parts.sum_dim(1); // [b, 1, p]
+    inter.clone() / (mask_size + part_size - inter).clamp_min(1e-6)
+}
+
+/// Loss of a batch: motion cross-entropy + (1 - mean matched soft IoU) + confidence error.
+/// Returns the total and its three terms.
+pub fn seg_loss(out: SegOutput, samples: &[&SegSample], masks: usize, device: &Device) -> (Tensor<1>, [f32; 3]) {
+    let b = samples.len();
+    let n = samples[0].points.len();
+    let p_max = masks;
+    let mut motion = vec![0f32; b * n * 4];
+    let mut parts = vec![0f32; b * n * p_max];
+    for (s, x) in samples.iter().enumerate() {
+        for i in 0..n {
+            motion[(s * n + i) * 4 + (x.motion[i] as usize).min(3)] = 1.0;
+            let p = x.part[i] as usize;
+            if p < p_max {
+                parts[(s * n + i) * p_max + p] = 1.0;
+            }
+        }
+    }
+    let f3 = |v: Vec<f32>, sh: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, sh), device);
+    let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4])).sum().neg().div_scalar((b * n) as f32);
+    let iou = soft_iou(out.masks, f3(parts, [b, n, p_max]));
+    let values: Vec<f32> = iou.clone().into_data().try_to_vec().expect("f32");
+    let mut matched = vec![0f32; b * masks * p_max];
+    let mut conf_target = vec![0f32; b * masks];
+    let mut gt_parts = 0usize;
+    for (s, x) in samples.iter().enumerate() {
+        let present: Vec<usize> = (0..x.parts.min(p_max)).filter(|&p| x.part.contains(&(p as u16))).collect();
+        gt_parts += present.len();
+        let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
+        for (m, col) in max_weight_assignment(&weights).into_iter().enumerate() {
+            if let Some(c) = col {
+                let p = present[c];
+                matched[(s * masks + m) * p_max + p] = 1.0;
+                conf_target[s * masks + m] = values[(s * masks + m) * p_max + p];
+            }
+        }
+    }
+    let iou_loss = (iou * f3(matched, [b, masks, p_max])).sum().div_scalar(gt_parts.max(1) as f32).neg().add_scalar(1.0);
+    let target = Tensor::<2>::from_data(TensorData::new(conf_target, [b, masks]), device);
+    let conf_loss = (out.confidence - target).powi_scalar(2).mean();
+    let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>()];
+    (motion_loss + iou_loss + conf_loss, terms)
+}
+
+/// A predicted part: its points (indices into the cloud), confidence and motion type.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PredictedPart {
+    pub points: Vec<u32>,
+    pub confidence: f32,
+    pub motion: u8,
+}
+
+/// Turns one sample's outputs into parts: argmax mask per point, masks with fewer than
+/// `min_points` points or a confidence under `min_confidence` dropped (their points become
+/// unassigned), motion type by majority of the points' argmax.
+pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: usize, m: usize, min_points: usize, min_confidence: f32) -> Vec<PredictedPart> {
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); m];
+    for i in 0..n {
+        let row = &masks[i * m..(i + 1) * m];
+        members[super::gnn_train::argmax(row)].push(i as u32);
+    }
+    members
+        .into_iter()
+        .enumerate()
+        .filter(|(k, pts)| pts.len() >= min_points.max(1) && confidence[*k] >= min_confidence)
+        .map(|(k, points)| {
+            let mut votes = [0usize; 4];
+            for &i in &points {
+                votes[super::gnn_train::argmax(&motion[i as usize * 4..i as usize * 4 + 4])] += 1;
+            }
+            let motion = (0..4).max_by_key(|&c| (votes[c], std::cmp::Reverse(c))).unwrap_or(0) as u8;
+            PredictedPart { points, confidence: confidence[k], motion }
+        })
+        .collect()
+}
+
+/// Draws `n` points of a stored cloud (without replacement when it has enough; seeded) and
+/// normalises them. Returns the sample and the drawn indices into the stored cloud.
+pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, seed: u64) -> (SegSample, Vec<usize>) {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let total = cloud.points.len();
+    let mut idx: Vec<usize> = (0..total).collect();
+    idx.shuffle(&mut rng);
+    while idx.len() < n && total > 0 {
+        let extra = idx[idx.len() % total];
+        idx.push(extra);
+    }
+    idx.truncate(n);
+    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| cloud.points[i]).collect();
+    normalise(&mut points);
+    (SegSample { points, part: idx.iter().map(|&i| cloud.part[i]).collect(), motion: idx.iter().map(|&i| cloud.motion[i]).collect(), parts }, idx)
+}
+
+/// The `split` of a dataset as segmentation samples, shard by shard.
+pub fn load_seg_split(data_dir: &std::path::Path, split: crate::dataset::Split, n: usize, seed: u64) -> anyhow::Result<Vec<SegSample>> {
+    use crate::kinematics::pose::{derive_seed, hash_str};
+    let manifest = crate::shard::manifest::Manifest::read(&data_dir.join("manifest.json"))?;
+    let mut out = Vec::new();
+    for shard in manifest.shards.iter().filter(|s| s.split == split) {
+        let path = data_dir.join(&shard.path);
+        for sample in crate::shard::reader::read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
+            let seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64, 0x736567]);
+            out.push(seg_sample(&sample.cloud, sample.record.parts.len(), n, seed).0);
+        }
+    }
+    Ok(out)
+}
+
+/// How the segmentation network is trained. Every field documents its default.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct SegTrainOptions {
+    /// Default: 20.
+    pub epochs: usize,
+    /// Clouds per step. Default: 8.
+    pub batch: usize,
+    /// Adam's learning rate. Default: 1e-4 (the method's); 1e-3 trains faster on the catalog.
+    pub lr: f64,
+    /// Rotate each cloud about z by a random angle and jitter its scale per axis in [0.9, 1.1].
+    pub augment: bool,
+    pub seed: u64,
+}
+
+impl Default for SegTrainOptions {
+    fn default() -> Self {
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, seed: 0 }
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct SegEpochLog {
+    pub stage: String,
+    pub epoch: usize,
+    pub loss: f64,
+    /// Mean motion, mask (1 - matched soft IoU) and confidence losses.
+    pub parts: [f64; 3],
+    pub steps: usize,
+    pub clouds_per_s: f64,
+}
+
+fn augmented(points: &[[f32; 3]], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<[f32; 3]> {
+    use rand::Rng;
+    let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+    let s: [f32; 3] = [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)];
+    let (sin, cos) = angle.sin_cos();
+    let mut out: Vec<[f32; 3]> = points.iter().map(|p| [(cos * p[0] - sin * p[1]) * s[0], (sin * p[0] + cos * p[1]) * s[1], p[2] * s[2]]).collect();
+    normalise(&mut out);
+    out
+}
+
+/// Trains (or resumes) the segmentation network in `run_dir/seg/`.
+pub fn train_seg(samples: &[SegSample], config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    use super::checkpoint::{append_line, Checkpoint};
+    anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
+    let checkpoint = Checkpoint::create(run_dir, "seg")?;
+    let device = Device::flex().autodiff();
+    let (mut net, mut optim, start) = checkpoint.resume(SegNet::new(config, &device), burn::optim::AdamConfig::new().init(), config)?;
+    let mut logs = Vec::new();
+    let mut order: Vec<usize> = (0..samples.len()).collect();
+    for epoch in start..opts.epochs {
+        let clock = std::time::Instant::now();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::kinematics::pose::derive_seed(opts.seed, &[0x736567, epoch as u64]));
+        order.sort_unstable();
+        order.shuffle(&mut rng);
+        let (mut sum, mut terms, mut steps) = (0.0, [0.0f64; 3], 0);
+        for chunk in order.chunks(opts.batch.max(1)) {
+            let picked: Vec<&SegSample> = chunk.iter().map(|&i| &samples[i]).collect();
+            let clouds: Vec<Vec<[f32; 3]>> = picked.iter().map(|s| if opts.augment { augmented(&s.points, &mut rng) } else { s.points.clone() }).collect();
+            let refs: Vec<&[[f32; 3]]> = clouds.iter().map(|c| c.as_slice()).collect();
+            let out = net.forward(&refs, config, &device);
+            let (loss, t) = seg_loss(out, &picked, config.masks, &device);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(opts.lr, net, grads);
+            sum += value;
+            for k in 0..3 {
+                terms[k] += t[k] as f64;
+            }
+            steps += 1;
+            on_step(epoch, steps, value);
+        }
+        let n = steps.max(1) as f64;
+        let log = SegEpochLog { stage: "seg".into(), epoch, loss: sum / n, parts: terms.map(|t| t / n), steps, clouds_per_s: samples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9) };
+        checkpoint.save(&net, &optim, config, epoch + 1)?;
+        append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        logs.push(log);
+    }
+    Ok(logs)
+}
+
+/// Loads the trained segmentation network of `run_dir` on `device`.
+pub fn load_seg(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(SegNet, SegConfig)> {
+    let (net, config, _) = super::checkpoint::Checkpoint::load_trained(run_dir, "seg", |c: &SegConfig| SegNet::new(c, device))?;
+    Ok((net, config))
+}
+
+/// Predicted parts of each cloud, `batch` clouds at a time.
+pub fn segment(net: &SegNet, clouds: &[&[[f32; 3]]], config: &SegConfig, batch: usize, min_points: usize, min_confidence: f32, device: &Device) -> Vec<Vec<PredictedPart>> {
+    let mut out = Vec::with_capacity(clouds.len());
+    for chunk in clouds.chunks(batch.max(1)) {
+        let o = net.forward(chunk, config, device);
+        let masks: Vec<f32> = o.masks.into_data().try_to_vec().expect("f32");
+        let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
+        let conf: Vec<f32> = o.confidence.into_data().try_to_vec().expect("f32");
+        let (n, m) = (config.points, config.masks);
+        for s in 0..chunk.len() {
+            out.push(parts_from_masks(&masks[s * n * m..(s + 1) * n * m], &motion[s * n * 4..(s + 1) * n * 4], &conf[s * m..(s + 1) * m], n, m, min_points, min_confidence));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn soft_iou_by_hand() {
+        let device = Device::flex();
+        // 4 points; mask 0 = (1, 1, 0, 0), mask 1 = (0, 0, 0.5, 0.5); part 0 = points 0, 1, 2.
+        let masks = Tensor::<3>::from_data(TensorData::new(vec![1f32, 0., 1., 0., 0., 0.5, 0., 0.5], [1, 4, 2]), &device);
+        let parts = Tensor::<3>::from_data(TensorData::new(vec![1f32, 1., 1., 0.], [1, 4, 1]), &device);
+        let v: Vec<f32> = soft_iou(masks, parts).into_data().try_to_vec().unwrap();
+        // mask 0: inter 2, union 2 + 3 - 2 = 3 -> 2/3; mask 1: inter 0.5, union 1 + 3 - 0.5 = 3.5.
+        assert!((v[0] - 2.0 / 3.0).abs() < 1e-6 && (v[1] - 0.5 / 3.5).abs() < 1e-6, "{v:?}");
+    }
+
+    #[test]
+    fn three_nn_weights_sum_to_one_and_hit_exact_points() {
+        let from = [[0f32, 0., 0.], [1., 0., 0.], [0., 1., 0.], [5., 5., 5.]];
+        let (idx, w) = three_nn(&from, &[[1.0, 0.0, 0.0], [0.4, 0.4, 0.0]]);
+        assert_eq!(idx[0], 1);
+        assert!(w[0] > 0.999);
+        assert!(((w[3] + w[4] + w[5]) - 1.0).abs() < 1e-6);
+        assert!(!idx[3..6].contains(&3), "the far point is not among the 3 nearest");
+    }
+
+    #[test]
+    fn parts_from_masks_drops_small_and_unsure_masks() {
+        // 5 points, 3 masks: points 0-2 -> mask 0, 3 -> mask 1, 4 -> mask 2 (confidence 0.01).
+        let masks = [0.9, 0.05, 0.05, 0.8, 0.1, 0.1, 0.7, 0.2, 0.1, 0.1, 0.8, 0.1, 0.1, 0.1, 0.8];
+        let motion = [0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let parts = parts_from_masks(&masks, &motion, &[0.9, 0.9, 0.01], 5, 3, 1, 0.1);
+        assert_eq!(parts.len(), 2);
+        assert_eq!(parts[0].points, vec![0, 1, 2]);
+        assert_eq!(parts[0].motion, 1);
+        assert_eq!(parts[1].points, vec![3]);
+        let parts = parts_from_masks(&masks, &motion, &[0.9, 0.9, 0.9], 5, 3, 2, 0.1);
+        assert_eq!(parts.len(), 1, "masks under 2 points dropped");
+    }
+
+    #[test]
+    fn output_shapes_and_a_finite_loss_with_gradients() {
+        let device = Device::flex().autodiff();
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6] };
+        let net = SegNet::new(&config, &device);
+        let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
+        normalise(&mut pts);
+        let sample = SegSample { part: (0..64).map(|i| (i % 2) as u16).collect(), motion: vec![0; 64], parts: 2, points: pts };
+        let out = net.forward(&[&sample.points, &sample.points], &config, &device);
+        assert_eq!(out.motion.dims(), [2, 64, 4]);
+        assert_eq!(out.masks.dims(), [2, 64, 4]);
+        assert_eq!(out.confidence.dims(), [2, 4]);
+        let (loss, terms) = seg_loss(out, &[&sample, &sample], 4, &device);
+        assert!(terms.iter().all(|t| t.is_finite()));
+        let grads = loss.backward();
+        let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();
+        assert!(g.iter().any(|v| v.abs() > 0.0));
+    }
+}
