@@ -147,13 +147,13 @@ pub fn structure_table(examples: &[GnnExample], predictions: &[GraphPrediction],
 
 pub fn format_structure(rows: &BTreeMap<String, StructureRow>, data_type: &str, title: &str) -> String {
     let mut out = format!("{title}\n");
+    out += &format!("{:<33} | {:^40} | {:^40}\n", "", "khfarm", "paper");
     out += &format!("{:<18} {:<6} {:>7} | {:>7} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>8}\n", "Category", "Data", "Samples", "E_type", "E_exist", "E_dir", "E_root", "Tree F1", "E_type", "E_exist", "E_dir", "E_root", "Tree F1");
-    out += &format!("{:<42} | {:^42} | {:^42}\n", "", "khfarm", "paper");
     let ordered = rows.iter().filter(|(c, _)| c.as_str() != OVERALL).chain(rows.iter().filter(|(c, _)| c.as_str() == OVERALL));
     for (category, r) in ordered {
         let paper = match r.paper {
             Some(p) => format!("{:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2}", p[0], p[1], p[2], p[3], p[4]),
-            None => format!("{:>42}", "-"),
+            None => format!("{:>40}", "-"),
         };
         out += &format!("{:<18} {:<6} {:>7} | {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} | {paper}\n", category, data_type, r.samples, r.e_type, r.e_exist, r.e_dir, r.e_root, r.tree_f1);
     }

@@ -7,7 +7,7 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::{Device, Tensor};
 
-use super::checkpoint::{append_line, Checkpoint};
+use super::checkpoint::{append_line, seeded, Checkpoint};
 
 /// Sizes of the autoencoder. Every field documents its default.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -141,7 +141,7 @@ pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOption
     anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
     let checkpoint = Checkpoint::create(run_dir, "ae")?;
     let device = Device::flex().autodiff();
-    let model = PartAutoencoder::new(config, &device);
+    let model = seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x6165]), || PartAutoencoder::new(config, &device));
     let optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
     let (mut model, mut optim, start) = checkpoint.resume(model, optim, config)?;
     let mut logs = Vec::new();

@@ -76,3 +76,13 @@ pub fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
     f.sync_all()?;
     Ok(())
 }
+
+/// Builds a model with burn's parameter initialisation seeded by `seed`. burn's CPU backend
+/// keeps one process-wide generator, so seeding and building happen under one lock: models
+/// built on other threads at the same time (tests) cannot interleave their draws.
+pub fn seeded<M>(device: &burn::tensor::Device, seed: u64, build: impl FnOnce() -> M) -> M {
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+    device.seed(seed);
+    build()
+}

@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::ae::PointNetEncoder;
-use super::checkpoint::{append_line, Checkpoint};
+use super::checkpoint::{append_line, seeded, Checkpoint};
 use super::gnn::{bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY, MOTION_CLASSES};
 use super::graph_data::{GraphExample, NodeInput};
 use super::hierarchy::{mst_hierarchy, Tree};
@@ -206,7 +206,7 @@ pub fn train_gnn(examples: &[GnnExample], config: &GnnConfig, opts: &GnnTrainOpt
     anyhow::ensure!(!examples.is_empty(), "no training graphs: the dataset's train split has no sample with parts");
     let checkpoint = Checkpoint::create(run_dir, "gnn")?;
     let device = Device::flex().autodiff();
-    let net = KinematicGnn::new(config, &device);
+    let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || KinematicGnn::new(config, &device));
     let optim = burn::optim::AdamConfig::new().init();
     let (mut net, mut optim, start) = checkpoint.resume(net, optim, config)?;
     let mut logs = Vec::new();
@@ -338,5 +338,24 @@ mod tests {
             assert_eq!(tree_f1(&p.tree, &e.tree, &identity), 1.0, "{:?} vs {:?}", p.tree, e.tree);
             assert_eq!(p.motion, e.motion);
         }
+    }
+
+    // Same data and seed, same training: the initialisation is seeded and batches are drawn
+    // from seeds, so two runs log identical losses and write identical model files.
+    #[test]
+    fn training_is_reproducible_from_the_seed() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let config = GnnConfig { latent: 8, hidden: 16, levels: 3 };
+        let examples: Vec<GnnExample> = (0..6).map(|k| random_example(&mut rng, 3 + k % 3, config.latent)).collect();
+        let opts = GnnTrainOptions { epochs: 3, batch: 2, lr: 1e-3, augment: true, seed: 9 };
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let la = train_gnn(&examples, &config, &opts, a.path(), |_, _, _| {}).unwrap();
+        let lb = train_gnn(&examples, &config, &opts, b.path(), |_, _, _| {}).unwrap();
+        assert_eq!(la.iter().map(|l| l.loss).collect::<Vec<_>>(), lb.iter().map(|l| l.loss).collect::<Vec<_>>());
+        // The burnpack files carry random parameter ids; the weights themselves agree.
+        let device = Device::flex();
+        let (na, nb) = (load_gnn(a.path(), &device).unwrap().0, load_gnn(b.path(), &device).unwrap().0);
+        let (pa, pb) = (predict(&na, &examples, config.latent, 3, &device), predict(&nb, &examples, config.latent, 3, &device));
+        assert!(pa.iter().zip(&pb).all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree), "predictions differ");
     }
 }

@@ -411,7 +411,8 @@ pub fn train_seg(samples: &[SegSample], config: &SegConfig, opts: &SegTrainOptio
     anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
     let device = Device::flex().autodiff();
-    let (mut net, mut optim, start) = checkpoint.resume(SegNet::new(config, &device), burn::optim::AdamConfig::new().init(), config)?;
+    let net = super::checkpoint::seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
+    let (mut net, mut optim, start) = checkpoint.resume(net, burn::optim::AdamConfig::new().init(), config)?;
     let mut logs = Vec::new();
     let mut order: Vec<usize> = (0..samples.len()).collect();
     for epoch in start..opts.epochs {
