@@ -20,6 +20,7 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     let config = read_json(&run.join("config.json"));
     assert_eq!(config["ae"]["model"]["points"], 64);
     assert_eq!(config["backend"], "burn 0.22.1 flex (CPU)");
+    assert_eq!(config["ae"]["data"][0], data.to_str().unwrap());
     assert!(run.join("ae/model.bpk").is_file());
     let bad = khfarm(&["train", "--data", tmp.path().join("missing").to_str().unwrap(), "--out", run.to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(1));

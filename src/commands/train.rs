@@ -41,12 +41,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Success)
 }
 
-/// Records the stage's resolved configuration in RUN_DIR/config.json (other stages kept).
+/// Records the stage's resolved configuration and its data folders in RUN_DIR/config.json
+/// (other stages kept).
 fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> anyhow::Result<()> {
     let path = args.out.join("config.json");
     let mut all: serde_json::Map<String, serde_json::Value> = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
     all.insert("backend".into(), BACKEND.into());
-    all.insert("data".into(), serde_json::json!(args.data));
+    let mut resolved = resolved;
+    resolved["data"] = serde_json::json!(args.data);
     all.insert(stage.into(), resolved);
     Ok(crate::shard::write_atomic(&path, serde_json::to_string_pretty(&all)?.as_bytes())?)
 }
