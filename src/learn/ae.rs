@@ -46,9 +46,12 @@ impl PointNetEncoder {
 
     /// [batch, points, 3] -> [batch, latent]
     pub fn forward(&self, points: Tensor<3>) -> Tensor<2> {
-        let x = self.relu.forward(self.mlp1.forward(points)); // [b, n, 64]
-        let x = self.relu.forward(self.mlp2.forward(x)); // [b, n, 128]
-        let x = self.relu.forward(self.mlp3.forward(x)); // [b, n, 256]
+        // The shared per-point MLP as plain matrix products over all b x n points (one GEMM
+        // per layer instead of a batched one per cloud).
+        let [b, n, _] = points.dims();
+        let x = self.relu.forward(self.mlp1.forward(points.reshape([b * n, 3]))); // [b n, 64]
+        let x = self.relu.forward(self.mlp2.forward(x)); // [b n, 128]
+        let x = self.relu.forward(self.mlp3.forward(x)).reshape([b, n, 256]);
         let pooled: Tensor<2> = x.max_dim(1).squeeze_dim(1); // [b, 256]
         self.head.forward(pooled) // [b, latent]
     }
