@@ -75,6 +75,9 @@ pub struct TrainArgs {
     pub points: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// burn backend (GPU ones only when built with their cargo feature)
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: crate::learn::backend::Backend,
 }
 
 #[derive(Debug, Args)]
@@ -221,6 +224,9 @@ pub struct EvalArgs {
     /// Seed of the per-part point draws given to the node encoder
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// burn backend (GPU ones only when built with their cargo feature)
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: crate::learn::backend::Backend,
 }
 
 #[derive(Debug, Args)]

@@ -59,7 +59,7 @@ pub const MIN_PART_POINTS: usize = 8;
 pub const MIN_CONFIDENCE: f32 = 0.1;
 
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
-    let device = burn::tensor::Device::flex();
+    let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.run, &device)?;
     let (net, gnn) = load_gnn(&args.run, &device)?;
     let split = if args.train_split { Split::Train } else { Split::Test };

@@ -1,5 +1,5 @@
-//! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|all] [--epochs N] ...`: trains from a
-//! dataset's train split with burn's flex CPU backend, writing `config.json` (the resolved
+//! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|seg|all] [--epochs N] ...`: trains from
+//! datasets' train splits with burn (flex CPU backend, or `--backend` a GPU one built in), writing `config.json` (the resolved
 //! configuration of every stage run), checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl`
 //! into RUN_DIR, resuming each stage from its last checkpoint there.
 //!
@@ -20,7 +20,6 @@ use crate::learn::gnn::GnnConfig;
 use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
 use crate::learn::graph_data::load_split;
 
-pub const BACKEND: &str = "burn 0.22.1 flex (CPU)";
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -46,7 +45,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
 fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> anyhow::Result<()> {
     let path = args.out.join("config.json");
     let mut all: serde_json::Map<String, serde_json::Value> = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
-    all.insert("backend".into(), BACKEND.into());
+    all.insert("backend".into(), args.backend.name().into());
     let mut resolved = resolved;
     resolved["data"] = serde_json::json!(args.data);
     all.insert(stage.into(), resolved);
@@ -77,7 +76,7 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
     eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
     let steps_per_epoch = parts.len().div_ceil(opts.batch.max(1)) as u64;
     let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_ae(&parts, &config, &opts, &args.out, |epoch, step, loss| {
+    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |epoch, step, loss| {
         bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
         bar.set_message(format!("ae epoch {epoch} loss {loss:.5}"));
     })?;
@@ -92,7 +91,7 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
 }
 
 fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
-    let device = burn::tensor::Device::flex();
+    let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.out, &device)?;
     let config = GnnConfig { latent: ae.latent, ..Default::default() };
     let defaults = GnnTrainOptions::default();
@@ -105,7 +104,7 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
     let steps_per_epoch = examples.len().div_ceil(opts.batch.max(1)) as u64;
     let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_gnn(&examples, &config, &opts, &args.out, |epoch, step, loss| {
+    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |epoch, step, loss| {
         bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
         bar.set_message(format!("gnn epoch {epoch} loss {loss:.4}"));
     })?;
@@ -133,7 +132,7 @@ fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
     let steps_per_epoch = samples.len().div_ceil(opts.batch.max(1)) as u64;
     let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_seg(&samples, &config, &opts, &args.out, |epoch, step, loss| {
+    let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |epoch, step, loss| {
         bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
         bar.set_message(format!("seg epoch {epoch} loss {loss:.4}"));
     })?;

@@ -136,14 +136,14 @@ pub struct EpochLog {
 /// Trains (or resumes training of) the autoencoder on `parts` (each `config.points` normalised
 /// points) in `run_dir/ae/`, appending one `EpochLog` per epoch to `run_dir/metrics.jsonl`.
 /// Returns the logs of the epochs run now.
-pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
+pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
     use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
 
     anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
     let checkpoint = Checkpoint::create(run_dir, "ae")?;
-    let device = Device::flex().autodiff();
+    let device = device.clone().autodiff();
     let model = seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x6165]), || PartAutoencoder::new(config, &device));
     let optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
     let (mut model, mut optim, start) = checkpoint.resume(model, optim, config)?;
@@ -226,9 +226,9 @@ mod tests {
             .collect();
         let tmp = tempfile::tempdir().unwrap();
         let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0, poses_per_object: 1 };
-        let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), |_, _, _| {}).unwrap();
+        let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(logs.len(), 30);
-        let resumed = train_ae(&parts, &config, &opts, tmp.path(), |_, _, _| {}).unwrap();
+        let resumed = train_ae(&parts, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(resumed.first().unwrap().epoch, 30, "resumes after the saved epoch");
         let (first, last) = (logs[0].loss, resumed.last().unwrap().loss);
         assert!(last < 0.5 * first, "loss {first} -> {last}");

@@ -202,10 +202,10 @@ pub struct GnnEpochLog {
 
 /// Trains (or resumes) the graph network in `run_dir/gnn/`; one `GnnEpochLog` per epoch to
 /// `run_dir/metrics.jsonl`.
-pub fn train_gnn(examples: &[GnnExample], config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
+pub fn train_gnn(examples: &[GnnExample], config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
     anyhow::ensure!(!examples.is_empty(), "no training graphs: the dataset's train split has no sample with parts");
     let checkpoint = Checkpoint::create(run_dir, "gnn")?;
-    let device = Device::flex().autodiff();
+    let device = device.clone().autodiff();
     let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || KinematicGnn::new(config, &device));
     let optim = burn::optim::AdamConfig::new().init();
     let (mut net, mut optim, start) = checkpoint.resume(net, optim, config)?;
@@ -328,7 +328,7 @@ mod tests {
         let examples: Vec<GnnExample> = (0..4).map(|k| random_example(&mut rng, 4 + k, config.latent)).collect();
         let tmp = tempfile::tempdir().unwrap();
         let opts = GnnTrainOptions { epochs: 300, batch: 4, lr: 3e-3, augment: false, seed: 1 };
-        let logs = train_gnn(&examples, &config, &opts, tmp.path(), |_, _, _| {}).unwrap();
+        let logs = train_gnn(&examples, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         let (first, last) = (logs[0].loss, logs.last().unwrap().loss);
         assert!(last < 0.1 * first, "loss {first} -> {last}");
         let (net, _) = load_gnn(tmp.path(), &Device::flex()).unwrap();
@@ -349,8 +349,8 @@ mod tests {
         let examples: Vec<GnnExample> = (0..6).map(|k| random_example(&mut rng, 3 + k % 3, config.latent)).collect();
         let opts = GnnTrainOptions { epochs: 3, batch: 2, lr: 1e-3, augment: true, seed: 9 };
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let la = train_gnn(&examples, &config, &opts, a.path(), |_, _, _| {}).unwrap();
-        let lb = train_gnn(&examples, &config, &opts, b.path(), |_, _, _| {}).unwrap();
+        let la = train_gnn(&examples, &config, &opts, a.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let lb = train_gnn(&examples, &config, &opts, b.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(la.iter().map(|l| l.loss).collect::<Vec<_>>(), lb.iter().map(|l| l.loss).collect::<Vec<_>>());
         // The burnpack files carry random parameter ids; the weights themselves agree.
         let device = Device::flex();

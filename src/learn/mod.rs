@@ -4,6 +4,7 @@
 //! The burn models, datasets and training will live here too, and only here.
 
 pub mod ae;
+pub mod backend;
 pub mod checkpoint;
 pub mod gnn;
 pub mod gnn_train;

@@ -404,13 +404,13 @@ fn augmented(points: &[[f32; 3]], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<[f32
 }
 
 /// Trains (or resumes) the segmentation network in `run_dir/seg/`.
-pub fn train_seg(samples: &[SegSample], config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
+pub fn train_seg(samples: &[SegSample], config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use super::checkpoint::{append_line, Checkpoint};
     anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
-    let device = Device::flex().autodiff();
+    let device = device.clone().autodiff();
     let net = super::checkpoint::seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
     let (mut net, mut optim, start) = checkpoint.resume(net, burn::optim::AdamConfig::new().init(), config)?;
     let mut logs = Vec::new();
