@@ -201,7 +201,7 @@ type EndToEnd = (BTreeMap<String, SegmentationRow>, BTreeMap<String, StructureRo
 /// proximity threshold, completed to connectivity), label it with the graph network, and
 /// score against the ground truth on the same points (predicted parts matched to
 /// ground-truth parts by Hungarian assignment on IoU, a match needing IoU > 0.5).
-fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, device: &burn::tensor::Device) -> anyhow::Result<EndToEnd> {
+fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, device: &crate::learn::backend::Device) -> anyhow::Result<EndToEnd> {
     use crate::dataset::graph::{connect_components, proximity_pairs};
     use crate::kinematics::pose::{derive_seed, hash_str};
     use crate::learn::graph_data::{graph_example, nodes_from_cloud};

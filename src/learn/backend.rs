@@ -2,7 +2,7 @@
 //! khfarm is built with its cargo feature (`gpu-vulkan`: burn's wgpu/cubecl backend on Vulkan;
 //! `gpu-cuda`: burn's CUDA backend).
 
-use burn::tensor::Device;
+pub use burn::tensor::Device;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
 pub enum Backend {
