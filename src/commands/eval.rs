@@ -208,25 +208,20 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, device: &crate::le
     use crate::learn::hierarchy::Tree;
     use crate::learn::matching::max_weight_assignment;
     use crate::learn::metrics::{iou, segmentation_ap, SegmentationSample};
-    use crate::learn::seg::{load_seg, seg_sample, segment};
+    use crate::learn::seg::{load_seg, seg_sample, seg_seed, segment};
     use crate::scene::LabelledCloud;
-    use crate::shard::reader::{read_shard, StoredSample};
+    use crate::shard::reader::StoredSample;
 
     let (seg, seg_config) = load_seg(&args.run, device)?;
     let (encoder, ae) = load_encoder(&args.run, device)?;
     let (net, gnn) = load_gnn(&args.run, device)?;
-    let manifest = crate::shard::manifest::Manifest::read(&args.data.join("manifest.json"))?;
     // Each sample reduced to the segmentation network's points (object frame, labels kept).
     let mut subs: Vec<(StoredSample, Vec<[f32; 3]>)> = Vec::new();
-    for shard in manifest.shards.iter().filter(|s| s.split == split) {
-        let path = args.data.join(&shard.path);
-        for sample in read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
-            let seed = derive_seed(args.seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64, 0x736567]);
-            let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seed);
-            let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
-            subs.push((StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points));
-        }
-    }
+    crate::learn::for_each_sample(&args.data, split, |sample| {
+        let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
+        let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
+        subs.push((StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points));
+    })?;
     let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n)| n.as_slice()).collect();
     let predicted = segment(&seg, &clouds, &seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
 

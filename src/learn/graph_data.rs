@@ -134,15 +134,11 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
 /// a seed derived from `seed`, the object and the pose.
 pub fn load_split(data_dir: &std::path::Path, split: crate::dataset::Split, points_per_part: usize, seed: u64) -> anyhow::Result<Vec<GraphExample>> {
     use crate::kinematics::pose::{derive_seed, hash_str};
-    let manifest = crate::shard::manifest::Manifest::read(&data_dir.join("manifest.json"))?;
     let mut out = Vec::new();
-    for shard in manifest.shards.iter().filter(|s| s.split == split) {
-        let path = data_dir.join(&shard.path);
-        for sample in crate::shard::reader::read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
-            let example_seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
-            out.push(graph_example(&sample, points_per_part, example_seed));
-        }
-    }
+    super::for_each_sample(data_dir, split, |sample| {
+        let example_seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
+        out.push(graph_example(&sample, points_per_part, example_seed));
+    })?;
     Ok(out)
 }
 

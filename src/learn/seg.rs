@@ -347,18 +347,19 @@ pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, s
     (SegSample { points, part: idx.iter().map(|&i| cloud.part[i]).collect(), motion: idx.iter().map(|&i| cloud.motion[i]).collect(), parts }, idx)
 }
 
+/// The seed of a sample's point draw for the segmentation network (training and eval alike).
+pub fn seg_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64 {
+    use crate::kinematics::pose::{derive_seed, hash_str};
+    derive_seed(seed, &[hash_str(&record.object_id), record.pose_index as u64, 0x736567])
+}
+
 /// The `split` of a dataset as segmentation samples, shard by shard.
 pub fn load_seg_split(data_dir: &std::path::Path, split: crate::dataset::Split, n: usize, seed: u64) -> anyhow::Result<Vec<SegSample>> {
-    use crate::kinematics::pose::{derive_seed, hash_str};
-    let manifest = crate::shard::manifest::Manifest::read(&data_dir.join("manifest.json"))?;
     let mut out = Vec::new();
-    for shard in manifest.shards.iter().filter(|s| s.split == split) {
-        let path = data_dir.join(&shard.path);
-        for sample in crate::shard::reader::read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
-            let seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64, 0x736567]);
-            out.push(seg_sample(&sample.cloud, sample.record.parts.len(), n, seed).0);
-        }
-    }
+    super::for_each_sample(data_dir, split, |sample| {
+        let seed = seg_seed(seed, &sample.record);
+        out.push(seg_sample(&sample.cloud, sample.record.parts.len(), n, seed).0);
+    })?;
     Ok(out)
 }
 
