@@ -69,7 +69,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let ids: Vec<(String, u32, Vec<u16>)> = graphs.iter().map(|g| (g.object_id.clone(), g.pose_index, g.nodes.iter().map(|n| n.part).collect())).collect();
     let examples = encode(&encoder, graphs, ae.latent, &device);
     let predictions = predict(&net, &examples, gnn.latent, 32, &device);
-    let report = EvalReport {
+    let mut report = EvalReport {
         run: args.run.clone(),
         data: args.data.clone(),
         data_type: data_type.clone(),
@@ -78,12 +78,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         segmentation: None,
         predicted_segmentation: None,
     };
-    let mut report = report;
     print!("{}", format_structure(&report.gt_segmentation, &data_type, "Kinematic structure with ground-truth segmentation (paper's Table II layout; percent)"));
     let mut dumps: Vec<serde_json::Value> = Vec::new();
     if !args.gt_segmentation {
         if args.run.join("seg").join("state.json").exists() {
-            let (seg_rows, structure_rows, e2e_dumps) = end_to_end(args, split, &data_type, &device)?;
+            let graph_net = GraphNet { encoder: &encoder, ae: &ae, net: &net, gnn: &gnn };
+            let (seg_rows, structure_rows, e2e_dumps) = end_to_end(args, split, &data_type, &graph_net, &device)?;
             println!();
             print!("{}", format_segmentation(&seg_rows, &data_type));
             println!();
@@ -194,6 +194,14 @@ pub fn format_segmentation(rows: &BTreeMap<String, SegmentationRow>, data_type: 
     out
 }
 
+/// The trained part encoder and graph network, loaded once.
+struct GraphNet<'a> {
+    encoder: &'a crate::learn::ae::PointNetEncoder,
+    ae: &'a crate::learn::ae::AeConfig,
+    net: &'a crate::learn::gnn::KinematicGnn,
+    gnn: &'a crate::learn::gnn::GnnConfig,
+}
+
 type EndToEnd = (BTreeMap<String, SegmentationRow>, BTreeMap<String, StructureRow>, Vec<serde_json::Value>);
 
 /// The whole method on each test sample: segment the cloud (the seg stage's point count,
@@ -201,7 +209,7 @@ type EndToEnd = (BTreeMap<String, SegmentationRow>, BTreeMap<String, StructureRo
 /// proximity threshold, completed to connectivity), label it with the graph network, and
 /// score against the ground truth on the same points (predicted parts matched to
 /// ground-truth parts by Hungarian assignment on IoU, a match needing IoU > 0.5).
-fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, device: &crate::learn::backend::Device) -> anyhow::Result<EndToEnd> {
+fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphNet, device: &crate::learn::backend::Device) -> anyhow::Result<EndToEnd> {
     use crate::dataset::graph::{connect_components, proximity_pairs};
     use crate::kinematics::pose::{derive_seed, hash_str};
     use crate::learn::graph_data::{graph_example, nodes_from_cloud};
@@ -213,8 +221,7 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, device: &crate::le
     use crate::shard::reader::StoredSample;
 
     let (seg, seg_config) = load_seg(&args.run, device)?;
-    let (encoder, ae) = load_encoder(&args.run, device)?;
-    let (net, gnn) = load_gnn(&args.run, device)?;
+    let GraphNet { encoder, ae, net, gnn } = *graph_net;
     // Each sample reduced to the segmentation network's points (object frame, labels kept).
     let mut subs: Vec<(StoredSample, Vec<[f32; 3]>)> = Vec::new();
     crate::learn::for_each_sample(&args.data, split, |sample| {
