@@ -154,13 +154,13 @@ fn collect(found: &[bool], parts: usize) -> Vec<(u16, u16)> {
 /// proximity threshold; the method's over-complete graph has to contain the tree to recover it.
 pub fn connect_components(cloud: &LabelledCloud, parts: usize, pairs: &[(u16, u16)]) -> Vec<(u16, u16)> {
     const CONNECT_POINTS: usize = 512;
-    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
-    for (p, &q) in cloud.part.iter().zip(&cloud.points) {
-        if (*p as usize) < parts {
-            members[*p as usize].push(q);
+    let mut has_points = vec![false; parts];
+    for &p in &cloud.part {
+        if (p as usize) < parts {
+            has_points[p as usize] = true;
         }
     }
-    let seen: Vec<usize> = (0..parts).filter(|&p| !members[p].is_empty()).collect();
+    let seen: Vec<usize> = (0..parts).filter(|&p| has_points[p]).collect();
     let mut root: Vec<usize> = (0..parts).collect();
     fn find(root: &mut [usize], mut x: usize) -> usize {
         while root[x] != x {
@@ -182,6 +182,13 @@ pub fn connect_components(cloud: &LabelledCloud, parts: usize, pairs: &[(u16, u1
     let mut out = pairs.to_vec();
     if components <= 1 {
         return out;
+    }
+    // Only a disconnected graph pays for grouping the points by part.
+    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
+    for (p, &q) in cloud.part.iter().zip(&cloud.points) {
+        if (*p as usize) < parts {
+            members[*p as usize].push(q);
+        }
     }
     let strided: Vec<Vec<[f32; 3]>> = members.iter().map(|m| m.iter().step_by(m.len().div_ceil(CONNECT_POINTS).max(1)).copied().collect()).collect();
     let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
