@@ -102,9 +102,9 @@ pub struct Batch {
     motion_one_hot: Tensor<2>,
     membership: Tensor<2>,
     root_one_hot: Tensor<2>,
-    edge_exists: Tensor<2>,
+    /// 1 for tree edges: the existence target, and the mask of the direction loss.
+    edge_in_tree: Tensor<2>,
     edge_first_parent: Tensor<2>,
-    edge_is_tree: Tensor<2>,
     all_edges: Tensor<2>,
 }
 
@@ -145,8 +145,7 @@ pub fn make_batch(examples: &[&GnnExample], latent: usize, mut rng: Option<&mut 
         motion_one_hot: f2(motion, [nodes, MOTION_CLASSES]),
         membership: f2(membership, [graphs, nodes]),
         root_one_hot: f2(root, [graphs, nodes]),
-        edge_is_tree: f2(exists.clone(), [e, 1]),
-        edge_exists: f2(exists, [e, 1]),
+        edge_in_tree: f2(exists, [e, 1]),
         edge_first_parent: f2(first_parent, [e, 1]),
         all_edges: Tensor::<2>::ones([e, 1], device),
     }
@@ -160,8 +159,8 @@ pub fn batch_loss(net: &KinematicGnn, batch: &Batch) -> (Tensor<1>, [f32; 4]) {
     let mut total = motion.clone() + root.clone();
     let mut parts = [motion.into_scalar::<f32>(), root.into_scalar::<f32>(), 0.0, 0.0];
     if !batch.graph.edges.is_empty() {
-        let exist = bce_with_logits(out.exist, batch.edge_exists.clone(), batch.all_edges.clone());
-        let dir = bce_with_logits(out.direction, batch.edge_first_parent.clone(), batch.edge_is_tree.clone());
+        let exist = bce_with_logits(out.exist, batch.edge_in_tree.clone(), batch.all_edges.clone());
+        let dir = bce_with_logits(out.direction, batch.edge_first_parent.clone(), batch.edge_in_tree.clone());
         parts[2] = exist.clone().into_scalar();
         parts[3] = dir.clone().into_scalar();
         total = total + exist + dir;
