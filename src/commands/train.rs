@@ -61,10 +61,33 @@ fn train_graphs(args: &TrainArgs, points: usize, seed: u64) -> anyhow::Result<Ve
     Ok(out)
 }
 
-fn progress(total_steps: u64) -> ProgressBar {
-    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(total_steps) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
-    bar
+/// A stage's progress bar (hidden when stderr is not a terminal): steps, steps/s, ETA, loss.
+struct StageBar {
+    stage: &'static str,
+    bar: ProgressBar,
+    steps_per_epoch: u64,
+}
+
+impl StageBar {
+    fn new(stage: &'static str, items: usize, batch: usize, epochs: usize) -> Self {
+        let steps_per_epoch = items.div_ceil(batch.max(1)) as u64;
+        let bar = if std::io::stderr().is_terminal() { ProgressBar::new(steps_per_epoch * epochs as u64) } else { ProgressBar::hidden() };
+        bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
+        Self { stage, bar, steps_per_epoch }
+    }
+
+    fn step(&self, epoch: usize, step: usize, loss: f64) {
+        self.bar.set_position(epoch as u64 * self.steps_per_epoch + step as u64);
+        self.bar.set_message(format!("{} epoch {epoch} loss {loss:.5}", self.stage));
+    }
+
+    /// Clears the bar; says so when the run folder already held every epoch asked for.
+    fn finish(&self, epochs_run: usize, args: &TrainArgs, epochs: usize) {
+        self.bar.finish_and_clear();
+        if epochs_run == 0 {
+            eprintln!("khfarm: {} already holds {epochs} {} epochs; nothing to do", args.out.display(), self.stage);
+        }
+    }
 }
 
 fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
@@ -74,18 +97,11 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let parts: Vec<Vec<[f32; 3]>> = train_graphs(args, config.points, opts.seed)?.into_iter().filter(|e| e.pose_index < opts.poses_per_object).flat_map(|e| e.nodes.into_iter().map(|n| n.points)).collect();
     record_config(args, "ae", serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }))?;
     eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
-    let steps_per_epoch = parts.len().div_ceil(opts.batch.max(1)) as u64;
-    let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |epoch, step, loss| {
-        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
-        bar.set_message(format!("ae epoch {epoch} loss {loss:.5}"));
-    })?;
-    bar.finish_and_clear();
+    let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
+    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
+    bar.finish(logs.len(), args, opts.epochs);
     for log in &logs {
         eprintln!("khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)", log.epoch, log.loss, log.steps, log.parts_per_s);
-    }
-    if logs.is_empty() {
-        eprintln!("khfarm: {} already holds {} ae epochs; nothing to do", args.out.display(), opts.epochs);
     }
     Ok(())
 }
@@ -102,19 +118,12 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     eprintln!("khfarm: encoded {} graphs ({} parts) in {:.1} s", examples.len(), nodes, clock.elapsed().as_secs_f64());
     record_config(args, "gnn", serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }))?;
     eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
-    let steps_per_epoch = examples.len().div_ceil(opts.batch.max(1)) as u64;
-    let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |epoch, step, loss| {
-        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
-        bar.set_message(format!("gnn epoch {epoch} loss {loss:.4}"));
-    })?;
-    bar.finish_and_clear();
+    let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
+    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |e, s, l| bar.step(e, s, l))?;
+    bar.finish(logs.len(), args, opts.epochs);
     for log in &logs {
         let [m, r, e, d] = log.parts;
         eprintln!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s);
-    }
-    if logs.is_empty() {
-        eprintln!("khfarm: {} already holds {} gnn epochs; nothing to do", args.out.display(), opts.epochs);
     }
     Ok(())
 }
@@ -130,19 +139,12 @@ fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     }
     record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
     eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
-    let steps_per_epoch = samples.len().div_ceil(opts.batch.max(1)) as u64;
-    let bar = progress(steps_per_epoch * opts.epochs as u64);
-    let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |epoch, step, loss| {
-        bar.set_position(epoch as u64 * steps_per_epoch + step as u64);
-        bar.set_message(format!("seg epoch {epoch} loss {loss:.4}"));
-    })?;
-    bar.finish_and_clear();
+    let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
+    let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
+    bar.finish(logs.len(), args, opts.epochs);
     for log in &logs {
         let [m, i, c] = log.parts;
         eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
-    }
-    if logs.is_empty() {
-        eprintln!("khfarm: {} already holds {} seg epochs; nothing to do", args.out.display(), opts.epochs);
     }
     Ok(())
 }
