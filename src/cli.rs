@@ -67,6 +67,12 @@ pub struct TrainArgs {
     /// Points per cloud given to the segmentation network
     #[arg(long, default_value_t = 1024)]
     pub seg_points: usize,
+    /// Weight of the seg stage's per-point mask-assignment cross-entropy (0: matched soft IoU alone)
+    #[arg(long, default_value_t = 1.0)]
+    pub seg_assignment_weight: f32,
+    /// Decay the seg stage's learning rate to 0 along a half cosine over its epochs
+    #[arg(long)]
+    pub seg_cosine: bool,
     /// Augment: rotation about z and scale jitter per axis (gnn: the part layout; seg: the cloud)
     #[arg(long)]
     pub augment: bool,

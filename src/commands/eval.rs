@@ -211,7 +211,6 @@ type EndToEnd = (BTreeMap<String, SegmentationRow>, BTreeMap<String, StructureRo
 /// ground-truth parts by Hungarian assignment on IoU, a match needing IoU > 0.5).
 fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphNet, device: &crate::learn::backend::Device) -> anyhow::Result<EndToEnd> {
     use crate::dataset::graph::{connect_components, proximity_pairs};
-    use crate::kinematics::pose::{derive_seed, hash_str};
     use crate::learn::graph_data::{graph_example, nodes_from_cloud};
     use crate::learn::hierarchy::Tree;
     use crate::learn::matching::max_weight_assignment;
@@ -224,10 +223,11 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphN
     let GraphNet { encoder, ae, net, gnn } = *graph_net;
     // Each sample reduced to the segmentation network's points (object frame, labels kept).
     let mut subs: Vec<(StoredSample, Vec<[f32; 3]>)> = Vec::new();
-    crate::learn::for_each_sample(&args.data, split, |sample| {
+    crate::learn::for_each_sample(std::slice::from_ref(&args.data), split, |sample| {
         let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
         let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
         subs.push((StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points));
+        Ok(())
     })?;
     let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n)| n.as_slice()).collect();
     let predicted = segment(&seg, &clouds, &seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
@@ -239,7 +239,7 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphN
     let mut truth_parts = Vec::new();
     for ((sample, _), parts) in subs.iter().zip(&predicted) {
         let n = sample.cloud.points.len();
-        let ex_seed = derive_seed(args.seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
+        let ex_seed = crate::learn::graph_data::example_seed(args.seed, &sample.record);
         let truth = graph_example(sample, ae.points, ex_seed);
         let truth_masks: Vec<Vec<bool>> = truth.nodes.iter().map(|node| sample.cloud.part.iter().map(|&p| p == node.part).collect()).collect();
         let pred_masks: Vec<Vec<bool>> = parts.iter().map(|p| {

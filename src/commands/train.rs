@@ -18,7 +18,11 @@ use crate::dataset::Split;
 use crate::learn::ae::{load_encoder, train_ae, AeConfig, AeTrainOptions};
 use crate::learn::gnn::GnnConfig;
 use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
-use crate::learn::graph_data::load_split;
+use crate::learn::ae::PointNetEncoder;
+use crate::learn::data::{for_each_sample, DiskDataset, DiskWriter};
+use crate::learn::gnn_train::GnnExample;
+use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
+use burn::data::dataset::Dataset;
 
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
@@ -52,13 +56,63 @@ fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> 
     Ok(crate::shard::write_atomic(&path, serde_json::to_string_pretty(&all)?.as_bytes())?)
 }
 
-/// The train split of every `--data` folder, in the order given.
-fn train_graphs(args: &TrainArgs, points: usize, seed: u64) -> anyhow::Result<Vec<crate::learn::graph_data::GraphExample>> {
-    let mut out = Vec::new();
-    for dir in &args.data {
-        out.extend(load_split(dir, Split::Train, points, seed)?);
+/// The parts of the train split of every `--data` folder (in the order given; only poses
+/// under `poses_per_object`), `points` normalised points each, written to
+/// `RUN_DIR/ae/parts.tmp` and read back from there while training.
+fn part_dataset(args: &TrainArgs, points: usize, seed: u64, poses_per_object: u32) -> anyhow::Result<DiskDataset<Vec<[f32; 3]>>> {
+    let path = stage_file(args, "ae", "parts.tmp")?;
+    let mut writer = DiskWriter::create(&path)?;
+    for_each_sample(&args.data, Split::Train, |sample| {
+        if sample.record.pose_index < poses_per_object {
+            for node in graph_example(&sample, points, example_seed(seed, &sample.record)).nodes {
+                writer.push(&node.points)?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(writer.finish()?)
+}
+
+/// The train split of every `--data` folder as encoded graph examples (the frozen encoder's
+/// latents), encoded `ENCODE_BLOCK` samples at a time into `RUN_DIR/gnn/graphs.tmp`.
+fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, seed: u64, device: &crate::learn::backend::Device) -> anyhow::Result<DiskDataset<GnnExample>> {
+    const ENCODE_BLOCK: usize = 64;
+    let path = stage_file(args, "gnn", "graphs.tmp")?;
+    let mut writer = DiskWriter::create(&path)?;
+    let mut block = Vec::with_capacity(ENCODE_BLOCK);
+    let flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
+        for example in encode(encoder, std::mem::take(block), ae.latent, device) {
+            writer.push(&example)?;
+        }
+        Ok(())
+    };
+    for_each_sample(&args.data, Split::Train, |sample| {
+        block.push(graph_example(&sample, ae.points, example_seed(seed, &sample.record)));
+        if block.len() == ENCODE_BLOCK {
+            flush(&mut block, &mut writer)?;
+        }
+        Ok(())
+    })?;
+    flush(&mut block, &mut writer)?;
+    Ok(writer.finish()?)
+}
+
+/// The train split of every `--data` folder as segmentation samples (`points` drawn per
+/// cloud), read in order into `RUN_DIR/seg/clouds.tmp`.
+fn cloud_dataset(args: &TrainArgs, config: &crate::learn::seg::SegConfig, seed: u64) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
+    let clouds = crate::learn::seg::SegDataset::open(&args.data, Split::Train, config.points, seed)?;
+    let mut writer = DiskWriter::create(&stage_file(args, "seg", "clouds.tmp")?)?;
+    for i in 0..clouds.len() {
+        writer.push(&clouds.get(i)?)?;
     }
-    Ok(out)
+    Ok(writer.finish()?)
+}
+
+/// `RUN_DIR/<stage>/<name>`, its folder created.
+fn stage_file(args: &TrainArgs, stage: &str, name: &str) -> anyhow::Result<std::path::PathBuf> {
+    let dir = args.out.join(stage);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir.join(name))
 }
 
 /// A stage's progress bar (hidden when stderr is not a terminal): steps, steps/s, ETA, loss.
@@ -94,7 +148,7 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let config = AeConfig { points: args.points, ..Default::default() };
     let defaults = AeTrainOptions::default();
     let opts = AeTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), seed: args.seed, ..defaults };
-    let parts: Vec<Vec<[f32; 3]>> = train_graphs(args, config.points, opts.seed)?.into_iter().filter(|e| e.pose_index < opts.poses_per_object).flat_map(|e| e.nodes.into_iter().map(|n| n.points)).collect();
+    let parts = part_dataset(args, config.points, opts.seed, opts.poses_per_object)?;
     record_config(args, "ae", serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }))?;
     eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
     let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
@@ -113,8 +167,11 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let defaults = GnnTrainOptions::default();
     let opts = GnnTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
     let clock = std::time::Instant::now();
-    let examples = encode(&encoder, train_graphs(args, ae.points, opts.seed)?, ae.latent, &device);
-    let nodes: usize = examples.iter().map(|e| e.nodes()).sum();
+    let examples = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
+    let mut nodes = 0;
+    for i in 0..examples.len() {
+        nodes += examples.get(i)?.nodes();
+    }
     eprintln!("khfarm: encoded {} graphs ({} parts) in {:.1} s", examples.len(), nodes, clock.elapsed().as_secs_f64());
     record_config(args, "gnn", serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }))?;
     eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
@@ -129,22 +186,19 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
 }
 
 fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
-    use crate::learn::seg::{load_seg_split, train_seg, SegConfig, SegTrainOptions};
+    use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
     let config = SegConfig { points: args.seg_points, ..Default::default() };
     let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
-    let mut samples = Vec::new();
-    for dir in &args.data {
-        samples.extend(load_seg_split(dir, Split::Train, config.points, opts.seed)?);
-    }
+    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, assignment_weight: args.seg_assignment_weight, cosine: args.seg_cosine, seed: args.seed };
+    let samples = cloud_dataset(args, &config, opts.seed)?;
     record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
     eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
     let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
     bar.finish(logs.len(), args, opts.epochs);
     for log in &logs {
-        let [m, i, c] = log.parts;
-        eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
+        let [m, i, c, a] = log.parts;
+        eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}, assignment {a:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
     }
     Ok(())
 }

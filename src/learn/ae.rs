@@ -7,6 +7,8 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::{Device, Tensor};
 
+use burn::data::dataset::Dataset;
+
 use super::checkpoint::{append_line, seeded, Checkpoint};
 
 /// Sizes of the autoencoder. Every field documents its default.
@@ -133,13 +135,25 @@ pub struct EpochLog {
     pub parts_per_s: f64,
 }
 
-/// Trains (or resumes training of) the autoencoder on `parts` (each `config.points` normalised
-/// points) in `run_dir/ae/`, appending one `EpochLog` per epoch to `run_dir/metrics.jsonl`.
-/// Returns the logs of the epochs run now.
-pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
+/// burn `Batcher`: parts (each `points` normalised points) to a [parts, points, 3] tensor.
+#[derive(Debug, Clone)]
+pub struct PartBatcher;
+
+impl burn::data::dataloader::batcher::Batcher<Vec<[f32; 3]>, Tensor<3>> for PartBatcher {
+    fn batch(&self, items: Vec<Vec<[f32; 3]>>, device: &Device) -> Tensor<3> {
+        let n = items.first().map_or(0, Vec::len);
+        assert!(items.iter().all(|p| p.len() == n), "parts of a batch have {n} points each");
+        let flat: Vec<f32> = items.iter().flat_map(|p| p.iter().flatten().copied()).collect();
+        Tensor::<3>::from_data(burn::tensor::TensorData::new(flat, [items.len(), n, 3]), device)
+    }
+}
+
+/// Trains (or resumes training of) the autoencoder on `parts` (any burn `Dataset` of parts,
+/// each `config.points` normalised points) in `run_dir/ae/`, appending one `EpochLog` per
+/// epoch to `run_dir/metrics.jsonl`. Returns the logs of the epochs run now.
+pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(parts: &impl Dataset<Vec<[f32; 3]>, E>, config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
+    use burn::data::dataloader::batcher::Batcher;
     use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
-    use rand::seq::SliceRandom;
-    use rand::SeedableRng;
 
     anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
     let checkpoint = Checkpoint::create(run_dir, "ae")?;
@@ -148,19 +162,13 @@ pub fn train_ae(parts: &[Vec<[f32; 3]>], config: &AeConfig, opts: &AeTrainOption
     let optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
     let (mut model, mut optim, start) = checkpoint.resume(model, optim, config)?;
     let mut logs = Vec::new();
-    let mut order: Vec<usize> = (0..parts.len()).collect();
     for epoch in start..opts.epochs {
         let clock = std::time::Instant::now();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::kinematics::pose::derive_seed(opts.seed, &[epoch as u64]));
-        order.sort_unstable();
-        order.shuffle(&mut rng);
         let (mut sum, mut steps) = (0.0, 0);
-        for chunk in order.chunks(opts.batch.max(1)) {
-            let mut flat: Vec<f32> = Vec::with_capacity(chunk.len() * config.points * 3);
-            for &i in chunk {
-                flat.extend(parts[i].iter().flatten());
-            }
-            let x = Tensor::<3>::from_data(burn::tensor::TensorData::new(flat, [chunk.len(), config.points, 3]), &device);
+        for chunk in super::data::epoch_order(parts.len(), opts.seed, &[], epoch).chunks(opts.batch.max(1)) {
+            let items = chunk.iter().map(|&i| parts.get(i)).collect::<Result<Vec<_>, E>>()?;
+            anyhow::ensure!(items.iter().all(|p| p.len() == config.points), "a training part does not have {} points", config.points);
+            let x = PartBatcher.batch(items, &device);
             let loss = chamfer(x.clone(), model.forward(x));
             let value: f64 = loss.clone().into_scalar::<f32>() as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -226,6 +234,7 @@ mod tests {
             .collect();
         let tmp = tempfile::tempdir().unwrap();
         let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0, poses_per_object: 1 };
+        let parts = burn::data::dataset::InMemDataset::new(parts);
         let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(logs.len(), 30);
         let resumed = train_ae(&parts, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();

@@ -10,12 +10,13 @@
 
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
-use rand::seq::SliceRandom;
+use burn::data::dataset::Dataset;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::ae::PointNetEncoder;
 use super::checkpoint::{append_line, seeded, Checkpoint};
+use super::data::epoch_order;
 use super::gnn::{bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY, MOTION_CLASSES};
 use super::graph_data::{GraphExample, NodeInput};
 use super::hierarchy::{mst_hierarchy, Tree};
@@ -23,7 +24,7 @@ use super::metrics::GraphPrediction;
 use crate::kinematics::pose::derive_seed;
 
 /// A graph example with its node latents computed.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GnnExample {
     pub category: String,
     pub latents: Vec<f32>,
@@ -94,6 +95,13 @@ fn augment(geometry: &[[f32; GEOMETRY]], rng: &mut ChaCha8Rng) -> Vec<[f32; GEOM
         .collect()
 }
 
+/// `example` with its layout augmented from `seed` (one seed per example and epoch, so a
+/// graph's augmentation does not depend on the batch it falls in).
+pub fn augmented(mut example: GnnExample, seed: u64) -> GnnExample {
+    example.geometry = augment(&example.geometry, &mut ChaCha8Rng::seed_from_u64(seed));
+    example
+}
+
 /// A batch on the device: inputs and targets.
 pub struct Batch {
     pub graph: GraphBatch,
@@ -108,7 +116,19 @@ pub struct Batch {
     all_edges: Tensor<2>,
 }
 
-pub fn make_batch(examples: &[&GnnExample], latent: usize, mut rng: Option<&mut ChaCha8Rng>, device: &Device) -> Batch {
+/// burn `Batcher`: graph examples to one disjoint-union graph on the device.
+#[derive(Debug, Clone)]
+pub struct GnnBatcher {
+    pub latent: usize,
+}
+
+impl burn::data::dataloader::batcher::Batcher<GnnExample, Batch> for GnnBatcher {
+    fn batch(&self, items: Vec<GnnExample>, device: &Device) -> Batch {
+        make_batch(&items.iter().collect::<Vec<_>>(), self.latent, device)
+    }
+}
+
+pub fn make_batch(examples: &[&GnnExample], latent: usize, device: &Device) -> Batch {
     let nodes: usize = examples.iter().map(|e| e.nodes()).sum();
     let graphs = examples.len();
     let (mut latents, mut geometry, mut motion) = (Vec::with_capacity(nodes * latent), Vec::with_capacity(nodes * GEOMETRY), vec![0f32; nodes * MOTION_CLASSES]);
@@ -118,11 +138,7 @@ pub fn make_batch(examples: &[&GnnExample], latent: usize, mut rng: Option<&mut 
     let mut offset = 0;
     for (g, e) in examples.iter().enumerate() {
         latents.extend_from_slice(&e.latents);
-        let layout = match rng.as_deref_mut() {
-            Some(rng) => augment(&e.geometry, rng),
-            None => e.geometry.clone(),
-        };
-        geometry.extend(layout.iter().flatten());
+        geometry.extend(e.geometry.iter().flatten());
         for (i, &m) in e.motion.iter().enumerate() {
             motion[(offset + i) * MOTION_CLASSES + (m as usize).min(MOTION_CLASSES - 1)] = 1.0;
             membership[g * nodes + offset + i] = 1.0;
@@ -199,26 +215,29 @@ pub struct GnnEpochLog {
     pub graphs_per_s: f64,
 }
 
-/// Trains (or resumes) the graph network in `run_dir/gnn/`; one `GnnEpochLog` per epoch to
+/// Trains (or resumes) the graph network in `run_dir/gnn/` on `examples` (any burn
+/// `Dataset`, e.g. a `DiskDataset` streamed from disk); one `GnnEpochLog` per epoch to
 /// `run_dir/metrics.jsonl`.
-pub fn train_gnn(examples: &[GnnExample], config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
+pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(examples: &impl Dataset<GnnExample, E>, config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
+    use burn::data::dataloader::batcher::Batcher;
     anyhow::ensure!(!examples.is_empty(), "no training graphs: the dataset's train split has no sample with parts");
     let checkpoint = Checkpoint::create(run_dir, "gnn")?;
     let device = device.clone().autodiff();
     let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || KinematicGnn::new(config, &device));
     let optim = burn::optim::AdamConfig::new().init();
     let (mut net, mut optim, start) = checkpoint.resume(net, optim, config)?;
+    let batcher = GnnBatcher { latent: config.latent };
     let mut logs = Vec::new();
-    let mut order: Vec<usize> = (0..examples.len()).collect();
     for epoch in start..opts.epochs {
         let clock = std::time::Instant::now();
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[0x676e6e, epoch as u64]));
-        order.sort_unstable();
-        order.shuffle(&mut rng);
         let (mut sum, mut part_sums, mut steps) = (0.0, [0.0f64; 4], 0);
-        for chunk in order.chunks(opts.batch.max(1)) {
-            let picked: Vec<&GnnExample> = chunk.iter().map(|&i| &examples[i]).collect();
-            let batch = make_batch(&picked, config.latent, opts.augment.then_some(&mut rng), &device);
+        for chunk in epoch_order(examples.len(), opts.seed, &[0x676e6e], epoch).chunks(opts.batch.max(1)) {
+            let mut items = Vec::with_capacity(chunk.len());
+            for &i in chunk {
+                let example = examples.get(i)?;
+                items.push(if opts.augment { augmented(example, derive_seed(opts.seed, &[0x676e6e, epoch as u64, i as u64])) } else { example });
+            }
+            let batch = batcher.batch(items, &device);
             let (loss, parts) = batch_loss(&net, &batch);
             let value = loss.clone().into_scalar::<f32>() as f64;
             let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &net);
@@ -246,7 +265,7 @@ pub fn predict(net: &KinematicGnn, examples: &[GnnExample], latent: usize, batch
     let mut out = Vec::with_capacity(examples.len());
     for chunk in examples.chunks(batch.max(1)) {
         let picked: Vec<&GnnExample> = chunk.iter().collect();
-        let b = make_batch(&picked, latent, None, device);
+        let b = make_batch(&picked, latent, device);
         let o = net.forward(b.latents.clone(), b.geometry.clone(), &b.graph);
         let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
         let root: Vec<f32> = o.root.into_data().try_to_vec().expect("f32");
@@ -284,6 +303,8 @@ pub fn load_gnn(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(K
 mod tests {
     use super::*;
     use crate::learn::metrics::tree_f1;
+    use burn::data::dataset::InMemDataset;
+    use rand::seq::SliceRandom;
 
     /// A graph whose labels the network can only learn from its inputs: random latents and
     /// layouts, a chain tree with the root at a random node, every pair a candidate edge.
@@ -327,7 +348,7 @@ mod tests {
         let examples: Vec<GnnExample> = (0..4).map(|k| random_example(&mut rng, 4 + k, config.latent)).collect();
         let tmp = tempfile::tempdir().unwrap();
         let opts = GnnTrainOptions { epochs: 300, batch: 4, lr: 3e-3, augment: false, seed: 1 };
-        let logs = train_gnn(&examples, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let logs = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         let (first, last) = (logs[0].loss, logs.last().unwrap().loss);
         assert!(last < 0.1 * first, "loss {first} -> {last}");
         let (net, _) = load_gnn(tmp.path(), &Device::flex()).unwrap();
@@ -348,8 +369,8 @@ mod tests {
         let examples: Vec<GnnExample> = (0..6).map(|k| random_example(&mut rng, 3 + k % 3, config.latent)).collect();
         let opts = GnnTrainOptions { epochs: 3, batch: 2, lr: 1e-3, augment: true, seed: 9 };
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let la = train_gnn(&examples, &config, &opts, a.path(), &Device::flex(), |_, _, _| {}).unwrap();
-        let lb = train_gnn(&examples, &config, &opts, b.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let la = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, a.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let lb = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, b.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(la.iter().map(|l| l.loss).collect::<Vec<_>>(), lb.iter().map(|l| l.loss).collect::<Vec<_>>());
         // The burnpack files carry random parameter ids; the weights themselves agree.
         let device = Device::flex();

@@ -129,15 +129,19 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
     GraphExample { object_id: record.object_id.clone(), pose_index: record.pose_index, category: record.category.clone(), data_type: record.data_type.clone(), nodes, edges, edge_in_tree, edge_first_is_parent, motion, tree }
 }
 
-/// Every sample of `split` in the dataset at `data_dir` as a graph example, read shard by
-/// shard (a sample's cloud is dropped once its example is built). Part points are drawn with
-/// a seed derived from `seed`, the object and the pose.
-pub fn load_split(data_dir: &std::path::Path, split: crate::dataset::Split, points_per_part: usize, seed: u64) -> anyhow::Result<Vec<GraphExample>> {
+/// The seed of a sample's per-part point draws: from `seed`, the object and the pose.
+pub fn example_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64 {
     use crate::kinematics::pose::{derive_seed, hash_str};
+    derive_seed(seed, &[hash_str(&record.object_id), record.pose_index as u64])
+}
+
+/// Every sample of `split` in the dataset at `data_dir` as a graph example, read one sample at
+/// a time (a sample's cloud is dropped once its example is built).
+pub fn load_split(data_dir: &std::path::Path, split: crate::dataset::Split, points_per_part: usize, seed: u64) -> anyhow::Result<Vec<GraphExample>> {
     let mut out = Vec::new();
-    super::for_each_sample(data_dir, split, |sample| {
-        let example_seed = derive_seed(seed, &[hash_str(&sample.record.object_id), sample.record.pose_index as u64]);
-        out.push(graph_example(&sample, points_per_part, example_seed));
+    super::for_each_sample(&[data_dir.to_path_buf()], split, |sample| {
+        out.push(graph_example(&sample, points_per_part, example_seed(seed, &sample.record)));
+        Ok(())
     })?;
     Ok(out)
 }

@@ -3,7 +3,7 @@
 //! (after RigNet) does. Always a valid tree over all parts, whatever the candidate graph.
 
 /// A rooted tree over `parent.len()` nodes.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Tree {
     pub root: usize,
     /// Parent of each node; `None` only for the root.

@@ -6,6 +6,7 @@
 pub mod ae;
 pub mod backend;
 pub mod checkpoint;
+pub mod data;
 pub mod gnn;
 pub mod gnn_train;
 pub mod graph_data;
@@ -16,15 +17,4 @@ pub mod paper;
 pub mod sampling;
 pub mod seg;
 
-/// Visits every stored sample of `split` in the dataset at `data_dir`, shard by shard
-/// (checksums verified), so that callers keep only what they derive from each sample.
-pub fn for_each_sample(data_dir: &std::path::Path, split: crate::dataset::Split, mut visit: impl FnMut(crate::shard::reader::StoredSample)) -> anyhow::Result<()> {
-    let manifest = crate::shard::manifest::Manifest::read(&data_dir.join("manifest.json"))?;
-    for shard in manifest.shards.iter().filter(|s| s.split == split) {
-        let path = data_dir.join(&shard.path);
-        for sample in crate::shard::reader::read_shard(&path, Some(&shard.sha256)).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? {
-            visit(sample);
-        }
-    }
-    Ok(())
-}
+pub use data::for_each_sample;

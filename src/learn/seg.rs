@@ -17,9 +17,10 @@
 //! Neighbour indices and interpolation weights depend on coordinates only and are computed on
 //! the host per sample; the network gathers features with `select`.
 
+use burn::data::dataset::Dataset;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{log_softmax, relu, sigmoid, softmax};
+use burn::tensor::activation::{log_softmax, relu, sigmoid};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::matching::max_weight_assignment;
@@ -46,7 +47,7 @@ impl Default for SegConfig {
 }
 
 /// One cloud, normalised (centre of its bounding box at 0, half-diagonal 1), with labels.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SegSample {
     pub points: Vec<[f32; 3]>,
     /// Ground-truth part per point, dense ids 0..parts.
@@ -164,9 +165,11 @@ pub struct SegNet {
 }
 
 pub struct SegOutput {
-    /// [b, n, 4] motion logits, [b, n, masks] mask probabilities, [b, masks] confidences.
+    /// [b, n, 4] motion logits, [b, n, masks] mask probabilities and their logarithms,
+    /// [b, masks] confidences.
     pub motion: Tensor<3>,
     pub masks: Tensor<3>,
+    pub mask_log: Tensor<3>,
     pub confidence: Tensor<2>,
 }
 
@@ -175,14 +178,75 @@ fn index(values: Vec<i64>, device: &Device) -> Tensor<1, Int> {
     Tensor::<1, Int>::from_data(TensorData::new(values, [n]), device)
 }
 
-/// Gathers rows of `features` [b * m, c] by per-sample indices (each sample's rows offset by
-/// `rows_per_sample`), giving [b * groups, k, c].
-fn gather(features: Tensor<2>, per_sample: &[&Vec<usize>], rows_per_sample: usize, k: usize) -> Tensor<3> {
-    let device = features.device();
+/// Gather indices for rows of a [b * rows_per_sample, c] feature matrix from per-sample
+/// indices (each sample's rows offset by `rows_per_sample`).
+fn gather_index(per_sample: &[&Vec<usize>], rows_per_sample: usize, device: &Device) -> Tensor<1, Int> {
+    index(per_sample.iter().enumerate().flat_map(|(s, v)| v.iter().map(move |&i| (s * rows_per_sample + i) as i64)).collect(), device)
+}
+
+/// Gathers rows of `features` [b * m, c] by `idx`, `k` per group: [groups, k, c].
+fn gather(features: Tensor<2>, idx: Tensor<1, Int>, k: usize) -> Tensor<3> {
     let [_, c] = features.dims();
-    let idx: Vec<i64> = per_sample.iter().enumerate().flat_map(|(s, v)| v.iter().map(move |&i| (s * rows_per_sample + i) as i64)).collect();
-    let total = idx.len();
-    features.select(0, index(idx, &device)).reshape([total / k, k, c])
+    let [total] = idx.dims();
+    features.select(0, idx).reshape([total / k, k, c])
+}
+
+/// The network's input for a batch of normalised clouds: coordinates and the host-computed
+/// neighbourhoods (farthest-point sampling, ball query, 3 nearest centres) as tensors.
+pub struct SegInputs {
+    clouds: usize,
+    /// SA1 / SA2 relative coordinates: [b m1, k, 3], [b m2, k, 3].
+    relative: [Tensor<3>; 2],
+    /// SA2 neighbours as rows of SA1's output.
+    sa2_groups: Tensor<1, Int>,
+    /// SA2 centres: [b, m2, 3].
+    sa2_xyz: Tensor<3>,
+    /// FP2 (SA2 -> SA1 centres) and FP1 (SA1 centres -> points): 3 nearest rows, weights
+    /// [b fine, 3, 1].
+    interp: [(Tensor<1, Int>, Tensor<3>); 2],
+    /// Every point: [b n, 3].
+    xyz: Tensor<2>,
+}
+
+impl SegInputs {
+    pub fn new(clouds: &[&[[f32; 3]]], config: &SegConfig, device: &Device) -> Self {
+        use rayon::prelude::*;
+        let b = clouds.len();
+        let (n, [m1, m2], k) = (config.points, config.centres, config.neighbours);
+        assert!(clouds.iter().all(|c| c.len() == n), "clouds of a batch have {n} points each");
+        let lv: Vec<Levels> = clouds.par_iter().map(|c| levels(c, config)).collect();
+        let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
+        let interp = |level: usize, rows: usize, fine: usize| {
+            (gather_index(&lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, device), f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]))
+        };
+        Self {
+            clouds: b,
+            relative: [f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3]), f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3])],
+            sa2_groups: gather_index(&lv.iter().map(|l| &l.groups[1]).collect::<Vec<_>>(), m1, device),
+            sa2_xyz: f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]),
+            interp: [interp(0, m2, m1), interp(1, m1, n)],
+            xyz: Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device),
+        }
+    }
+}
+
+/// A training batch: the inputs and the samples (their labels drive the matching loss).
+pub struct SegBatch {
+    pub inputs: SegInputs,
+    pub samples: Vec<SegSample>,
+}
+
+/// burn `Batcher`: segmentation samples to a `SegBatch`.
+#[derive(Debug, Clone)]
+pub struct SegBatcher {
+    pub config: SegConfig,
+}
+
+impl burn::data::dataloader::batcher::Batcher<SegSample, SegBatch> for SegBatcher {
+    fn batch(&self, items: Vec<SegSample>, device: &Device) -> SegBatch {
+        let inputs = SegInputs::new(&items.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &self.config, device);
+        SegBatch { inputs, samples: items }
+    }
 }
 
 impl SegNet {
@@ -203,44 +267,34 @@ impl SegNet {
         }
     }
 
-    fn forward_levels(&self, clouds: &[&[[f32; 3]]], lv: &[Levels], config: &SegConfig, device: &Device) -> SegOutput {
-        let b = clouds.len();
+    pub fn forward(&self, x: &SegInputs, config: &SegConfig) -> SegOutput {
+        let b = x.clouds;
         let n = config.points;
         let [m1, m2] = config.centres;
         let k = config.neighbours;
-        let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
         // SA1 on relative coordinates only.
-        let rel1 = f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3]);
-        let sa1: Tensor<2> = self.sa1.forward(rel1).max_dim(1).reshape([b * m1, 64]);
+        let sa1: Tensor<2> = self.sa1.forward(x.relative[0].clone()).max_dim(1).reshape([b * m1, 64]);
         // SA2 on relative coordinates and SA1 features.
-        let rel2 = f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3]);
-        let grouped = gather(sa1.clone(), &lv.iter().map(|l| &l.groups[1]).collect::<Vec<_>>(), m1, k);
-        let sa2: Tensor<2> = self.sa2.forward(Tensor::cat(vec![rel2, grouped], 2)).max_dim(1).reshape([b * m2, 128]);
+        let grouped = gather(sa1.clone(), x.sa2_groups.clone(), k);
+        let sa2: Tensor<2> = self.sa2.forward(Tensor::cat(vec![x.relative[1].clone(), grouped], 2)).max_dim(1).reshape([b * m2, 128]);
         // SA3: global.
-        let xyz2 = f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]);
-        let global: Tensor<2> = self.sa3.forward(Tensor::cat(vec![xyz2, sa2.clone().reshape([b, m2, 128])], 2)).max_dim(1).reshape([b, 256]);
+        let global: Tensor<2> = self.sa3.forward(Tensor::cat(vec![x.sa2_xyz.clone(), sa2.clone().reshape([b, m2, 128])], 2)).max_dim(1).reshape([b, 256]);
         // FP3: the global feature to every SA2 centre.
         let g2 = global.clone().reshape([b, 1, 256]).expand([b, m2, 256]).reshape([b * m2, 256]);
         let fp3 = self.fp3.forward(Tensor::cat(vec![sa2, g2], 1)); // [b m2, 128]
-        let interpolate = |coarse: Tensor<2>, level: usize, rows: usize, fine: usize| -> Tensor<2> {
+        let interpolate = |coarse: Tensor<2>, level: usize, fine: usize| -> Tensor<2> {
             let [_, c] = coarse.dims();
-            let near = gather(coarse, &lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, 3); // [b fine, 3, c]
-            let w = f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]);
-            (near * w).sum_dim(1).reshape([b * fine, c])
+            let (idx, w) = &x.interp[level];
+            (gather(coarse, idx.clone(), 3) * w.clone()).sum_dim(1).reshape([b * fine, c])
         };
-        let fp2 = self.fp2.forward(Tensor::cat(vec![interpolate(fp3, 0, m2, m1), sa1], 1)); // [b m1, 128]
-        let xyz = Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device);
-        let per_point = self.fp1.forward(Tensor::cat(vec![interpolate(fp2, 1, m1, n), xyz], 1)); // [b n, 128]
+        let fp2 = self.fp2.forward(Tensor::cat(vec![interpolate(fp3, 0, m1), sa1], 1)); // [b m1, 128]
+        let per_point = self.fp1.forward(Tensor::cat(vec![interpolate(fp2, 1, n), x.xyz.clone()], 1)); // [b n, 128]
         let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
         let mask_logits = self.mask_out.forward(relu(self.mask_hidden.forward(per_point.clone()))).reshape([b, n, self.masks]);
         let pooled: Tensor<2> = per_point.reshape([b, n, 128]).max_dim(1).reshape([b, 128]);
         let confidence = sigmoid(self.confidence.forward(Tensor::cat(vec![global, pooled], 1)));
-        SegOutput { motion, masks: softmax(mask_logits, 2), confidence }
-    }
-
-    pub fn forward(&self, clouds: &[&[[f32; 3]]], config: &SegConfig, device: &Device) -> SegOutput {
-        let lv: Vec<Levels> = clouds.iter().map(|c| levels(c, config)).collect();
-        self.forward_levels(clouds, &lv, config, device)
+        let mask_log = log_softmax(mask_logits, 2);
+        SegOutput { motion, masks: mask_log.clone().exp(), mask_log, confidence }
     }
 }
 
@@ -253,9 +307,12 @@ pub fn soft_iou(masks: Tensor<3>, parts: Tensor<3>) -> Tensor<3> {
     inter.clone() / (mask_size + part_size - inter).clamp_min(1e-6)
 }
 
-/// Loss of a batch: motion cross-entropy + (1 - mean matched soft IoU) + confidence error.
-/// Returns the total and its three terms.
-pub fn seg_loss(out: SegOutput, samples: &[&SegSample], masks: usize, device: &Device) -> (Tensor<1>, [f32; 3]) {
+/// Loss of a batch: motion cross-entropy + (1 - mean matched soft IoU) + confidence error +
+/// `assignment_weight` x the cross-entropy of each point's mask distribution against the mask
+/// its part was matched to (the per-point term that mask-matching detectors such as DETR pair
+/// with their soft-overlap loss: it gives every point a gradient, where the IoU term's
+/// gradient per point shrinks with the part's size). Returns the total and its four terms.
+pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_weight: f32, device: &Device) -> (Tensor<1>, [f32; 4]) {
     let b = samples.len();
     let n = samples[0].points.len();
     let p_max = masks;
@@ -289,11 +346,31 @@ pub fn seg_loss(out: SegOutput, samples: &[&SegSample], masks: usize, device: &D
             }
         }
     }
+    // Each point's target mask: the one its part was matched to.
+    let mut assigned = vec![0f32; b * n * masks];
+    let mut assigned_points = 0usize;
+    for (s, x) in samples.iter().enumerate() {
+        let mut mask_of_part = vec![None; p_max];
+        for m in 0..masks {
+            for (p, slot) in mask_of_part.iter_mut().enumerate() {
+                if matched[(s * masks + m) * p_max + p] > 0.0 {
+                    *slot = Some(m);
+                }
+            }
+        }
+        for i in 0..n {
+            if let Some(m) = mask_of_part.get(x.part[i] as usize).copied().flatten() {
+                assigned[(s * n + i) * masks + m] = 1.0;
+                assigned_points += 1;
+            }
+        }
+    }
     let iou_loss = (iou * f3(matched, [b, masks, p_max])).sum().div_scalar(gt_parts.max(1) as f32).neg().add_scalar(1.0);
     let target = Tensor::<2>::from_data(TensorData::new(conf_target, [b, masks]), device);
     let conf_loss = (out.confidence - target).powi_scalar(2).mean();
-    let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>()];
-    (motion_loss + iou_loss + conf_loss, terms)
+    let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks])).sum().neg().div_scalar(assigned_points.max(1) as f32);
+    let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>(), assignment_loss.clone().into_scalar::<f32>()];
+    (motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight), terms)
 }
 
 /// A predicted part: its points (indices into the cloud), confidence and motion type.
@@ -353,14 +430,32 @@ pub fn seg_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64 {
     derive_seed(seed, &[hash_str(&record.object_id), record.pose_index as u64, 0x736567])
 }
 
-/// The `split` of a dataset as segmentation samples, shard by shard.
-pub fn load_seg_split(data_dir: &std::path::Path, split: crate::dataset::Split, n: usize, seed: u64) -> anyhow::Result<Vec<SegSample>> {
-    let mut out = Vec::new();
-    super::for_each_sample(data_dir, split, |sample| {
-        let seed = seg_seed(seed, &sample.record);
-        out.push(seg_sample(&sample.cloud, sample.record.parts.len(), n, seed).0);
-    })?;
-    Ok(out)
+/// The segmentation samples of a split of one or more datasets, drawn from the shards on
+/// demand (burn `Dataset`): sample `i` is stored sample `i`'s cloud, `points` points drawn with
+/// its `seg_seed`. Random access decompresses a chunk per sample (about 6 ms for 4 MiB
+/// chunks); `train` reads it in order once into a `DiskDataset` and trains from that.
+pub struct SegDataset {
+    shards: burn::data::dataset::transform::ComposedDataset<super::data::ShardDataset>,
+    points: usize,
+    seed: u64,
+}
+
+impl SegDataset {
+    pub fn open(data_dirs: &[std::path::PathBuf], split: crate::dataset::Split, points: usize, seed: u64) -> anyhow::Result<Self> {
+        let shards = data_dirs.iter().map(|d| super::data::ShardDataset::open(d, split)).collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(Self { shards: burn::data::dataset::transform::ComposedDataset::new(shards), points, seed })
+    }
+}
+
+impl Dataset<SegSample, crate::shard::reader::ReadError> for SegDataset {
+    fn get(&self, index: usize) -> Result<SegSample, crate::shard::reader::ReadError> {
+        let sample = self.shards.get(index)?;
+        Ok(seg_sample(&sample.cloud, sample.record.parts.len(), self.points, seg_seed(self.seed, &sample.record)).0)
+    }
+
+    fn len(&self) -> usize {
+        self.shards.len()
+    }
 }
 
 /// How the segmentation network is trained. Every field documents its default.
@@ -374,12 +469,24 @@ pub struct SegTrainOptions {
     pub lr: f64,
     /// Rotate each cloud about z by a random angle and jitter its scale per axis in [0.9, 1.1].
     pub augment: bool,
+    /// Weight of the per-point mask-assignment cross-entropy (see `seg_loss`); 0 trains on
+    /// the matched soft IoU alone. Default: 1.
+    #[serde(default = "one")]
+    pub assignment_weight: f32,
+    /// Decay the learning rate from `lr` to 0 over all steps of all epochs along a half cosine
+    /// (a function of the step, so resuming keeps the schedule). Default: false (constant).
+    #[serde(default)]
+    pub cosine: bool,
     pub seed: u64,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, seed: 0 }
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, assignment_weight: 1.0, cosine: false, seed: 0 }
     }
 }
 
@@ -388,51 +495,68 @@ pub struct SegEpochLog {
     pub stage: String,
     pub epoch: usize,
     pub loss: f64,
-    /// Mean motion, mask (1 - matched soft IoU) and confidence losses.
-    pub parts: [f64; 3],
+    /// Mean motion, mask (1 - matched soft IoU), confidence and mask-assignment losses.
+    pub parts: [f64; 4],
     pub steps: usize,
     pub clouds_per_s: f64,
 }
 
-fn augmented(points: &[[f32; 3]], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<[f32; 3]> {
-    use rand::Rng;
+/// `sample` rotated about z by a random angle and scaled per axis in [0.9, 1.1] (seeded per
+/// sample and epoch), then normalised again.
+fn augmented(mut sample: SegSample, seed: u64) -> SegSample {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
     let s: [f32; 3] = [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)];
     let (sin, cos) = angle.sin_cos();
-    let mut out: Vec<[f32; 3]> = points.iter().map(|p| [(cos * p[0] - sin * p[1]) * s[0], (sin * p[0] + cos * p[1]) * s[1], p[2] * s[2]]).collect();
-    normalise(&mut out);
-    out
+    for p in sample.points.iter_mut() {
+        *p = [(cos * p[0] - sin * p[1]) * s[0], (sin * p[0] + cos * p[1]) * s[1], p[2] * s[2]];
+    }
+    normalise(&mut sample.points);
+    sample
 }
 
-/// Trains (or resumes) the segmentation network in `run_dir/seg/`.
-pub fn train_seg(samples: &[SegSample], config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
-    use rand::seq::SliceRandom;
-    use rand::SeedableRng;
+/// The learning rate of step `step` (from 0) of `total`.
+pub fn learning_rate(opts: &SegTrainOptions, step: usize, total: usize) -> f64 {
+    if opts.cosine {
+        opts.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / total.max(1) as f64).cos())
+    } else {
+        opts.lr
+    }
+}
+
+/// Trains (or resumes) the segmentation network in `run_dir/seg/` on `samples` (any burn
+/// `Dataset`, e.g. a `SegDataset` streamed from the shards).
+pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Dataset<SegSample, E>, config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
     use super::checkpoint::{append_line, Checkpoint};
+    use burn::data::dataloader::batcher::Batcher;
+    use crate::kinematics::pose::derive_seed;
     anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
     let device = device.clone().autodiff();
-    let net = super::checkpoint::seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
+    let net = super::checkpoint::seeded(&device, derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
     let (mut net, mut optim, start) = checkpoint.resume(net, burn::optim::AdamConfig::new().init(), config)?;
+    let batcher = SegBatcher { config: config.clone() };
+    let steps_per_epoch = samples.len().div_ceil(opts.batch.max(1));
     let mut logs = Vec::new();
-    let mut order: Vec<usize> = (0..samples.len()).collect();
     for epoch in start..opts.epochs {
         let clock = std::time::Instant::now();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::kinematics::pose::derive_seed(opts.seed, &[0x736567, epoch as u64]));
-        order.sort_unstable();
-        order.shuffle(&mut rng);
-        let (mut sum, mut terms, mut steps) = (0.0, [0.0f64; 3], 0);
-        for chunk in order.chunks(opts.batch.max(1)) {
-            let picked: Vec<&SegSample> = chunk.iter().map(|&i| &samples[i]).collect();
-            let clouds: Vec<Vec<[f32; 3]>> = picked.iter().map(|s| if opts.augment { augmented(&s.points, &mut rng) } else { s.points.clone() }).collect();
-            let refs: Vec<&[[f32; 3]]> = clouds.iter().map(|c| c.as_slice()).collect();
-            let out = net.forward(&refs, config, &device);
-            let (loss, t) = seg_loss(out, &picked, config.masks, &device);
+        let (mut sum, mut terms, mut steps) = (0.0, [0.0f64; 4], 0);
+        for chunk in super::data::epoch_order(samples.len(), opts.seed, &[0x736567], epoch).chunks(opts.batch.max(1)) {
+            let mut items = Vec::with_capacity(chunk.len());
+            for &i in chunk {
+                let sample = samples.get(i)?;
+                anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
+                items.push(if opts.augment { augmented(sample, derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64])) } else { sample });
+            }
+            let batch = batcher.batch(items, &device);
+            let out = net.forward(&batch.inputs, config);
+            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.assignment_weight, &device);
             let value = loss.clone().into_scalar::<f32>() as f64;
             let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &net);
-            net = optim.step(opts.lr, net, grads);
+            net = optim.step(learning_rate(opts, epoch * steps_per_epoch + steps, steps_per_epoch * opts.epochs), net, grads);
             sum += value;
-            for k in 0..3 {
+            for k in 0..4 {
                 terms[k] += t[k] as f64;
             }
             steps += 1;
@@ -457,7 +581,7 @@ pub fn load_seg(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(S
 pub fn segment(net: &SegNet, clouds: &[&[[f32; 3]]], config: &SegConfig, batch: usize, min_points: usize, min_confidence: f32, device: &Device) -> Vec<Vec<PredictedPart>> {
     let mut out = Vec::with_capacity(clouds.len());
     for chunk in clouds.chunks(batch.max(1)) {
-        let o = net.forward(chunk, config, device);
+        let o = net.forward(&SegInputs::new(chunk, config, device), config);
         let masks: Vec<f32> = o.masks.into_data().try_to_vec().expect("f32");
         let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
         let conf: Vec<f32> = o.confidence.into_data().try_to_vec().expect("f32");
@@ -509,6 +633,15 @@ mod tests {
     }
 
     #[test]
+    fn cosine_schedule_by_hand() {
+        let opts = SegTrainOptions { lr: 1e-3, cosine: true, ..Default::default() };
+        assert_eq!(learning_rate(&opts, 0, 100), 1e-3);
+        assert!((learning_rate(&opts, 50, 100) - 5e-4).abs() < 1e-12);
+        assert!(learning_rate(&opts, 100, 100).abs() < 1e-12);
+        assert_eq!(learning_rate(&SegTrainOptions { cosine: false, ..opts }, 70, 100), 1e-3);
+    }
+
+    #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
         let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6] };
@@ -516,11 +649,11 @@ mod tests {
         let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
         normalise(&mut pts);
         let sample = SegSample { part: (0..64).map(|i| (i % 2) as u16).collect(), motion: vec![0; 64], parts: 2, points: pts };
-        let out = net.forward(&[&sample.points, &sample.points], &config, &device);
+        let out = net.forward(&SegInputs::new(&[&sample.points, &sample.points], &config, &device), &config);
         assert_eq!(out.motion.dims(), [2, 64, 4]);
         assert_eq!(out.masks.dims(), [2, 64, 4]);
         assert_eq!(out.confidence.dims(), [2, 4]);
-        let (loss, terms) = seg_loss(out, &[&sample, &sample], 4, &device);
+        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, 1.0, &device);
         assert!(terms.iter().all(|t| t.is_finite()));
         let grads = loss.backward();
         let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();

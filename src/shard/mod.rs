@@ -12,6 +12,7 @@
 
 pub mod manifest;
 pub mod reader;
+pub mod split;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -52,11 +53,14 @@ pub struct ShardOptions {
     /// Add `/depth` (foxglove.RawImage, 32FC1) and `/camera_info` (foxglove.CameraCalibration)
     /// per view, and the cameras in `/tf`. Default: false.
     pub save_depth: bool,
+    /// Uncompressed bytes per MCAP chunk (the unit a random-access reader decompresses).
+    /// Default: 4 MiB.
+    pub chunk_bytes: u64,
 }
 
 impl Default for ShardOptions {
     fn default() -> Self {
-        Self { shard_samples: 256, zstd_level: 1, save_depth: false }
+        Self { shard_samples: 256, zstd_level: 1, save_depth: false, chunk_bytes: 4 << 20 }
     }
 }
 
@@ -142,7 +146,7 @@ impl SplitWriter {
             .compression_threads(0)
             .profile("")
             .library(format!("khfarm {}", env!("CARGO_PKG_VERSION")))
-            .chunk_size(Some(4 << 20));
+            .chunk_size(Some(self.opts.chunk_bytes));
         let mut writer = mcap::Writer::with_options(BufWriter::new(file), options).map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
         let cloud_schema = PointCloud::get_schema().expect("foxglove schema");

@@ -22,6 +22,8 @@ pub enum ReadError {
     Mcap { path: PathBuf, source: mcap::McapError },
     #[error("{path}: sample at log time {log_time}: {msg}")]
     Sample { path: PathBuf, log_time: u64, msg: String },
+    #[error("sample {index} asked of a split of {len} samples")]
+    OutOfRange { index: usize, len: usize },
 }
 
 /// One sample as stored.
@@ -45,38 +47,53 @@ pub fn read_shard(path: &Path, sha256: Option<&str>) -> Result<Vec<StoredSample>
     }
     let mcap_err = |source| ReadError::Mcap { path: path.into(), source };
     let mut out: Vec<StoredSample> = Vec::new();
-    let mut cloud: Option<LabelledCloud> = None;
-    let mut record: Option<KinematicsRecord> = None;
-    let mut frames: Option<Vec<(String, String)>> = None;
-    let mut current = None;
-    let mut flush = |t: u64, cloud: &mut Option<LabelledCloud>, record: &mut Option<KinematicsRecord>, frames: &mut Option<Vec<(String, String)>>| -> Result<(), ReadError> {
-        let bad = |msg: &str| ReadError::Sample { path: path.into(), log_time: t, msg: msg.into() };
-        let (Some(c), Some(r), Some(f)) = (cloud.take(), record.take(), frames.take()) else { return Err(bad("missing /cloud, /kinematics or /tf")) };
-        out.push(StoredSample { log_time: t, record: r, cloud: c, frames: f });
-        Ok(())
-    };
+    let mut current: Option<(u64, SampleBuilder)> = None;
     for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
         let message = message.map_err(mcap_err)?;
         let t = message.log_time;
-        if current.is_some_and(|c| c != t) {
-            flush(current.unwrap(), &mut cloud, &mut record, &mut frames)?;
+        if current.as_ref().is_some_and(|(c, _)| *c != t) {
+            let (c, builder) = current.take().unwrap();
+            out.push(builder.finish(path, c)?);
         }
-        current = Some(t);
-        let bad = |msg: String| ReadError::Sample { path: path.into(), log_time: t, msg };
-        match message.channel.topic.as_str() {
-            CLOUD_TOPIC => cloud = Some(decode_cloud(&message.data).map_err(bad)?),
-            KINEMATICS_TOPIC => record = Some(serde_json::from_slice(&message.data).map_err(|e| bad(format!("/kinematics: {e}")))?),
+        let (_, builder) = current.get_or_insert_with(|| (t, SampleBuilder::default()));
+        builder.add(&message.channel.topic, &message.data).map_err(|msg| ReadError::Sample { path: path.into(), log_time: t, msg })?;
+    }
+    if let Some((t, builder)) = current {
+        out.push(builder.finish(path, t)?);
+    }
+    Ok(out)
+}
+
+/// Collects the messages of one sample (one log time) and decodes them.
+#[derive(Default)]
+pub struct SampleBuilder {
+    cloud: Option<LabelledCloud>,
+    record: Option<KinematicsRecord>,
+    frames: Option<Vec<(String, String)>>,
+}
+
+impl SampleBuilder {
+    /// Decodes a message of `topic`; topics other than `/cloud`, `/kinematics` and `/tf` are
+    /// ignored.
+    pub fn add(&mut self, topic: &str, data: &[u8]) -> Result<(), String> {
+        match topic {
+            CLOUD_TOPIC => self.cloud = Some(decode_cloud(data)?),
+            KINEMATICS_TOPIC => self.record = Some(serde_json::from_slice(data).map_err(|e| format!("/kinematics: {e}"))?),
             TF_TOPIC => {
-                let tf = FrameTransforms::decode(&message.data[..]).map_err(|e| bad(format!("/tf: {e}")))?;
-                frames = Some(tf.transforms.into_iter().map(|t| (t.parent_frame_id, t.child_frame_id)).collect());
+                let tf = FrameTransforms::decode(data).map_err(|e| format!("/tf: {e}"))?;
+                self.frames = Some(tf.transforms.into_iter().map(|t| (t.parent_frame_id, t.child_frame_id)).collect());
             }
             _ => {}
         }
+        Ok(())
     }
-    if let Some(t) = current {
-        flush(t, &mut cloud, &mut record, &mut frames)?;
+
+    pub fn finish(self, path: &Path, log_time: u64) -> Result<StoredSample, ReadError> {
+        match (self.cloud, self.record, self.frames) {
+            (Some(cloud), Some(record), Some(frames)) => Ok(StoredSample { log_time, record, cloud, frames }),
+            _ => Err(ReadError::Sample { path: path.into(), log_time, msg: "missing /cloud, /kinematics or /tf".into() }),
+        }
     }
-    Ok(out)
 }
 
 /// A foxglove.PointCloud with fields x, y, z (FLOAT32), instance (UINT16), motion (UINT8).
