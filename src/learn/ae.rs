@@ -93,13 +93,23 @@ impl PartAutoencoder {
 
 /// Symmetric Chamfer distance (mean squared nearest-neighbour distance both ways), averaged
 /// over the batch. x: [b, n, 3], y: [b, m, 3] -> scalar.
+///
+/// The nearest neighbours are found on the values alone (the [b, n, m] distance matrix is
+/// built outside the autodiff graph); the loss is then the squared distances to the gathered
+/// neighbours, whose gradient is the one through `min` (the selected pair's) without the
+/// backward pass over the whole matrix.
 pub fn chamfer(x: Tensor<3>, y: Tensor<3>) -> Tensor<1> {
-    let xx = x.clone().powi_scalar(2).sum_dim(2); // [b, n, 1]
-    let yy = y.clone().powi_scalar(2).sum_dim(2).swap_dims(1, 2); // [b, 1, m]
-    let xy = x.matmul(y.swap_dims(1, 2)); // [b, n, m]
-    let d = (xx + yy - xy.mul_scalar(2.0)).clamp_min(0.0); // squared distances
-    let x_to_y = d.clone().min_dim(2).mean();
-    let y_to_x = d.min_dim(1).mean();
+    let ([b, n, _], [_, m, _]) = (x.dims(), y.dims());
+    let (xd, yd) = (x.clone().detach(), y.clone().detach());
+    let xx = xd.clone().powi_scalar(2).sum_dim(2); // [b, n, 1]
+    let yy = yd.clone().powi_scalar(2).sum_dim(2).swap_dims(1, 2); // [b, 1, m]
+    let d = xd.matmul(yd.swap_dims(1, 2).mul_scalar(-2.0)) + xx + yy; // squared distances
+    let nearest_in_y = d.clone().argmin(2).expand([b, n, 3]); // [b, n, 3]
+    let nearest_in_x = d.argmin(1).swap_dims(1, 2).expand([b, m, 3]); // [b, m, 3]
+    let y_near = y.clone().gather(1, nearest_in_y);
+    let x_near = x.clone().gather(1, nearest_in_x);
+    let x_to_y = (x - y_near).powi_scalar(2).sum_dim(2).mean();
+    let y_to_x = (y - x_near).powi_scalar(2).sum_dim(2).mean();
     x_to_y + y_to_x
 }
 
@@ -207,6 +217,29 @@ mod tests {
         assert!((v - 0.5).abs() < 1e-6, "{v}");
         let v: f32 = chamfer(x.clone(), x).into_scalar();
         assert!(v.abs() < 1e-6, "{v}");
+    }
+
+    // Against the textbook form (min over the full distance matrix, differentiated through
+    // `min`): same value, same gradients on random clouds (no ties).
+    #[test]
+    fn chamfer_matches_the_full_matrix_form_and_its_gradients() {
+        use rand::{Rng, SeedableRng};
+        let device = Device::flex().autodiff();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut cloud = |n: usize| Tensor::<3>::from_data(burn::tensor::TensorData::new((0..2 * n * 3).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>(), [2, n, 3]), &device).require_grad();
+        let (x, y) = (cloud(7), cloud(5));
+        let full = {
+            let d = (x.clone().reshape([2, 7, 1, 3]) - y.clone().reshape([2, 1, 5, 3])).powi_scalar(2).sum_dim(3).reshape([2, 7, 5]);
+            d.clone().min_dim(2).mean() + d.min_dim(1).mean()
+        };
+        let fast = chamfer(x.clone(), y.clone());
+        let (a, b): (f32, f32) = (full.clone().into_scalar(), fast.clone().into_scalar());
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        let (gf, gc) = (full.backward(), fast.backward());
+        for t in [&x, &y] {
+            let (u, v): (Vec<f32>, Vec<f32>) = (t.grad(&gf).unwrap().into_data().try_to_vec().unwrap(), t.grad(&gc).unwrap().into_data().try_to_vec().unwrap());
+            assert!(u.iter().zip(&v).all(|(p, q)| (p - q).abs() < 1e-5), "{u:?} vs {v:?}");
+        }
     }
 
     // Overfitting a handful of parts: the loss falls by more than half, and a resumed run

@@ -58,7 +58,8 @@ pub fn normalised_geometry(nodes: &[NodeInput]) -> Vec<[f32; GEOMETRY]> {
 
 /// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time.
 pub fn encode(encoder: &PointNetEncoder, examples: Vec<GraphExample>, latent: usize, device: &Device) -> Vec<GnnExample> {
-    const CHUNK: usize = 512;
+    // 128 parts of 256 points: the widest activation (256 features) is 32 MiB.
+    const CHUNK: usize = 128;
     let parts: Vec<&NodeInput> = examples.iter().flat_map(|e| &e.nodes).collect();
     let mut latents: Vec<f32> = Vec::with_capacity(parts.len() * latent);
     for chunk in parts.chunks(CHUNK) {
