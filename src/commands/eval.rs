@@ -12,7 +12,7 @@ use crate::cli::EvalArgs;
 use crate::dataset::Split;
 use crate::learn::ae::load_encoder;
 use crate::learn::gnn_train::{encode, load_gnn, predict, GnnExample};
-use crate::learn::graph_data::{load_split, GraphExample};
+use crate::learn::graph_data::GraphExample;
 use crate::learn::metrics::{GraphPrediction, GraphTruth, StructureErrors};
 use crate::learn::paper;
 
@@ -58,91 +58,185 @@ pub struct SegmentationRow {
 pub const MIN_PART_POINTS: usize = 8;
 pub const MIN_CONFIDENCE: f32 = 0.1;
 
+/// Samples evaluated at a time: what eval holds, whatever the size of the split.
+const BLOCK: usize = 128;
+
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
+    use burn::data::dataset::Dataset;
     let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.run, &device)?;
     let (net, gnn) = load_gnn(&args.run, &device)?;
     let split = if args.train_split { Split::Train } else { Split::Test };
-    let graphs: Vec<GraphExample> = load_split(&args.data, split, ae.points, args.seed)?;
-    anyhow::ensure!(!graphs.is_empty(), "{}: the {split:?} split holds no sample", args.data.display());
-    let data_type = data_type(&graphs, args)?;
-    let ids: Vec<(String, u32, Vec<u16>)> = graphs.iter().map(|g| (g.object_id.clone(), g.pose_index, g.nodes.iter().map(|n| n.part).collect())).collect();
-    let examples = encode(&encoder, graphs, ae.latent, &device);
-    let predictions = predict(&net, &examples, gnn.latent, 32, &device);
+    let data = crate::learn::data::ShardDataset::open(&args.data, split)?;
+    anyhow::ensure!(!data.is_empty(), "{}: the {split:?} split holds no sample", args.data.display());
+    let seg = if args.gt_segmentation {
+        None
+    } else if args.run.join("seg").join("state.json").exists() {
+        Some(crate::learn::seg::load_seg(&args.run, &device)?)
+    } else {
+        eprintln!("khfarm: {} has no trained `seg` stage; only the ground-truth-segmentation table (train with --stage seg)", args.run.display());
+        None
+    };
+    let graph_net = GraphNet { encoder: &encoder, ae: &ae, net: &net, gnn: &gnn };
+    let mut dumps = match &args.dump_predictions {
+        Some(path) => Some(DumpWriter::create(path)?),
+        None => None,
+    };
+    let mut gt = StructureTable::default();
+    let mut e2e = EndToEndTotals::default();
+    let mut data_type: Option<String> = None;
+    let indices: Vec<usize> = (0..data.len()).collect();
+    for block in indices.chunks(BLOCK) {
+        let samples = block.iter().map(|&i| data.get(i)).collect::<Result<Vec<_>, _>>()?;
+        for sample in &samples {
+            if data_type.is_none() {
+                check_data_type(&sample.record.data_type, args)?;
+                data_type = Some(sample.record.data_type.clone());
+            }
+            anyhow::ensure!(data_type.as_deref() == Some(sample.record.data_type.as_str()), "{}: mixes clean and noisy samples", args.data.display());
+        }
+        let kind = data_type.clone().expect("a sample was read");
+        let graphs: Vec<GraphExample> = samples.iter().map(|s| crate::learn::graph_data::graph_example(s, ae.points, crate::learn::graph_data::example_seed(args.seed, &s.record))).collect();
+        let ids: Vec<(String, u32, Vec<u16>)> = graphs.iter().map(|g| (g.object_id.clone(), g.pose_index, g.nodes.iter().map(|n| n.part).collect())).collect();
+        let examples = encode(&encoder, graphs, ae.latent, &device);
+        let predictions = predict(&net, &examples, gnn.latent, 32, &device);
+        for ((example, prediction), (object, pose, parts)) in examples.iter().zip(&predictions).zip(&ids) {
+            gt.add(example, prediction);
+            if let Some(d) = dumps.as_mut() {
+                d.ground_truth(&dump_line(object, *pose, parts, example, prediction, &kind))?;
+            }
+        }
+        if let Some((seg, seg_config)) = &seg {
+            end_to_end(args, samples, &kind, &graph_net, (seg, seg_config), &device, &mut e2e, dumps.as_mut())?;
+        }
+    }
+    let data_type = data_type.expect("the split is not empty");
     let mut report = EvalReport {
         run: args.run.clone(),
         data: args.data.clone(),
         data_type: data_type.clone(),
         split: format!("{split:?}").to_lowercase(),
-        gt_segmentation: structure_table(&examples, &predictions, &data_type),
+        gt_segmentation: gt.rows(&data_type, true),
         segmentation: None,
         predicted_segmentation: None,
     };
     print!("{}", format_structure(&report.gt_segmentation, &data_type, "Kinematic structure with ground-truth segmentation (paper's Table II layout; percent)"));
-    let mut dumps: Vec<serde_json::Value> = Vec::new();
-    if !args.gt_segmentation {
-        if args.run.join("seg").join("state.json").exists() {
-            let graph_net = GraphNet { encoder: &encoder, ae: &ae, net: &net, gnn: &gnn };
-            let (seg_rows, structure_rows, e2e_dumps) = end_to_end(args, split, &data_type, &graph_net, &device)?;
-            println!();
-            print!("{}", format_segmentation(&seg_rows, &data_type));
-            println!();
-            print!("{}", format_structure(&structure_rows, &data_type, "Kinematic structure end to end, from predicted segmentation (percent; the paper reports no such table)"));
-            report.segmentation = Some(seg_rows);
-            report.predicted_segmentation = Some(structure_rows);
-            dumps = e2e_dumps;
-        } else {
-            eprintln!("khfarm: {} has no trained `seg` stage; only the ground-truth-segmentation table (train with --stage seg)", args.run.display());
-        }
+    if seg.is_some() {
+        let seg_rows: BTreeMap<String, SegmentationRow> = e2e.ap.iter().map(|(c, ap)| (c.clone(), SegmentationRow { samples: ap.samples(), map_50: ap.value(), paper: paper::segmentation_map(c, &data_type) })).collect();
+        let structure_rows = e2e.structure.rows(&data_type, false);
+        println!();
+        print!("{}", format_segmentation(&seg_rows, &data_type));
+        println!();
+        print!("{}", format_structure(&structure_rows, &data_type, "Kinematic structure end to end, from predicted segmentation (percent; the paper reports no such table)"));
+        report.segmentation = Some(seg_rows);
+        report.predicted_segmentation = Some(structure_rows);
     }
     if let Some(path) = &args.json {
         crate::shard::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
         eprintln!("khfarm: metrics -> {}", path.display());
     }
-    if let Some(path) = &args.dump_predictions {
-        let mut text = Vec::new();
-        for ((example, prediction), (object, pose, parts)) in examples.iter().zip(&predictions).zip(&ids) {
-            writeln!(text, "{}", serde_json::to_string(&dump_line(object, *pose, parts, example, prediction, &data_type))?)?;
-        }
-        for d in &dumps {
-            writeln!(text, "{}", serde_json::to_string(d)?)?;
-        }
-        crate::shard::write_atomic(path, &text).with_context(|| format!("cannot write {}", path.display()))?;
-        eprintln!("khfarm: {} predictions -> {}", examples.len() + dumps.len(), path.display());
+    if let Some(d) = dumps {
+        let (path, lines) = d.finish()?;
+        eprintln!("khfarm: {lines} predictions -> {}", path.display());
     }
     Ok(Outcome::Success)
 }
 
-/// The data type of the samples; `--noisy` must agree with it.
-fn data_type(graphs: &[GraphExample], args: &EvalArgs) -> anyhow::Result<String> {
-    let kind = graphs[0].data_type.clone();
-    anyhow::ensure!(graphs.iter().all(|g| g.data_type == kind), "{}: mixes clean and noisy samples", args.data.display());
-    match (args.noisy, kind.as_str()) {
+/// `--dump-predictions`: ground-truth-segmentation lines, then end-to-end lines, streamed to
+/// two temporary files beside the output and joined into it at the end (renamed into place).
+struct DumpWriter {
+    path: std::path::PathBuf,
+    parts: [(std::path::PathBuf, std::io::BufWriter<std::fs::File>); 2],
+    lines: usize,
+}
+
+impl DumpWriter {
+    fn create(path: &std::path::Path) -> anyhow::Result<Self> {
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let open = |k: usize| -> anyhow::Result<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)> {
+            let tmp = dir.join(format!(".{name}.{k}.tmp"));
+            let file = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+            Ok((tmp, std::io::BufWriter::new(file)))
+        };
+        Ok(Self { path: path.to_path_buf(), parts: [open(0)?, open(1)?], lines: 0 })
+    }
+
+    fn write(&mut self, k: usize, line: &serde_json::Value) -> anyhow::Result<()> {
+        let (tmp, out) = &mut self.parts[k];
+        serde_json::to_writer(&mut *out, line).with_context(|| format!("cannot write {}", tmp.display()))?;
+        out.write_all(b"\n").with_context(|| format!("cannot write {}", tmp.display()))?;
+        self.lines += 1;
+        Ok(())
+    }
+
+    fn ground_truth(&mut self, line: &serde_json::Value) -> anyhow::Result<()> {
+        self.write(0, line)
+    }
+
+    fn end_to_end(&mut self, line: &serde_json::Value) -> anyhow::Result<()> {
+        self.write(1, line)
+    }
+
+    fn finish(self) -> anyhow::Result<(std::path::PathBuf, usize)> {
+        let [(first, mut a), (second, b)] = self.parts;
+        let context = || format!("cannot write {}", first.display());
+        let mut b = b.into_inner().map_err(|e| e.into_error()).with_context(context)?;
+        b.flush().with_context(context)?;
+        drop(b);
+        std::io::copy(&mut std::fs::File::open(&second).with_context(context)?, &mut a).with_context(context)?;
+        let file = a.into_inner().map_err(|e| e.into_error()).with_context(context)?;
+        file.sync_all().with_context(context)?;
+        std::fs::remove_file(&second).with_context(context)?;
+        std::fs::rename(&first, &self.path).with_context(|| format!("cannot write {}", self.path.display()))?;
+        Ok((self.path, self.lines))
+    }
+}
+
+/// `--noisy` must agree with the data type of the samples.
+fn check_data_type(kind: &str, args: &EvalArgs) -> anyhow::Result<()> {
+    match (args.noisy, kind) {
         (true, "clean") => anyhow::bail!("{} holds clean samples but --noisy was given; generate noisy scans with `khfarm generate --noisy`", args.data.display()),
         (false, "noisy") => eprintln!("khfarm: {} holds noisy scans; comparing with the paper's noisy rows", args.data.display()),
         _ => {}
     }
-    Ok(kind)
+    Ok(())
 }
 
-pub fn structure_table(examples: &[GnnExample], predictions: &[GraphPrediction], data_type: &str) -> BTreeMap<String, StructureRow> {
-    let mut errors: BTreeMap<String, (usize, StructureErrors)> = BTreeMap::new();
-    for (e, p) in examples.iter().zip(predictions) {
+/// Structure errors per category and overall, accumulated sample by sample.
+#[derive(Default)]
+pub struct StructureTable {
+    errors: BTreeMap<String, (usize, StructureErrors)>,
+}
+
+impl StructureTable {
+    /// The graph network on ground-truth parts: nodes are the truth's.
+    pub fn add(&mut self, e: &GnnExample, p: &GraphPrediction) {
         let truth = GraphTruth { motion: e.motion.clone(), tree: e.tree.clone(), candidates: e.edges.clone() };
-        for key in [e.category.as_str(), OVERALL] {
-            let entry = errors.entry(key.to_string()).or_default();
+        self.each(&e.category, |errors| errors.add(&truth, p));
+    }
+
+    /// One more sample of `category`: `update` applied to its errors and to `Overall`'s.
+    fn each(&mut self, category: &str, mut update: impl FnMut(&mut StructureErrors)) {
+        for key in [category, OVERALL] {
+            let entry = self.errors.entry(key.to_string()).or_default();
             entry.0 += 1;
-            entry.1.add(&truth, p);
+            update(&mut entry.1);
         }
     }
-    errors
-        .into_iter()
-        .map(|(category, (samples, e))| {
-            let [e_type, e_exist, e_dir, e_root, tree_f1] = e.percent();
-            let paper = paper::structure(&category, data_type);
-            (category, StructureRow { samples, e_type, e_exist, e_dir, e_root, tree_f1, paper })
-        })
-        .collect()
+
+    /// Rows in percent, with the paper's Table II numbers when `with_paper`.
+    pub fn rows(&self, data_type: &str, with_paper: bool) -> BTreeMap<String, StructureRow> {
+        self.errors
+            .iter()
+            .map(|(category, (samples, e))| {
+                let [e_type, e_exist, e_dir, e_root, tree_f1] = e.percent();
+                let paper = if with_paper { paper::structure(category, data_type) } else { None };
+                (category.clone(), StructureRow { samples: *samples, e_type, e_exist, e_dir, e_root, tree_f1, paper })
+            })
+            .collect()
+    }
 }
 
 pub fn format_structure(rows: &BTreeMap<String, StructureRow>, data_type: &str, title: &str) -> String {
@@ -202,37 +296,43 @@ struct GraphNet<'a> {
     gnn: &'a crate::learn::gnn::GnnConfig,
 }
 
-type EndToEnd = (BTreeMap<String, SegmentationRow>, BTreeMap<String, StructureRow>, Vec<serde_json::Value>);
+/// The end-to-end metrics accumulated block by block: segmentation AP per category (and
+/// overall) and the structure errors from predicted parts.
+#[derive(Default)]
+struct EndToEndTotals {
+    ap: BTreeMap<String, crate::learn::metrics::SegmentationAp>,
+    structure: StructureTable,
+}
 
 /// The whole method on each test sample: segment the cloud (the seg stage's point count,
 /// drawn as in training), build the part graph over the predicted parts (the sample's
 /// proximity threshold, completed to connectivity), label it with the graph network, and
 /// score against the ground truth on the same points (predicted parts matched to
 /// ground-truth parts by Hungarian assignment on IoU, a match needing IoU > 0.5).
-fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphNet, device: &crate::learn::backend::Device) -> anyhow::Result<EndToEnd> {
+#[allow(clippy::too_many_arguments)]
+fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, data_type: &str, graph_net: &GraphNet, (seg, seg_config): (&crate::learn::seg::SegNet, &crate::learn::seg::SegConfig), device: &crate::learn::backend::Device, totals: &mut EndToEndTotals, mut dumps: Option<&mut DumpWriter>) -> anyhow::Result<()> {
     use crate::dataset::graph::{connect_components, proximity_pairs};
     use crate::learn::graph_data::{graph_example, nodes_from_cloud};
     use crate::learn::hierarchy::Tree;
     use crate::learn::matching::max_weight_assignment;
-    use crate::learn::metrics::{iou, segmentation_ap, SegmentationSample};
-    use crate::learn::seg::{load_seg, seg_sample, seg_seed, segment};
+    use crate::learn::metrics::{iou, SegmentationSample};
+    use crate::learn::seg::{seg_sample, seg_seed, segment};
     use crate::scene::LabelledCloud;
     use crate::shard::reader::StoredSample;
 
-    let (seg, seg_config) = load_seg(&args.run, device)?;
     let GraphNet { encoder, ae, net, gnn } = *graph_net;
     // Each sample reduced to the segmentation network's points (object frame, labels kept).
-    let mut subs: Vec<(StoredSample, Vec<[f32; 3]>)> = Vec::new();
-    crate::learn::for_each_sample(std::slice::from_ref(&args.data), split, |sample| {
-        let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
-        let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
-        subs.push((StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points));
-        Ok(())
-    })?;
+    let subs: Vec<(StoredSample, Vec<[f32; 3]>)> = block
+        .into_iter()
+        .map(|sample| {
+            let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
+            let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
+            (StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points)
+        })
+        .collect();
     let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n)| n.as_slice()).collect();
-    let predicted = segment(&seg, &clouds, &seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
+    let predicted = segment(seg, &clouds, seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
 
-    let mut seg_samples: BTreeMap<String, Vec<SegmentationSample>> = BTreeMap::new();
     let mut truth_graphs = Vec::new();
     let mut pred_graphs = Vec::new();
     let mut matchings = Vec::new();
@@ -250,8 +350,8 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphN
             m
         }).collect();
         let seg_sample = SegmentationSample { truth: truth_masks.clone(), predicted: parts.iter().zip(&pred_masks).map(|(p, m)| (p.confidence as f64, m.clone())).collect() };
-        for key in [sample.record.category.clone(), OVERALL.to_string()] {
-            seg_samples.entry(key).or_default().push(SegmentationSample { truth: seg_sample.truth.clone(), predicted: seg_sample.predicted.clone() });
+        for key in [sample.record.category.as_str(), OVERALL] {
+            totals.ap.entry(key.to_string()).or_default().add(&seg_sample, 0.5);
         }
         // The predicted parts' graph.
         let mut labels = vec![u16::MAX; n];
@@ -290,55 +390,41 @@ fn end_to_end(args: &EvalArgs, split: Split, data_type: &str, graph_net: &GraphN
     let truth_examples = encode(&encoder, truth_graphs, ae.latent, device);
     let pred_examples: Vec<GnnExample> = encode(&encoder, pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(), ae.latent, device);
     let predictions = predict(&net, &pred_examples, gnn.latent, 32, device);
-    let mut errors: BTreeMap<String, (usize, StructureErrors)> = BTreeMap::new();
-    let mut dumps = Vec::new();
     let mut next = 0;
     for ((((truth, (sample, _)), parts), matching), truth_part_ids) in truth_examples.iter().zip(&subs).zip(&predicted).zip(&matchings).zip(&truth_parts) {
         let truth_graph = GraphTruth { motion: truth.motion.clone(), tree: truth.tree.clone(), candidates: truth.edges.clone() };
-        for key in [truth.category.as_str(), OVERALL] {
-            let entry = errors.entry(key.to_string()).or_default();
-            entry.0 += 1;
-            if parts.is_empty() {
-                // Nothing segmented: every node and the root are wrong, the tree empty.
-                entry.1.objects += 1;
-                entry.1.root_wrong += 1;
-                entry.1.nodes += truth.nodes();
-                entry.1.type_wrong += truth.nodes();
-            }
-        }
         if parts.is_empty() {
+            // Nothing segmented: every node and the root are wrong, the tree empty.
+            totals.structure.each(&truth.category, |e| {
+                e.objects += 1;
+                e.root_wrong += 1;
+                e.nodes += truth.nodes();
+                e.type_wrong += truth.nodes();
+            });
             continue;
         }
         let (e, p) = (&pred_examples[next], &predictions[next]);
         next += 1;
-        for key in [truth.category.as_str(), OVERALL] {
-            errors.get_mut(key).expect("inserted above").1.add_matched(&truth_graph, p, &e.edges, matching);
+        totals.structure.each(&truth.category, |errors| errors.add_matched(&truth_graph, p, &e.edges, matching));
+        if let Some(d) = dumps.as_deref_mut() {
+            d.end_to_end(&serde_json::json!({
+                "object_id": sample.record.object_id,
+                "pose_index": sample.record.pose_index,
+                "category": truth.category,
+                "data_type": data_type,
+                "segmentation": "predicted",
+                "seg_points": seg_config.points,
+                "predicted": {
+                    "parts": parts,
+                    "matched_truth_node": matching,
+                    "motion": p.motion,
+                    "root": p.root,
+                    "parent": p.tree.parent,
+                    "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),
+                },
+                "truth": { "parts": truth_part_ids, "motion": truth.motion, "root": truth.tree.root, "parent": truth.tree.parent },
+            }))?;
         }
-        dumps.push(serde_json::json!({
-            "object_id": sample.record.object_id,
-            "pose_index": sample.record.pose_index,
-            "category": truth.category,
-            "data_type": data_type,
-            "segmentation": "predicted",
-            "seg_points": seg_config.points,
-            "predicted": {
-                "parts": parts,
-                "matched_truth_node": matching,
-                "motion": p.motion,
-                "root": p.root,
-                "parent": p.tree.parent,
-                "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),
-            },
-            "truth": { "parts": truth_part_ids, "motion": truth.motion, "root": truth.tree.root, "parent": truth.tree.parent },
-        }));
     }
-    let seg_rows = seg_samples.into_iter().map(|(c, v)| {
-        let row = SegmentationRow { samples: v.len(), map_50: segmentation_ap(&v, 0.5), paper: paper::segmentation_map(&c, data_type) };
-        (c, row)
-    }).collect();
-    let structure_rows = errors.into_iter().map(|(category, (samples, e))| {
-        let [e_type, e_exist, e_dir, e_root, tree_f1] = e.percent();
-        (category, StructureRow { samples, e_type, e_exist, e_dir, e_root, tree_f1, paper: None })
-    }).collect();
-    Ok((seg_rows, structure_rows, dumps))
+    Ok(())
 }

@@ -135,17 +135,6 @@ pub fn example_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64
     derive_seed(seed, &[hash_str(&record.object_id), record.pose_index as u64])
 }
 
-/// Every sample of `split` in the dataset at `data_dir` as a graph example, read one sample at
-/// a time (a sample's cloud is dropped once its example is built).
-pub fn load_split(data_dir: &std::path::Path, split: crate::dataset::Split, points_per_part: usize, seed: u64) -> anyhow::Result<Vec<GraphExample>> {
-    let mut out = Vec::new();
-    super::for_each_sample(&[data_dir.to_path_buf()], split, |sample| {
-        out.push(graph_example(&sample, points_per_part, example_seed(seed, &sample.record)));
-        Ok(())
-    })?;
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

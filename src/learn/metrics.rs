@@ -36,25 +36,56 @@ pub struct SegmentationSample {
 
 /// PartNet-style AP at `threshold` over all samples. Returns 0 when there is no ground truth.
 pub fn segmentation_ap(samples: &[SegmentationSample], threshold: f64) -> f64 {
-    let n_truth: usize = samples.iter().map(|s| s.truth.len()).sum();
-    // (confidence, sample, prediction), highest confidence first; ties by position.
-    let mut ranked: Vec<(f64, usize, usize)> = samples.iter().enumerate().flat_map(|(s, x)| x.predicted.iter().enumerate().map(move |(p, (c, _))| (*c, s, p))).collect();
-    ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-    let mut matched: Vec<Vec<bool>> = samples.iter().map(|s| vec![false; s.truth.len()]).collect();
-    let mut hits = Vec::with_capacity(ranked.len());
-    for &(_, s, p) in &ranked {
-        let mask = &samples[s].predicted[p].1;
-        let best = samples[s].truth.iter().enumerate().map(|(t, m)| (iou(mask, m), t)).max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
-        let tp = match best {
-            Some((v, t)) if v > threshold && !matched[s][t] => {
-                matched[s][t] = true;
-                true
-            }
-            _ => false,
-        };
-        hits.push(tp);
+    let mut ap = SegmentationAp::default();
+    for s in samples {
+        ap.add(s, threshold);
     }
-    average_precision(&hits, n_truth)
+    ap.value()
+}
+
+/// `segmentation_ap` accumulated one sample at a time: whether a prediction is a true positive
+/// depends only on its own sample's predictions of higher confidence, so a sample reduces to
+/// its ranked hits and the ground-truth count.
+#[derive(Debug, Clone, Default)]
+pub struct SegmentationAp {
+    /// (confidence, sample, prediction, hit).
+    ranked: Vec<(f64, usize, usize, bool)>,
+    n_truth: usize,
+    samples: usize,
+}
+
+impl SegmentationAp {
+    pub fn add(&mut self, sample: &SegmentationSample, threshold: f64) {
+        let s = self.samples;
+        self.samples += 1;
+        self.n_truth += sample.truth.len();
+        // This sample's predictions, highest confidence first; ties by position.
+        let mut order: Vec<usize> = (0..sample.predicted.len()).collect();
+        order.sort_by(|&a, &b| sample.predicted[b].0.total_cmp(&sample.predicted[a].0).then(a.cmp(&b)));
+        let mut matched = vec![false; sample.truth.len()];
+        for p in order {
+            let (confidence, mask) = &sample.predicted[p];
+            let best = sample.truth.iter().enumerate().map(|(t, m)| (iou(mask, m), t)).max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
+            let hit = match best {
+                Some((v, t)) if v > threshold && !matched[t] => {
+                    matched[t] = true;
+                    true
+                }
+                _ => false,
+            };
+            self.ranked.push((*confidence, s, p, hit));
+        }
+    }
+
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+
+    pub fn value(&self) -> f64 {
+        let mut ranked = self.ranked.clone();
+        ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        average_precision(&ranked.iter().map(|r| r.3).collect::<Vec<_>>(), self.n_truth)
+    }
 }
 
 /// All-point interpolated average precision of ranked hits against `n_truth` positives.

@@ -1,7 +1,7 @@
-//! The learning half of the method (issue 4). So far the parts that need no network: the
-//! minimum-spanning-tree hierarchy, Hungarian matching, the method's metrics, PointNet++'s
-//! farthest-point sampling and ball query, and the graph examples built from stored samples.
-//! The burn models, datasets and training will live here too, and only here.
+//! The learning half of the method: datasets streamed from the shards, the part autoencoder,
+//! the kinematic graph network and the segmentation network (burn), their training loops and
+//! checkpoints, the minimum-spanning-tree hierarchy, Hungarian matching and the method's
+//! metrics. Only this module knows burn.
 
 pub mod ae;
 pub mod backend;
@@ -16,5 +16,3 @@ pub mod metrics;
 pub mod paper;
 pub mod sampling;
 pub mod seg;
-
-pub use data::for_each_sample;
