@@ -41,6 +41,9 @@ fn train_all_stages_then_eval_prints_the_tables() {
     for stage in ["ae", "gnn", "seg"] {
         assert!(run.join(stage).join("model.bpk").is_file(), "{stage} checkpoint");
         assert!(stderr(&out).contains(&format!("{stage} epoch 0:")), "{}", stderr(&out));
+        // The stage's on-disk dataset goes when the stage ends.
+        let left: Vec<_> = std::fs::read_dir(run.join(stage)).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().ends_with(".tmp")).collect();
+        assert!(left.is_empty(), "{stage}: {left:?} left behind");
     }
     let (json, dump) = (tmp.path().join("eval.json"), tmp.path().join("pred.jsonl"));
     let out = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--json", json.to_str().unwrap(), "--dump-predictions", dump.to_str().unwrap()]);
