@@ -14,6 +14,9 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     let out = train("3");
     assert_success(&out, "train --epochs 3");
     assert!(stderr(&out).contains("ae epoch 2:") && !stderr(&out).contains("ae epoch 0:"), "{}", stderr(&out));
+    let again = train("3");
+    assert_success(&again, "train --epochs 3 again");
+    assert!(stderr(&again).contains("already holds 3 ae epochs; nothing to do") && !stderr(&again).contains("training the part autoencoder"), "{}", stderr(&again));
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect::<Vec<_>>(), vec![0, 1, 2]);
     assert!(lines.iter().all(|l| l["loss"].as_f64().unwrap().is_finite()));

@@ -33,6 +33,10 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
         Stage::Gnn => &[Stage::Gnn],
         Stage::Seg => &[Stage::Seg],
     };
+    // Every data folder is checked before any stage prepares or trains.
+    for dir in &args.data {
+        crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))?;
+    }
     for stage in stages {
         match stage {
             Stage::Ae => train_ae_stage(args)?,
@@ -108,6 +112,16 @@ fn cloud_dataset(args: &TrainArgs, config: &crate::learn::seg::SegConfig, seed: 
     Ok(writer.finish()?)
 }
 
+/// True (and says so) when RUN_DIR already holds `epochs` epochs of `stage` with `config`:
+/// nothing to prepare or train.
+fn already_trained<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(args: &TrainArgs, stage: &str, config: &C, epochs: usize) -> anyhow::Result<bool> {
+    let done = crate::learn::checkpoint::Checkpoint::completed(&args.out, stage, config, epochs)?;
+    if done {
+        eprintln!("khfarm: {} already holds {epochs} {stage} epochs; nothing to do", args.out.display());
+    }
+    Ok(done)
+}
+
 /// `RUN_DIR/<stage>/<name>`, its folder created.
 fn stage_file(args: &TrainArgs, stage: &str, name: &str) -> anyhow::Result<std::path::PathBuf> {
     let dir = args.out.join(stage);
@@ -135,12 +149,8 @@ impl StageBar {
         self.bar.set_message(format!("{} epoch {epoch} loss {loss:.5}", self.stage));
     }
 
-    /// Clears the bar; says so when the run folder already held every epoch asked for.
-    fn finish(&self, epochs_run: usize, args: &TrainArgs, epochs: usize) {
+    fn finish(&self) {
         self.bar.finish_and_clear();
-        if epochs_run == 0 {
-            eprintln!("khfarm: {} already holds {epochs} {} epochs; nothing to do", args.out.display(), self.stage);
-        }
     }
 }
 
@@ -148,12 +158,15 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let config = AeConfig { points: args.points, ..Default::default() };
     let defaults = AeTrainOptions::default();
     let opts = AeTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), seed: args.seed, ..defaults };
+    if already_trained(args, "ae", &config, opts.epochs)? {
+        return Ok(());
+    }
     let parts = part_dataset(args, config.points, opts.seed, opts.poses_per_object)?;
     record_config(args, "ae", serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }))?;
     eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
     let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
     let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
-    bar.finish(logs.len(), args, opts.epochs);
+    bar.finish();
     for log in &logs {
         eprintln!("khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)", log.epoch, log.loss, log.steps, log.parts_per_s);
     }
@@ -166,6 +179,9 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let config = GnnConfig { latent: ae.latent, ..Default::default() };
     let defaults = GnnTrainOptions::default();
     let opts = GnnTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
+    if already_trained(args, "gnn", &config, opts.epochs)? {
+        return Ok(());
+    }
     let clock = std::time::Instant::now();
     let examples = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
     let mut nodes = 0;
@@ -177,7 +193,7 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
     let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
     let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |e, s, l| bar.step(e, s, l))?;
-    bar.finish(logs.len(), args, opts.epochs);
+    bar.finish();
     for log in &logs {
         let [m, r, e, d] = log.parts;
         eprintln!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s);
@@ -190,12 +206,15 @@ fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let config = SegConfig { points: args.seg_points, ..Default::default() };
     let defaults = SegTrainOptions::default();
     let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, assignment_weight: args.seg_assignment_weight, cosine: args.seg_cosine, seed: args.seed };
+    if already_trained(args, "seg", &config, opts.epochs)? {
+        return Ok(());
+    }
     let samples = cloud_dataset(args, &config, opts.seed)?;
     record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
     eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
     let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
-    bar.finish(logs.len(), args, opts.epochs);
+    bar.finish();
     for log in &logs {
         let [m, i, c, a] = log.parts;
         eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}, assignment {a:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);

@@ -33,6 +33,16 @@ impl Checkpoint {
         &self.dir
     }
 
+    /// Whether `run_dir/stage/` already holds `epochs` epochs trained with `config` (so that a
+    /// finished stage skips preparing its data); an error if it was trained with another one.
+    pub fn completed<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(run_dir: &Path, stage: &str, config: &C, epochs: usize) -> anyhow::Result<bool> {
+        let state_path = run_dir.join(stage).join("state.json");
+        let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok(false) };
+        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", run_dir.join(stage).display(), state.config, config);
+        Ok(state.epochs_done >= epochs)
+    }
+
     /// Loads model and optimizer state if this stage was trained before (with the same
     /// configuration); returns the number of epochs already done (0 for a fresh stage).
     pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(&self, model: M, optim: ModuleOptimizer, config: &C) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
