@@ -26,7 +26,10 @@ impl Backend {
     /// The device, or a one-line reason when this build lacks the backend.
     pub fn device(self) -> anyhow::Result<Device> {
         match self {
-            Backend::Flex => Ok(Device::flex()),
+            Backend::Flex => {
+                keep_freed_buffers();
+                Ok(Device::flex())
+            }
             Backend::Vulkan => {
                 #[cfg(feature = "gpu-vulkan")]
                 return Ok(Device::vulkan(burn::tensor::DeviceKind::DefaultDevice));
@@ -52,5 +55,23 @@ mod tests {
         assert!(Backend::Flex.device().is_ok());
         #[cfg(not(feature = "gpu-cuda"))]
         assert!(Backend::Cuda.device().unwrap_err().to_string().contains("--features gpu-cuda"));
+    }
+}
+
+/// burn's flex backend allocates a fresh buffer for the output of every tensor operation and
+/// frees its inputs' buffers soon after. glibc serves blocks above its mmap threshold (dynamic,
+/// from 128 KiB) with mmap and gives freed memory at the top of the heap back to the system
+/// above its trim threshold, so a training step paid page faults and page zeroing for most of
+/// its activations (perf of `train --stage ae`: 15-20 % of the time in the kernel's fault path).
+/// Raising both thresholds keeps freed buffers in the process for the next step:
+/// `train --stage ae` goes from 452 to 616 parts/s (2-core VM). Memory is kept, not grown: the
+/// peak is what it was.
+fn keep_freed_buffers() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes glibc's allocator parameters (under its own lock); calling
+    // it again with the same values changes nothing.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
     }
 }
