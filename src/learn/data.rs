@@ -68,10 +68,11 @@ pub struct DiskDataset<T> {
     _item: std::marker::PhantomData<fn() -> T>,
 }
 
-/// Writes the items of a `DiskDataset`.
+/// Writes the items of a `DiskDataset`; the file is removed if the writer is dropped unfinished
+/// (a stage that fails while preparing leaves nothing behind).
 pub struct DiskWriter<T> {
-    path: PathBuf,
-    out: std::io::BufWriter<File>,
+    /// The file and its writer, until `finish`.
+    open: Option<(PathBuf, std::io::BufWriter<File>)>,
     offsets: Vec<u64>,
     _item: std::marker::PhantomData<fn(T)>,
 }
@@ -79,12 +80,14 @@ pub struct DiskWriter<T> {
 impl<T: serde::Serialize> DiskWriter<T> {
     pub fn create(path: &Path) -> Result<Self, DiskError> {
         let file = File::options().read(true).write(true).create(true).truncate(true).open(path).map_err(|source| DiskError::Io { path: path.into(), source })?;
-        Ok(Self { path: path.into(), out: std::io::BufWriter::new(file), offsets: vec![0], _item: Default::default() })
+        Ok(Self { open: Some((path.into(), std::io::BufWriter::new(file))), offsets: vec![0], _item: Default::default() })
     }
 
     pub fn push(&mut self, item: &T) -> Result<(), DiskError> {
-        let bytes = rmp_serde::to_vec(item).map_err(|e| DiskError::Decode { path: self.path.clone(), index: self.offsets.len() - 1, msg: e.to_string() })?;
-        self.out.write_all(&bytes).map_err(|source| DiskError::Io { path: self.path.clone(), source })?;
+        let index = self.len();
+        let (path, out) = self.open.as_mut().expect("open until finish");
+        let bytes = rmp_serde::to_vec(item).map_err(|e| DiskError::Decode { path: path.clone(), index, msg: e.to_string() })?;
+        out.write_all(&bytes).map_err(|source| DiskError::Io { path: path.clone(), source })?;
         self.offsets.push(self.offsets.last().unwrap() + bytes.len() as u64);
         Ok(())
     }
@@ -97,11 +100,24 @@ impl<T: serde::Serialize> DiskWriter<T> {
         self.len() == 0
     }
 
-    pub fn finish(self) -> Result<DiskDataset<T>, DiskError> {
-        let path = self.path;
-        let file = self.out.into_inner().map_err(|e| DiskError::Io { path: path.clone(), source: e.into_error() })?;
-        file.sync_data().map_err(|source| DiskError::Io { path: path.clone(), source })?;
-        Ok(DiskDataset { path, file, offsets: self.offsets, _item: Default::default() })
+    pub fn finish(mut self) -> Result<DiskDataset<T>, DiskError> {
+        let (path, out) = self.open.take().expect("open until finish");
+        let file = match out.into_inner() {
+            Ok(file) => file,
+            Err(e) => {
+                let _ = std::fs::remove_file(&path);
+                return Err(DiskError::Io { path, source: e.into_error() });
+            }
+        };
+        Ok(DiskDataset { path, file, offsets: std::mem::take(&mut self.offsets), _item: Default::default() })
+    }
+}
+
+impl<T> Drop for DiskWriter<T> {
+    fn drop(&mut self) {
+        if let Some((path, _)) = self.open.take() {
+            let _ = std::fs::remove_file(path);
+        }
     }
 }
 
@@ -159,6 +175,11 @@ mod tests {
         }
         assert!(data.get(4).is_err());
         drop(data);
+        assert!(!path.exists());
+        // An unfinished writer leaves no file either.
+        let mut writer = DiskWriter::create(&path).unwrap();
+        writer.push(&items[0]).unwrap();
+        drop(writer);
         assert!(!path.exists());
     }
 
