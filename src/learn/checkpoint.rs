@@ -17,6 +17,16 @@ struct State<C> {
     config: C,
 }
 
+/// Epochs done in the stage folder `dir` (`None` when it has no `state.json`); an error when
+/// they were trained with another configuration than `config`.
+fn matching_state<C: DeserializeOwned + PartialEq + std::fmt::Debug>(dir: &Path, config: &C) -> anyhow::Result<Option<usize>> {
+    let state_path = dir.join("state.json");
+    let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok(None) };
+    let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+    anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", dir.display(), state.config, config);
+    Ok(Some(state.epochs_done))
+}
+
 pub struct Checkpoint {
     dir: PathBuf,
 }
@@ -36,23 +46,16 @@ impl Checkpoint {
     /// Whether `run_dir/stage/` already holds `epochs` epochs trained with `config` (so that a
     /// finished stage skips preparing its data); an error if it was trained with another one.
     pub fn completed<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(run_dir: &Path, stage: &str, config: &C, epochs: usize) -> anyhow::Result<bool> {
-        let state_path = run_dir.join(stage).join("state.json");
-        let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok(false) };
-        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
-        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", run_dir.join(stage).display(), state.config, config);
-        Ok(state.epochs_done >= epochs)
+        Ok(matching_state(&run_dir.join(stage), config)?.is_some_and(|done| done >= epochs))
     }
 
     /// Loads model and optimizer state if this stage was trained before (with the same
     /// configuration); returns the number of epochs already done (0 for a fresh stage).
     pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(&self, model: M, optim: ModuleOptimizer, config: &C) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
-        let state_path = self.dir.join("state.json");
-        let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok((model, optim, 0)) };
-        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
-        anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", self.dir.display(), state.config, config);
+        let Some(epochs_done) = matching_state(&self.dir, config)? else { return Ok((model, optim, 0)) };
         let model = model.try_load_file(self.dir.join("model.bpk")).with_context(|| format!("cannot load {}", self.dir.join("model.bpk").display()))?;
         let optim = optim.load(self.dir.join("optim.bin")).with_context(|| format!("cannot load {}", self.dir.join("optim.bin").display()))?;
-        Ok((model, optim, state.epochs_done))
+        Ok((model, optim, epochs_done))
     }
 
     pub fn save<M: Module, C: Serialize>(&self, model: &M, optim: &ModuleOptimizer, config: &C, epochs_done: usize) -> anyhow::Result<()> {
