@@ -78,14 +78,17 @@ fn part_dataset(args: &TrainArgs, points: usize, seed: u64, poses_per_object: u3
 }
 
 /// The train split of every `--data` folder as encoded graph examples (the frozen encoder's
-/// latents), encoded `ENCODE_BLOCK` samples at a time into `RUN_DIR/gnn/graphs.tmp`.
-fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, seed: u64, device: &crate::learn::backend::Device) -> anyhow::Result<DiskDataset<GnnExample>> {
+/// latents), encoded `ENCODE_BLOCK` samples at a time into `RUN_DIR/gnn/graphs.tmp`; also
+/// returns how many nodes they have.
+fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, seed: u64, device: &crate::learn::backend::Device) -> anyhow::Result<(DiskDataset<GnnExample>, usize)> {
     const ENCODE_BLOCK: usize = 64;
     let path = stage_file(args, "gnn", "graphs.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
     let mut block = Vec::with_capacity(ENCODE_BLOCK);
-    let flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
+    let mut nodes = 0;
+    let mut flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
         for example in encode(encoder, std::mem::take(block), ae.latent, device) {
+            nodes += example.nodes();
             writer.push(&example)?;
         }
         Ok(())
@@ -98,7 +101,7 @@ fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, see
         Ok(())
     })?;
     flush(&mut block, &mut writer)?;
-    Ok(writer.finish()?)
+    Ok((writer.finish()?, nodes))
 }
 
 /// The train split of every `--data` folder as segmentation samples (`points` drawn per
@@ -183,11 +186,7 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let clock = std::time::Instant::now();
-    let examples = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
-    let mut nodes = 0;
-    for i in 0..examples.len() {
-        nodes += examples.get(i)?.nodes();
-    }
+    let (examples, nodes) = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
     eprintln!("khfarm: encoded {} graphs ({} parts) in {:.1} s", examples.len(), nodes, clock.elapsed().as_secs_f64());
     record_config(args, "gnn", serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }))?;
     eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
