@@ -67,9 +67,15 @@ pub struct TrainArgs {
     /// Points per cloud given to the segmentation network
     #[arg(long, default_value_t = 1024)]
     pub seg_points: usize,
+    /// Nearest neighbours per point of an extra per-point local level in the segmentation network (0: none; it halves seg throughput on a CPU)
+    #[arg(long, default_value_t = 0)]
+    pub seg_local_neighbours: usize,
     /// Weight of the seg stage's per-point mask-assignment cross-entropy (0: matched soft IoU alone)
     #[arg(long, default_value_t = 1.0)]
     pub seg_assignment_weight: f32,
+    /// Weigh the seg stage's assignment cross-entropy per point, not per part (every part weighing the same is the default)
+    #[arg(long)]
+    pub seg_unbalanced: bool,
     /// Decay the seg stage's learning rate to 0 along a half cosine over its epochs
     #[arg(long)]
     pub seg_cosine: bool,

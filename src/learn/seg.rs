@@ -4,6 +4,8 @@
 //!   the object's half-diagonal), shared MLP 3-32-32-64 on relative coordinates, max-pool;
 //! - SA2: 64 centres, 32 neighbours (radius 0.4), MLP (3 + 64)-64-64-128, max-pool;
 //! - SA3: global, MLP (3 + 128)-128-256, max-pool;
+//! - optionally SA0 (`local_neighbours` > 0): every point's nearest neighbours, MLP 3-32-64 on
+//!   their relative coordinates, max-pool, a fine local feature per point for FP1;
 //! - feature propagation back to every point (inverse-distance interpolation from the 3
 //!   nearest centres, concatenated with the skip features, MLP): 128 features per point.
 //!
@@ -38,11 +40,17 @@ pub struct SegConfig {
     pub neighbours: usize,
     /// Ball radii (object half-diagonal = 1). Default: 0.2 / 0.4.
     pub radii: [f32; 2],
+    /// Nearest neighbours of every point for the optional per-point local level (SA0); 0, the
+    /// default, leaves it out. On the catalog SA0 (16) halved seg throughput on this CPU and,
+    /// at equal training time, lowered mAP (0.673 against 0.747), though it separated more
+    /// of the small knobs.
+    #[serde(default)]
+    pub local_neighbours: usize,
 }
 
 impl Default for SegConfig {
     fn default() -> Self {
-        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4] }
+        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0 }
     }
 }
 
@@ -85,6 +93,37 @@ struct Levels {
     sa2_xyz: Vec<f32>,
     /// FP2 (SA2 -> SA1 centres) and FP1 (SA1 centres -> points): 3 nearest, weights.
     interp: [(Vec<usize>, Vec<f32>); 2],
+    /// SA0: every point's `local_neighbours` nearest points, coordinates relative to the point
+    /// divided by `LOCAL_SCALE`, per point x neighbour x 3 (empty when SA0 is off).
+    local: Vec<f32>,
+}
+
+/// SA0's output features per point.
+const LOCAL_FEATURES: usize = 64;
+
+/// SA0's relative coordinates are divided by this (object half-diagonal = 1), so that a
+/// neighbourhood of 16 points on a typical object spans about one unit.
+const LOCAL_SCALE: f32 = 0.1;
+
+/// For every point, the coordinates of its `k` nearest points (itself included, nearest first,
+/// ties to the lower index) relative to it, divided by `LOCAL_SCALE`: n x k x 3 values.
+fn local_neighbourhoods(points: &[[f32; 3]], k: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(points.len() * k * 3);
+    let mut d: Vec<(f32, usize)> = Vec::with_capacity(points.len());
+    for q in points {
+        d.clear();
+        d.extend(points.iter().enumerate().map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i)));
+        let k = k.min(d.len());
+        let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if k < d.len() {
+            d.select_nth_unstable_by(k - 1, cmp);
+        }
+        d[..k].sort_by(cmp);
+        for &(_, i) in &d[..k] {
+            out.extend((0..3).map(|c| (points[i][c] - q[c]) / LOCAL_SCALE));
+        }
+    }
+    out
 }
 
 fn three_nn(from: &[[f32; 3]], to: &[[f32; 3]]) -> (Vec<usize>, Vec<f32>) {
@@ -126,7 +165,8 @@ fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
     };
     let (g1, r1) = group(points, &xyz1, config.radii[0]);
     let (g2, r2) = group(&xyz1, &xyz2, config.radii[1]);
-    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)] }
+    let local = if config.local_neighbours > 0 { local_neighbourhoods(points, config.local_neighbours) } else { Vec::new() };
+    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)], local }
 }
 
 #[derive(Module, Debug)]
@@ -150,6 +190,8 @@ impl Mlp {
 
 #[derive(Module, Debug)]
 pub struct SegNet {
+    /// SA0, the per-point local level: MLP 3-32-64 over each point's nearest neighbours.
+    sa0: Option<Mlp>,
     sa1: Mlp,
     sa2: Mlp,
     sa3: Mlp,
@@ -206,6 +248,8 @@ pub struct SegInputs {
     interp: [(Tensor<1, Int>, Tensor<3>); 2],
     /// Every point: [b n, 3].
     xyz: Tensor<2>,
+    /// SA0 relative coordinates [b n, k0, 3], when the configuration has SA0.
+    local: Option<Tensor<3>>,
 }
 
 impl SegInputs {
@@ -226,6 +270,7 @@ impl SegInputs {
             sa2_xyz: f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]),
             interp: [interp(0, m2, m1), interp(1, m1, n)],
             xyz: Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device),
+            local: (config.local_neighbours > 0).then(|| f3(lv.iter().flat_map(|l| l.local.iter().copied()).collect(), [b * n, config.local_neighbours, 3])),
         }
     }
 }
@@ -251,13 +296,15 @@ impl burn::data::dataloader::batcher::Batcher<SegSample, SegBatch> for SegBatche
 
 impl SegNet {
     pub fn new(config: &SegConfig, device: &Device) -> Self {
+        let local = if config.local_neighbours > 0 { LOCAL_FEATURES } else { 0 };
         Self {
+            sa0: (config.local_neighbours > 0).then(|| Mlp::new(&[3, 32, LOCAL_FEATURES], device)),
             sa1: Mlp::new(&[3, 32, 32, 64], device),
             sa2: Mlp::new(&[3 + 64, 64, 64, 128], device),
             sa3: Mlp::new(&[3 + 128, 128, 256], device),
             fp3: Mlp::new(&[128 + 256, 128], device),
             fp2: Mlp::new(&[128 + 64, 128], device),
-            fp1: Mlp::new(&[128 + 3, 128, 128], device),
+            fp1: Mlp::new(&[128 + 3 + local, 128, 128], device),
             motion_hidden: LinearConfig::new(128, 64).init(device),
             motion_out: LinearConfig::new(64, 4).init(device),
             mask_hidden: LinearConfig::new(128, 64).init(device),
@@ -288,7 +335,11 @@ impl SegNet {
             (gather(coarse, idx.clone(), 3) * w.clone()).sum_dim(1).reshape([b * fine, c])
         };
         let fp2 = self.fp2.forward(Tensor::cat(vec![interpolate(fp3, 0, m1), sa1], 1)); // [b m1, 128]
-        let per_point = self.fp1.forward(Tensor::cat(vec![interpolate(fp2, 1, n), x.xyz.clone()], 1)); // [b n, 128]
+        let mut fine = vec![interpolate(fp2, 1, n), x.xyz.clone()];
+        if let (Some(sa0), Some(local)) = (&self.sa0, &x.local) {
+            fine.push(sa0.forward(local.clone()).max_dim(1).reshape([b * n, LOCAL_FEATURES]));
+        }
+        let per_point = self.fp1.forward(Tensor::cat(fine, 1)); // [b n, 128]
         let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
         let mask_logits = self.mask_out.forward(relu(self.mask_hidden.forward(per_point.clone()))).reshape([b, n, self.masks]);
         let pooled: Tensor<2> = per_point.reshape([b, n, 128]).max_dim(1).reshape([b, 128]);
@@ -307,12 +358,53 @@ pub fn soft_iou(masks: Tensor<3>, parts: Tensor<3>) -> Tensor<3> {
     inter.clone() / (mask_size + part_size - inter).clamp_min(1e-6)
 }
 
+/// The ground-truth parts of `sample` with points, below `p_max`.
+fn present_parts(sample: &SegSample, p_max: usize) -> Vec<usize> {
+    let mut has = vec![false; p_max];
+    for &p in &sample.part {
+        if let Some(h) = has.get_mut(p as usize) {
+            *h = true;
+        }
+    }
+    (0..sample.parts.min(p_max)).filter(|&p| has[p]).collect()
+}
+
+/// The denominators of `seg_loss`'s four terms for a whole batch, so that the losses of the
+/// batch's parts (computed apart, e.g. on two threads) add up to the batch's loss and their
+/// gradients to its gradient.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossScale {
+    /// Points (the motion cross-entropy's mean).
+    pub points: usize,
+    /// Clouds (the confidence error's mean is over clouds x masks).
+    pub clouds: usize,
+    /// Ground-truth parts with points (the matched soft IoU's mean).
+    pub parts: usize,
+    /// The assignment cross-entropy's total weight: the points of the parts (1 per part when
+    /// `balanced`).
+    pub assignment: f64,
+}
+
+impl LossScale {
+    pub fn of(samples: &[SegSample], masks: usize, balanced: bool) -> Self {
+        let (mut parts, mut assignment) = (0usize, 0f64);
+        for x in samples {
+            let present = present_parts(x, masks);
+            parts += present.len();
+            assignment += if balanced { present.len() as f64 } else { x.part.iter().filter(|&&p| present.contains(&(p as usize))).count() as f64 };
+        }
+        Self { points: samples.iter().map(|x| x.points.len()).sum(), clouds: samples.len(), parts, assignment }
+    }
+}
+
 /// Loss of a batch: motion cross-entropy + (1 - mean matched soft IoU) + confidence error +
 /// `assignment_weight` x the cross-entropy of each point's mask distribution against the mask
 /// its part was matched to (the per-point term that mask-matching detectors such as DETR pair
 /// with their soft-overlap loss: it gives every point a gradient, where the IoU term's
-/// gradient per point shrinks with the part's size). Returns the total and its four terms.
-pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_weight: f32, device: &Device) -> (Tensor<1>, [f32; 4]) {
+/// gradient per point shrinks with the part's size). Each term is divided by its denominator
+/// in `scale`: `LossScale::of(samples, ..)` for a batch on its own, the whole batch's for a
+/// part of it. Returns the total and its four terms.
+pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_weight: f32, balanced: bool, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
     let b = samples.len();
     let n = samples[0].points.len();
     let p_max = masks;
@@ -328,14 +420,14 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
         }
     }
     let f3 = |v: Vec<f32>, sh: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, sh), device);
-    let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4])).sum().neg().div_scalar((b * n) as f32);
+    let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4])).sum().neg().div_scalar(scale.points.max(1) as f32);
     let iou = soft_iou(out.masks, f3(parts, [b, n, p_max]));
     let values: Vec<f32> = iou.clone().into_data().try_to_vec().expect("f32");
     let mut matched = vec![0f32; b * masks * p_max];
     let mut conf_target = vec![0f32; b * masks];
     let mut gt_parts = 0usize;
     for (s, x) in samples.iter().enumerate() {
-        let present: Vec<usize> = (0..x.parts.min(p_max)).filter(|&p| x.part.contains(&(p as u16))).collect();
+        let present = present_parts(x, p_max);
         gt_parts += present.len();
         let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
         for (m, col) in max_weight_assignment(&weights).into_iter().enumerate() {
@@ -346,9 +438,9 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
             }
         }
     }
-    // Each point's target mask: the one its part was matched to.
+    // Each point's target mask: the one its part was matched to, weighted 1 per point, or
+    // 1 / (its part's points) when `balanced` (every part then weighs the same).
     let mut assigned = vec![0f32; b * n * masks];
-    let mut assigned_points = 0usize;
     for (s, x) in samples.iter().enumerate() {
         let mut mask_of_part = vec![None; p_max];
         for m in 0..masks {
@@ -358,17 +450,23 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
                 }
             }
         }
+        let mut part_points = vec![0usize; p_max];
+        for &p in &x.part {
+            if let Some(c) = part_points.get_mut(p as usize) {
+                *c += 1;
+            }
+        }
         for i in 0..n {
             if let Some(m) = mask_of_part.get(x.part[i] as usize).copied().flatten() {
-                assigned[(s * n + i) * masks + m] = 1.0;
-                assigned_points += 1;
+                let w = if balanced { 1.0 / part_points[x.part[i] as usize] as f32 } else { 1.0 };
+                assigned[(s * n + i) * masks + m] = w;
             }
         }
     }
-    let iou_loss = (iou * f3(matched, [b, masks, p_max])).sum().div_scalar(gt_parts.max(1) as f32).neg().add_scalar(1.0);
+    let iou_loss = (iou * f3(matched, [b, masks, p_max])).sum().neg().add_scalar(gt_parts as f32).div_scalar(scale.parts.max(1) as f32);
     let target = Tensor::<2>::from_data(TensorData::new(conf_target, [b, masks]), device);
-    let conf_loss = (out.confidence - target).powi_scalar(2).mean();
-    let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks])).sum().neg().div_scalar(assigned_points.max(1) as f32);
+    let conf_loss = (out.confidence - target).powi_scalar(2).sum().div_scalar((scale.clouds * masks).max(1) as f32);
+    let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks])).sum().neg().div_scalar(scale.assignment.max(1e-9) as f32);
     let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>(), assignment_loss.clone().into_scalar::<f32>()];
     (motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight), terms)
 }
@@ -473,6 +571,11 @@ pub struct SegTrainOptions {
     /// the matched soft IoU alone. Default: 1.
     #[serde(default = "one")]
     pub assignment_weight: f32,
+    /// Weigh each point's assignment cross-entropy by 1 / its part's points, so that every
+    /// part counts the same (a storage cabinet's body holds about 70 % of its points, a
+    /// door 4 %, a knob 1 %). Default: true (false in runs trained before it existed).
+    #[serde(default)]
+    pub balanced_assignment: bool,
     /// Decay the learning rate from `lr` to 0 over all steps of all epochs along a half cosine
     /// (a function of the step, so resuming keeps the schedule). Default: false (constant).
     #[serde(default)]
@@ -486,7 +589,7 @@ fn one() -> f32 {
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, assignment_weight: 1.0, cosine: false, seed: 0 }
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, assignment_weight: 1.0, balanced_assignment: true, cosine: false, seed: 0 }
     }
 }
 
@@ -525,11 +628,48 @@ pub fn learning_rate(opts: &SegTrainOptions, step: usize, total: usize) -> f64 {
     }
 }
 
+/// One step's gradients, loss and loss terms on `items`: the batch's two halves go forward and
+/// backward side by side (`rayon::join`; burn's flex backend parallelises few of this
+/// network's ops, so this is what puts a second core to work), each half's loss scaled by the
+/// whole batch's `LossScale`, so that the halves' gradients add up to the batch's. The halves
+/// are the same, and added in the same order, whatever the thread count; with one thread they
+/// run one after the other.
+fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, config: &SegConfig, opts: &SegTrainOptions, device: &Device) -> (burn::optim::GradientsParams, f64, [f32; 4]) {
+    use burn::data::dataloader::batcher::Batcher;
+    let scale = LossScale::of(&items, config.masks, opts.balanced_assignment);
+    let second = items.split_off(items.len().div_ceil(2));
+    let half = |items: Vec<SegSample>| {
+        let net = net.clone();
+        move || {
+            let batch = batcher.batch(items, device);
+            let out = net.forward(&batch.inputs, config);
+            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.assignment_weight, opts.balanced_assignment, scale, device);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            (burn::optim::GradientsParams::from_grads(loss.backward(), &net), value, t)
+        }
+    };
+    let results = if second.is_empty() {
+        vec![half(items)()]
+    } else {
+        let (a, b) = rayon::join(half(items), half(second));
+        vec![a, b]
+    };
+    let mut accumulated = burn::optim::GradientsAccumulator::<SegNet>::new();
+    let (mut value, mut terms) = (0.0, [0f32; 4]);
+    for (grads, v, t) in results {
+        accumulated.accumulate(net, grads);
+        value += v;
+        for k in 0..4 {
+            terms[k] += t[k];
+        }
+    }
+    (accumulated.grads(), value, terms)
+}
+
 /// Trains (or resumes) the segmentation network in `run_dir/seg/` on `samples` (any burn
 /// `Dataset`, e.g. a `SegDataset` streamed from the shards).
 pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Dataset<SegSample, E>, config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
     use super::checkpoint::{append_line, Checkpoint};
-    use burn::data::dataloader::batcher::Batcher;
     use crate::kinematics::pose::derive_seed;
     anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
@@ -549,11 +689,7 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
                 anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
                 items.push(if opts.augment { augmented(sample, derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64])) } else { sample });
             }
-            let batch = batcher.batch(items, &device);
-            let out = net.forward(&batch.inputs, config);
-            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.assignment_weight, &device);
-            let value = loss.clone().into_scalar::<f32>() as f64;
-            let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &net);
+            let (grads, value, t) = seg_step(&net, &batcher, items, config, opts, &device);
             net = optim.step(learning_rate(opts, epoch * steps_per_epoch + steps, steps_per_epoch * opts.epochs), net, grads);
             sum += value;
             for k in 0..4 {
@@ -632,6 +768,80 @@ mod tests {
         assert_eq!(parts.len(), 1, "masks under 2 points dropped");
     }
 
+    // 4 points: part 0 = points 0-2 (mask 0 at 0.9), part 1 = point 3 (mask 1 at 0.6). The
+    // assignment cross-entropy per point is -(3 ln 0.9 + ln 0.6) / 4; balanced, each part's
+    // mean counts once: -(ln 0.9 + ln 0.6) / 2.
+    #[test]
+    fn assignment_loss_by_hand_per_point_and_balanced() {
+        let device = Device::flex();
+        let probs = vec![0.9f32, 0.1, 0.9, 0.1, 0.9, 0.1, 0.4, 0.6];
+        let masks = Tensor::<3>::from_data(TensorData::new(probs.clone(), [1, 4, 2]), &device);
+        let out = || SegOutput {
+            motion: Tensor::<3>::zeros([1, 4, 4], &device),
+            masks: masks.clone(),
+            mask_log: masks.clone().log(),
+            confidence: Tensor::<2>::from_data(TensorData::new(vec![0.5f32, 0.5], [1, 2]), &device),
+        };
+        let sample = SegSample { points: vec![[0.0; 3]; 4], part: vec![0, 0, 0, 1], motion: vec![0; 4], parts: 2 };
+        let one = std::slice::from_ref(&sample);
+        let (_, per_point) = seg_loss(out(), one, 2, 1.0, false, LossScale::of(one, 2, false), &device);
+        let (_, balanced) = seg_loss(out(), one, 2, 1.0, true, LossScale::of(one, 2, true), &device);
+        let (a, b) = (-(3.0 * 0.9f32.ln() + 0.6f32.ln()) / 4.0, -(0.9f32.ln() + 0.6f32.ln()) / 2.0);
+        assert!((per_point[3] - a).abs() < 1e-5, "{} vs {a}", per_point[3]);
+        assert!((balanced[3] - b).abs() < 1e-5, "{} vs {b}", balanced[3]);
+        // The matched soft IoU does not depend on the weighting: mask 0 sums to 3.1, mask 1 to
+        // 0.9; part 0: 2.7 / (3.1 + 3 - 2.7), part 1: 0.6 / (0.9 + 1 - 0.6); the mask loss is
+        // 1 - their mean.
+        let iou = (2.7 / 3.4 + 0.6 / 1.3) / 2.0;
+        assert!((per_point[1] - (1.0 - iou)).abs() < 1e-5 && (balanced[1] - per_point[1]).abs() < 1e-7);
+    }
+
+    // Points at x = 0, 0.125, 0.375, 1 and 0.25 (equidistant from 0.125 and 0.375; all exact
+    // in f32), k = 2: each point first, then its nearest (ties to the lower index), over
+    // LOCAL_SCALE = 0.1.
+    #[test]
+    fn local_neighbourhoods_by_hand() {
+        let pts = [[0.0f32, 0., 0.], [0.125, 0., 0.], [0.375, 0., 0.], [1.0, 0., 0.], [0.25, 0., 0.]];
+        let v = local_neighbourhoods(&pts, 2);
+        let x: Vec<f32> = v.chunks(3).map(|c| (c[0] * 1e3).round() / 1e3).collect();
+        assert_eq!(x, vec![0.0, 1.25, 0.0, -1.25, 0.0, -1.25, 0.0, -6.25, 0.0, -1.25]);
+        assert!(v.chunks(3).all(|c| c[1] == 0.0 && c[2] == 0.0));
+    }
+
+    // Two clouds' losses computed apart with the pair's LossScale add up to the pair's loss,
+    // terms and gradient: what lets seg_step run a batch's halves on two threads.
+    #[test]
+    fn halves_of_a_batch_add_up_to_the_batch() {
+        let device = Device::flex().autodiff();
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0 };
+        let net = SegNet::new(&config, &device);
+        let cloud = |shift: f32, parts: u16| {
+            let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + shift, (i / 8) as f32 * 0.1, (i % 3) as f32 * 0.05]).collect();
+            normalise(&mut pts);
+            SegSample { part: (0..64).map(|i| (i % parts as usize) as u16).collect(), motion: (0..64).map(|i| (i % 4) as u8).collect(), parts: parts as usize, points: pts }
+        };
+        let both = [cloud(0.0, 2), cloud(0.3, 3)];
+        let scale = LossScale::of(&both, 4, true);
+        assert_eq!(scale, LossScale { points: 128, clouds: 2, parts: 5, assignment: 5.0 });
+        let loss_of = |samples: &[SegSample]| {
+            let out = net.forward(&SegInputs::new(&samples.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &config, &device), &config);
+            seg_loss(out, samples, 4, 1.0, true, scale, &device)
+        };
+        let grad = |loss: Tensor<1>| -> Vec<f32> { net.mask_out.weight.grad(&loss.backward()).unwrap().into_data().try_to_vec().unwrap() };
+        let (whole, whole_terms) = loss_of(&both);
+        let (a, a_terms) = loss_of(&both[..1]);
+        let (b, b_terms) = loss_of(&both[1..]);
+        let (w, sum) = (whole.clone().into_scalar::<f32>(), a.clone().into_scalar::<f32>() + b.clone().into_scalar::<f32>());
+        assert!((w - sum).abs() < 1e-5 * w.abs().max(1.0), "{w} vs {sum}");
+        for k in 0..4 {
+            assert!((whole_terms[k] - a_terms[k] - b_terms[k]).abs() < 1e-5, "term {k}");
+        }
+        let (gw, ga, gb) = (grad(whole), grad(a), grad(b));
+        let max = gw.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(max > 0.0);
+        assert!(gw.iter().zip(ga.iter().zip(&gb)).all(|(w, (a, b))| (w - a - b).abs() <= 1e-4 * max), "gradients add up");
+    }
+
     #[test]
     fn cosine_schedule_by_hand() {
         let opts = SegTrainOptions { lr: 1e-3, cosine: true, ..Default::default() };
@@ -644,7 +854,7 @@ mod tests {
     #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6] };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4 };
         let net = SegNet::new(&config, &device);
         let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
         normalise(&mut pts);
@@ -653,7 +863,7 @@ mod tests {
         assert_eq!(out.motion.dims(), [2, 64, 4]);
         assert_eq!(out.masks.dims(), [2, 64, 4]);
         assert_eq!(out.confidence.dims(), [2, 4]);
-        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, 1.0, &device);
+        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, 1.0, true, LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
         assert!(terms.iter().all(|t| t.is_finite()));
         let grads = loss.backward();
         let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();
