@@ -639,7 +639,9 @@ fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, confi
     let scale = LossScale::of(&items, config.masks, opts.balanced_assignment);
     let second = items.split_off(items.len().div_ceil(2));
     let half = |items: Vec<SegSample>| {
-        let net = net.clone();
+        // Its own autodiff graph: two backward passes over graphs that share parameter nodes
+        // race in burn-autodiff ("graph tape has already been consumed").
+        let net = net.clone().fork(device);
         move || {
             let batch = batcher.batch(items, device);
             let out = net.forward(&batch.inputs, config);
@@ -840,6 +842,33 @@ mod tests {
         let max = gw.iter().fold(0f32, |m, v| m.max(v.abs()));
         assert!(max > 0.0);
         assert!(gw.iter().zip(ga.iter().zip(&gb)).all(|(w, (a, b))| (w - a - b).abs() <= 1e-4 * max), "gradients add up");
+    }
+
+    // Training on two threads (the half-batches side by side) gives the one-thread run's
+    // losses. (Without `fork` the halves' backward passes raced in burn-autodiff on the full
+    // network within seconds; at this size they do not, so this test does not catch that.)
+    #[test]
+    fn training_on_two_threads_matches_one_thread() {
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0 };
+        let clouds: Vec<SegSample> = (0..24)
+            .map(|c| {
+                let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + (c % 5) as f32 * 0.07, (i / 8) as f32 * 0.1, ((i + c) % 3) as f32 * 0.05]).collect();
+                normalise(&mut pts);
+                SegSample { part: (0..64).map(|i| (i / 16) as u16 % (2 + c as u16 % 3)).collect(), motion: (0..64).map(|i| (i / 16) as u8 % 4).collect(), parts: 2 + c % 3, points: pts }
+            })
+            .collect();
+        let data = burn::data::dataset::InMemDataset::new(clouds);
+        let opts = SegTrainOptions { epochs: 3, batch: 4, lr: 1e-3, ..Default::default() };
+        let losses = |threads: usize| {
+            let dir = tempfile::tempdir().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let logs = pool.install(|| train_seg(&data, &config, &opts, dir.path(), &Device::flex(), |_, _, _| {})).unwrap();
+            logs.iter().map(|l| l.loss).collect::<Vec<_>>()
+        };
+        let two = losses(2);
+        assert_eq!(two.len(), 3);
+        assert!(two[2] < two[0], "{two:?}");
+        assert_eq!(losses(1), two);
     }
 
     #[test]
