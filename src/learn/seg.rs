@@ -358,15 +358,15 @@ pub fn soft_iou(masks: Tensor<3>, parts: Tensor<3>) -> Tensor<3> {
     inter.clone() / (mask_size + part_size - inter).clamp_min(1e-6)
 }
 
-/// The ground-truth parts of `sample` with points, below `p_max`.
-fn present_parts(sample: &SegSample, p_max: usize) -> Vec<usize> {
-    let mut has = vec![false; p_max];
+/// Points of each ground-truth part id below `p_max` (ids at or above `sample.parts`: 0).
+fn part_points(sample: &SegSample, p_max: usize) -> Vec<usize> {
+    let mut count = vec![0usize; p_max];
     for &p in &sample.part {
-        if let Some(h) = has.get_mut(p as usize) {
-            *h = true;
+        if (p as usize) < sample.parts.min(p_max) {
+            count[p as usize] += 1;
         }
     }
-    (0..sample.parts.min(p_max)).filter(|&p| has[p]).collect()
+    count
 }
 
 /// The denominators of `seg_loss`'s four terms for a whole batch, so that the losses of the
@@ -389,9 +389,10 @@ impl LossScale {
     pub fn of(samples: &[SegSample], masks: usize, balanced: bool) -> Self {
         let (mut parts, mut assignment) = (0usize, 0f64);
         for x in samples {
-            let present = present_parts(x, masks);
-            parts += present.len();
-            assignment += if balanced { present.len() as f64 } else { x.part.iter().filter(|&&p| present.contains(&(p as usize))).count() as f64 };
+            let count = part_points(x, masks);
+            let present = count.iter().filter(|&&c| c > 0).count();
+            parts += present;
+            assignment += if balanced { present as f64 } else { count.iter().sum::<usize>() as f64 };
         }
         Self { points: samples.iter().map(|x| x.points.len()).sum(), clouds: samples.len(), parts, assignment }
     }
@@ -427,7 +428,7 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
     let mut conf_target = vec![0f32; b * masks];
     let mut gt_parts = 0usize;
     for (s, x) in samples.iter().enumerate() {
-        let present = present_parts(x, p_max);
+        let present: Vec<usize> = part_points(x, p_max).iter().enumerate().filter(|(_, &c)| c > 0).map(|(p, _)| p).collect();
         gt_parts += present.len();
         let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
         for (m, col) in max_weight_assignment(&weights).into_iter().enumerate() {
@@ -450,15 +451,10 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
                 }
             }
         }
-        let mut part_points = vec![0usize; p_max];
-        for &p in &x.part {
-            if let Some(c) = part_points.get_mut(p as usize) {
-                *c += 1;
-            }
-        }
+        let count = part_points(x, p_max);
         for i in 0..n {
             if let Some(m) = mask_of_part.get(x.part[i] as usize).copied().flatten() {
-                let w = if balanced { 1.0 / part_points[x.part[i] as usize] as f32 } else { 1.0 };
+                let w = if balanced { 1.0 / count[x.part[i] as usize] as f32 } else { 1.0 };
                 assigned[(s * n + i) * masks + m] = w;
             }
         }
