@@ -70,6 +70,12 @@ pub struct TrainArgs {
     /// Nearest neighbours per point of an extra per-point local level in the segmentation network (0: none; it halves seg throughput on a CPU)
     #[arg(long, default_value_t = 0)]
     pub seg_local_neighbours: usize,
+    /// Nearest neighbours per point whose covariance is a shape feature of the segmentation network (0: none)
+    #[arg(long, default_value_t = 0)]
+    pub seg_shape_neighbours: usize,
+    /// Scale each seg training cloud per axis by a random factor in [1 - J, 1 + J] every epoch (without --augment; 0: off)
+    #[arg(long, default_value_t = 0.0)]
+    pub seg_scale_jitter: f32,
     /// Weight of the seg stage's per-point mask-assignment cross-entropy (0: matched soft IoU alone)
     #[arg(long, default_value_t = 1.0)]
     pub seg_assignment_weight: f32,

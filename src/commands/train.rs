@@ -202,15 +202,19 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
 
 fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
-    let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, ..Default::default() };
+    let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, shape_neighbours: args.seg_shape_neighbours, ..Default::default() };
     let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, seed: args.seed };
+    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, seed: args.seed };
     if already_trained(args, "seg", &config, opts.epochs)? {
         return Ok(());
     }
     let samples = cloud_dataset(args, &config, opts.seed)?;
     record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
-    eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
+    eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, match (opts.augment, opts.scale_jitter > 0.0) {
+        (true, _) => ", augmented".to_string(),
+        (false, true) => format!(", scale jitter {}", opts.scale_jitter),
+        (false, false) => String::new(),
+    });
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
     let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
     bar.finish();

@@ -46,11 +46,17 @@ pub struct SegConfig {
     /// of the small knobs.
     #[serde(default)]
     pub local_neighbours: usize,
+    /// Nearest neighbours of every point whose covariance (divided by its trace: six
+    /// sign-free, scale-free numbers that say whether the surface there is flat, and facing
+    /// where, an edge, or a blob) is an input feature of SA1 and FP1; 0 leaves them out (runs
+    /// trained before they existed).
+    #[serde(default)]
+    pub shape_neighbours: usize,
 }
 
 impl Default for SegConfig {
     fn default() -> Self {
-        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0 }
+        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0, shape_neighbours: 0 }
     }
 }
 
@@ -87,7 +93,8 @@ pub fn normalise(points: &mut [[f32; 3]]) -> ([f32; 3], f32) {
 struct Levels {
     /// Per SA level: neighbour index (into the level's input) per centre x neighbour.
     groups: [Vec<usize>; 2],
-    /// Per SA level: relative coordinates / radius, per centre x neighbour x 3.
+    /// Per SA level: relative coordinates / radius, per centre x neighbour x 3; SA1 appends
+    /// each neighbour's shape features (x 9 then).
     relative: [Vec<f32>; 2],
     /// SA2 centres' coordinates (SA3's input).
     sa2_xyz: Vec<f32>,
@@ -96,6 +103,8 @@ struct Levels {
     /// SA0: every point's `local_neighbours` nearest points, coordinates relative to the point
     /// divided by `LOCAL_SCALE`, per point x neighbour x 3 (empty when SA0 is off).
     local: Vec<f32>,
+    /// Shape features per point x `SHAPE_FEATURES` (empty when they are off).
+    shape: Vec<f32>,
 }
 
 /// SA0's output features per point.
@@ -105,22 +114,60 @@ const LOCAL_FEATURES: usize = 64;
 /// neighbourhood of 16 points on a typical object spans about one unit.
 const LOCAL_SCALE: f32 = 0.1;
 
+/// The `k` nearest of `points` to `q` (a point of them is its own nearest), nearest first, ties
+/// to the lower index, as (squared distance, index); `d` is scratch space.
+fn nearest<'a>(points: &[[f32; 3]], q: &[f32; 3], k: usize, d: &'a mut Vec<(f32, usize)>) -> &'a [(f32, usize)] {
+    d.clear();
+    d.extend(points.iter().enumerate().map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i)));
+    let k = k.min(d.len());
+    let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if k > 0 && k < d.len() {
+        d.select_nth_unstable_by(k - 1, cmp);
+    }
+    d[..k].sort_by(cmp);
+    &d[..k]
+}
+
 /// For every point, the coordinates of its `k` nearest points (itself included, nearest first,
 /// ties to the lower index) relative to it, divided by `LOCAL_SCALE`: n x k x 3 values.
 fn local_neighbourhoods(points: &[[f32; 3]], k: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(points.len() * k * 3);
     let mut d: Vec<(f32, usize)> = Vec::with_capacity(points.len());
     for q in points {
-        d.clear();
-        d.extend(points.iter().enumerate().map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i)));
-        let k = k.min(d.len());
-        let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        if k < d.len() {
-            d.select_nth_unstable_by(k - 1, cmp);
-        }
-        d[..k].sort_by(cmp);
-        for &(_, i) in &d[..k] {
+        for &(_, i) in nearest(points, q, k, &mut d) {
             out.extend((0..3).map(|c| (points[i][c] - q[c]) / LOCAL_SCALE));
+        }
+    }
+    out
+}
+
+/// Shape features per point (see `shape_features`).
+const SHAPE_FEATURES: usize = 6;
+
+/// Shape features per point: the covariance C of the point's `k` nearest points (itself
+/// included) over its trace, as (xx, yy, zz, xy, xz, yz). They do not change with the sign of
+/// a normal (unoriented clouds, both faces of thin panels) nor with scale: a flat patch with
+/// normal n gives (I - n n^T) / 2, a straight edge along u gives u u^T, a blob I / 3 (also
+/// what coincident points get).
+fn shape_features(points: &[[f32; 3]], k: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(points.len() * SHAPE_FEATURES);
+    let mut d: Vec<(f32, usize)> = Vec::with_capacity(points.len());
+    for q in points {
+        let near = nearest(points, q, k, &mut d);
+        let m = near.len().max(1) as f64;
+        let mean = [0, 1, 2].map(|c| near.iter().map(|&(_, i)| points[i][c] as f64).sum::<f64>() / m);
+        let mut cov = [0f64; SHAPE_FEATURES];
+        for &(_, i) in near {
+            let v = [0, 1, 2].map(|c| points[i][c] as f64 - mean[c]);
+            for (slot, (a, b)) in cov.iter_mut().zip([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]) {
+                *slot += v[a] * v[b];
+            }
+        }
+        let trace = cov[0] + cov[1] + cov[2];
+        if trace > 1e-18 {
+            out.extend(cov.iter().map(|v| (v / trace) as f32));
+        } else {
+            out.extend([1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0, 0.0, 0.0]);
         }
     }
     out
@@ -153,20 +200,25 @@ fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
     let xyz1: Vec<[f32; 3]> = c1.iter().map(|&i| points[i]).collect();
     let c2 = farthest_point_sampling(&xyz1, config.centres[1], 0);
     let xyz2: Vec<[f32; 3]> = c2.iter().map(|&i| xyz1[i]).collect();
-    let group = |input: &[[f32; 3]], centres: &[[f32; 3]], radius: f32| {
+    let shape = if config.shape_neighbours > 0 { shape_features(points, config.shape_neighbours) } else { Vec::new() };
+    // Per neighbour: its coordinates relative to the centre over the radius, then `extra`
+    // features per input point (`width` of them).
+    let group = |input: &[[f32; 3]], centres: &[[f32; 3]], radius: f32, extra: &[f32], width: usize| {
         let g = ball_query(input, centres, radius, config.neighbours);
-        let mut rel = Vec::with_capacity(centres.len() * config.neighbours * 3);
+        let mut rel = Vec::with_capacity(centres.len() * config.neighbours * (3 + width));
         for (c, members) in centres.iter().zip(&g) {
             for &m in members {
                 rel.extend((0..3).map(|k| (input[m][k] - c[k]) / radius));
+                rel.extend_from_slice(&extra[m * width..(m + 1) * width]);
             }
         }
         (g.into_iter().flatten().collect::<Vec<_>>(), rel)
     };
-    let (g1, r1) = group(points, &xyz1, config.radii[0]);
-    let (g2, r2) = group(&xyz1, &xyz2, config.radii[1]);
+    let width = if shape.is_empty() { 0 } else { SHAPE_FEATURES };
+    let (g1, r1) = group(points, &xyz1, config.radii[0], &shape, width);
+    let (g2, r2) = group(&xyz1, &xyz2, config.radii[1], &[], 0);
     let local = if config.local_neighbours > 0 { local_neighbourhoods(points, config.local_neighbours) } else { Vec::new() };
-    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)], local }
+    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)], local, shape }
 }
 
 #[derive(Module, Debug)]
@@ -237,7 +289,7 @@ fn gather(features: Tensor<2>, idx: Tensor<1, Int>, k: usize) -> Tensor<3> {
 /// neighbourhoods (farthest-point sampling, ball query, 3 nearest centres) as tensors.
 pub struct SegInputs {
     clouds: usize,
-    /// SA1 / SA2 relative coordinates: [b m1, k, 3], [b m2, k, 3].
+    /// SA1 / SA2 relative coordinates: [b m1, k, 3 (+ 6 shape features)], [b m2, k, 3].
     relative: [Tensor<3>; 2],
     /// SA2 neighbours as rows of SA1's output.
     sa2_groups: Tensor<1, Int>,
@@ -250,6 +302,8 @@ pub struct SegInputs {
     xyz: Tensor<2>,
     /// SA0 relative coordinates [b n, k0, 3], when the configuration has SA0.
     local: Option<Tensor<3>>,
+    /// Shape features [b n, 6], when the configuration has them.
+    shape: Option<Tensor<2>>,
 }
 
 impl SegInputs {
@@ -259,18 +313,20 @@ impl SegInputs {
         let (n, [m1, m2], k) = (config.points, config.centres, config.neighbours);
         assert!(clouds.iter().all(|c| c.len() == n), "clouds of a batch have {n} points each");
         let lv: Vec<Levels> = clouds.par_iter().map(|c| levels(c, config)).collect();
+        let shape = if config.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 };
         let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
         let interp = |level: usize, rows: usize, fine: usize| {
             (gather_index(&lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, device), f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]))
         };
         Self {
             clouds: b,
-            relative: [f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3]), f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3])],
+            relative: [f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3 + shape]), f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3])],
             sa2_groups: gather_index(&lv.iter().map(|l| &l.groups[1]).collect::<Vec<_>>(), m1, device),
             sa2_xyz: f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]),
             interp: [interp(0, m2, m1), interp(1, m1, n)],
             xyz: Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device),
             local: (config.local_neighbours > 0).then(|| f3(lv.iter().flat_map(|l| l.local.iter().copied()).collect(), [b * n, config.local_neighbours, 3])),
+            shape: (shape > 0).then(|| Tensor::<2>::from_data(TensorData::new(lv.iter().flat_map(|l| l.shape.iter().copied()).collect::<Vec<f32>>(), [b * n, shape]), device)),
         }
     }
 }
@@ -297,14 +353,15 @@ impl burn::data::dataloader::batcher::Batcher<SegSample, SegBatch> for SegBatche
 impl SegNet {
     pub fn new(config: &SegConfig, device: &Device) -> Self {
         let local = if config.local_neighbours > 0 { LOCAL_FEATURES } else { 0 };
+        let shape = if config.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 };
         Self {
             sa0: (config.local_neighbours > 0).then(|| Mlp::new(&[3, 32, LOCAL_FEATURES], device)),
-            sa1: Mlp::new(&[3, 32, 32, 64], device),
+            sa1: Mlp::new(&[3 + shape, 32, 32, 64], device),
             sa2: Mlp::new(&[3 + 64, 64, 64, 128], device),
             sa3: Mlp::new(&[3 + 128, 128, 256], device),
             fp3: Mlp::new(&[128 + 256, 128], device),
             fp2: Mlp::new(&[128 + 64, 128], device),
-            fp1: Mlp::new(&[128 + 3 + local, 128, 128], device),
+            fp1: Mlp::new(&[128 + 3 + local + shape, 128, 128], device),
             motion_hidden: LinearConfig::new(128, 64).init(device),
             motion_out: LinearConfig::new(64, 4).init(device),
             mask_hidden: LinearConfig::new(128, 64).init(device),
@@ -338,6 +395,9 @@ impl SegNet {
         let mut fine = vec![interpolate(fp2, 1, n), x.xyz.clone()];
         if let (Some(sa0), Some(local)) = (&self.sa0, &x.local) {
             fine.push(sa0.forward(local.clone()).max_dim(1).reshape([b * n, LOCAL_FEATURES]));
+        }
+        if let Some(shape) = &x.shape {
+            fine.push(shape.clone());
         }
         let per_point = self.fp1.forward(Tensor::cat(fine, 1)); // [b n, 128]
         let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
@@ -563,6 +623,11 @@ pub struct SegTrainOptions {
     pub lr: f64,
     /// Rotate each cloud about z by a random angle and jitter its scale per axis in [0.9, 1.1].
     pub augment: bool,
+    /// Without `augment`: scale each cloud per axis by a random factor in [1 - j, 1 + j] (seeded
+    /// per cloud and epoch), so that the network sees new proportions of the same objects
+    /// every epoch; 0 leaves the clouds as they are. Default: 0.
+    #[serde(default)]
+    pub scale_jitter: f32,
     /// Weight of the per-point mask-assignment cross-entropy (see `seg_loss`); 0 trains on
     /// the matched soft IoU alone. Default: 1.
     #[serde(default = "one")]
@@ -585,7 +650,7 @@ fn one() -> f32 {
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, assignment_weight: 1.0, balanced_assignment: true, cosine: false, seed: 0 }
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, seed: 0 }
     }
 }
 
@@ -600,13 +665,17 @@ pub struct SegEpochLog {
     pub clouds_per_s: f64,
 }
 
-/// `sample` rotated about z by a random angle and scaled per axis in [0.9, 1.1] (seeded per
-/// sample and epoch), then normalised again.
-fn augmented(mut sample: SegSample, seed: u64) -> SegSample {
+/// `sample` rotated about z by a random angle and scaled per axis in [0.9, 1.1] (`rotate`), or
+/// only scaled per axis in [1 - jitter, 1 + jitter] (seeded per sample and epoch), then
+/// normalised again.
+fn augmented(mut sample: SegSample, seed: u64, rotate: bool, jitter: f32) -> SegSample {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
-    let s: [f32; 3] = [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)];
+    let (angle, s): (f32, [f32; 3]) = if rotate {
+        (rng.random_range(0.0..std::f32::consts::TAU), [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)])
+    } else {
+        (0.0, [0; 3].map(|_| rng.random_range(1.0 - jitter..=1.0 + jitter)))
+    };
     let (sin, cos) = angle.sin_cos();
     for p in sample.points.iter_mut() {
         *p = [(cos * p[0] - sin * p[1]) * s[0], (sin * p[0] + cos * p[1]) * s[1], p[2] * s[2]];
@@ -670,6 +739,7 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
     use super::checkpoint::{append_line, Checkpoint};
     use crate::kinematics::pose::derive_seed;
     anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
+    anyhow::ensure!((0.0..1.0).contains(&opts.scale_jitter), "seg scale jitter {} is outside [0, 1)", opts.scale_jitter);
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
     let device = device.clone().autodiff();
     let net = super::checkpoint::seeded(&device, derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
@@ -685,7 +755,12 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
             for &i in chunk {
                 let sample = samples.get(i)?;
                 anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
-                items.push(if opts.augment { augmented(sample, derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64])) } else { sample });
+                let seed = derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64]);
+                items.push(match (opts.augment, opts.scale_jitter > 0.0) {
+                    (true, _) => augmented(sample, seed, true, 0.0),
+                    (false, true) => augmented(sample, seed, false, opts.scale_jitter),
+                    (false, false) => sample,
+                });
             }
             let (grads, value, t) = seg_step(&net, &batcher, items, config, opts, &device);
             net = optim.step(learning_rate(opts, epoch * steps_per_epoch + steps, steps_per_epoch * opts.epochs), net, grads);
@@ -806,12 +881,32 @@ mod tests {
         assert!(v.chunks(3).all(|c| c[1] == 0.0 && c[2] == 0.0));
     }
 
+    // Shape features by hand: points on the plane z = 0 give zz = xz = yz = 0; points on a line
+    // along x give (1, 0, 0, 0, 0, 0); coincident points the isotropic I / 3. The 3 x 3 grid
+    // of spacing 1 has, around its centre (k = 9: all of it), covariance diag(6, 6, 0) / 9:
+    // over the trace, (0.5, 0.5, 0, 0, 0, 0).
+    #[test]
+    fn shape_features_by_hand() {
+        let grid: Vec<[f32; 3]> = (0..9).map(|i| [(i % 3) as f32, (i / 3) as f32, 0.0]).collect();
+        let f = shape_features(&grid, 9);
+        assert_eq!(f.len(), 9 * SHAPE_FEATURES);
+        let centre = &f[4 * SHAPE_FEATURES..5 * SHAPE_FEATURES];
+        assert!(centre.iter().zip([0.5, 0.5, 0.0, 0.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6), "{centre:?}");
+        assert!(shape_features(&grid, 4).chunks(SHAPE_FEATURES).all(|c| c[2] == 0.0 && c[4] == 0.0 && c[5] == 0.0 && (c[0] + c[1] - 1.0).abs() < 1e-6));
+        let line: Vec<[f32; 3]> = (0..5).map(|i| [i as f32 * 0.3, 2.0, -1.0]).collect();
+        assert!(shape_features(&line, 3).chunks(SHAPE_FEATURES).all(|c| (c[0] - 1.0).abs() < 1e-6 && c[1..].iter().all(|v| v.abs() < 1e-6)));
+        // A diagonal line (1, 1, 0) / sqrt 2: u u^T = (0.5, 0.5, 0, 0.5, 0, 0).
+        let diagonal: Vec<[f32; 3]> = (0..4).map(|i| [i as f32, i as f32, 0.0]).collect();
+        assert!(shape_features(&diagonal, 4).chunks(SHAPE_FEATURES).all(|c| c.iter().zip([0.5, 0.5, 0.0, 0.5, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6)));
+        assert_eq!(&shape_features(&[[1.0, 1.0, 1.0]; 3], 2)[..3], &[1.0 / 3.0; 3]);
+    }
+
     // Two clouds' losses computed apart with the pair's LossScale add up to the pair's loss,
     // terms and gradient: what lets seg_step run a batch's halves on two threads.
     #[test]
     fn halves_of_a_batch_add_up_to_the_batch() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0 };
         let net = SegNet::new(&config, &device);
         let cloud = |shift: f32, parts: u16| {
             let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + shift, (i / 8) as f32 * 0.1, (i % 3) as f32 * 0.05]).collect();
@@ -845,7 +940,7 @@ mod tests {
     // network within seconds; at this size they do not, so this test does not catch that.)
     #[test]
     fn training_on_two_threads_matches_one_thread() {
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0 };
         let clouds: Vec<SegSample> = (0..24)
             .map(|c| {
                 let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + (c % 5) as f32 * 0.07, (i / 8) as f32 * 0.1, ((i + c) % 3) as f32 * 0.05]).collect();
@@ -867,6 +962,30 @@ mod tests {
         assert_eq!(losses(1), two);
     }
 
+    // Scale jitter only stretches the axes (no rotation): every point keeps its signs and its
+    // position relative to the others along each axis; the box's proportions change within
+    // the jitter's bounds; a jitter of 0 leaves a normalised cloud as it is.
+    #[test]
+    fn scale_jitter_stretches_axes_within_bounds() {
+        let mut pts: Vec<[f32; 3]> = (0..27).map(|i| [(i % 3) as f32 - 1.0, ((i / 3) % 3) as f32 * 0.5 - 0.5, (i / 9) as f32 * 0.25 - 0.25]).collect();
+        normalise(&mut pts);
+        let sample = SegSample { part: vec![0; 27], motion: vec![0; 27], parts: 1, points: pts.clone() };
+        let extent = |p: &[[f32; 3]], k: usize| p.iter().map(|q| q[k]).fold(f32::MIN, f32::max) - p.iter().map(|q| q[k]).fold(f32::MAX, f32::min);
+        let mut changed = 0;
+        for seed in 0..20 {
+            let out = augmented(sample.clone(), seed, false, 0.2);
+            for (a, b) in out.points.iter().zip(&pts) {
+                assert!((0..3).all(|k| a[k].signum() == b[k].signum() || (a[k].abs() < 1e-6 && b[k].abs() < 1e-6)));
+            }
+            let ratio = (extent(&out.points, 0) / extent(&out.points, 2)) / (extent(&pts, 0) / extent(&pts, 2));
+            assert!((0.8 / 1.2 - 1e-5..=1.2 / 0.8 + 1e-5).contains(&ratio), "{ratio}");
+            changed += usize::from((ratio - 1.0).abs() > 1e-3);
+        }
+        assert!(changed > 15, "the proportions change");
+        let same = augmented(sample, 3, false, 0.0);
+        assert!(same.points.iter().zip(&pts).all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6)));
+    }
+
     #[test]
     fn cosine_schedule_by_hand() {
         let opts = SegTrainOptions { lr: 1e-3, cosine: true, ..Default::default() };
@@ -879,7 +998,7 @@ mod tests {
     #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4, shape_neighbours: 5 };
         let net = SegNet::new(&config, &device);
         let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
         normalise(&mut pts);
