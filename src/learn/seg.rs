@@ -26,7 +26,7 @@ use burn::tensor::activation::{log_softmax, relu, sigmoid};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::matching::max_weight_assignment;
-use super::sampling::{ball_query, farthest_point_sampling};
+use super::sampling::{ball_query, farthest_point_sampling, k_nearest};
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct SegConfig {
@@ -114,27 +114,13 @@ const LOCAL_FEATURES: usize = 64;
 /// neighbourhood of 16 points on a typical object spans about one unit.
 const LOCAL_SCALE: f32 = 0.1;
 
-/// The `k` nearest of `points` to `q` (a point of them is its own nearest), nearest first, ties
-/// to the lower index, as (squared distance, index); `d` is scratch space.
-fn nearest<'a>(points: &[[f32; 3]], q: &[f32; 3], k: usize, d: &'a mut Vec<(f32, usize)>) -> &'a [(f32, usize)] {
-    d.clear();
-    d.extend(points.iter().enumerate().map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i)));
-    let k = k.min(d.len());
-    let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-    if k > 0 && k < d.len() {
-        d.select_nth_unstable_by(k - 1, cmp);
-    }
-    d[..k].sort_by(cmp);
-    &d[..k]
-}
-
 /// For every point, the coordinates of its `k` nearest points (itself included, nearest first,
 /// ties to the lower index) relative to it, divided by `LOCAL_SCALE`: n x k x 3 values.
 fn local_neighbourhoods(points: &[[f32; 3]], k: usize) -> Vec<f32> {
+    let k = k.min(points.len());
     let mut out = Vec::with_capacity(points.len() * k * 3);
-    let mut d: Vec<(f32, usize)> = Vec::with_capacity(points.len());
-    for q in points {
-        for &(_, i) in nearest(points, q, k, &mut d) {
+    for (q, near) in points.iter().zip(k_nearest(points, k).chunks(k.max(1))) {
+        for &i in near {
             out.extend((0..3).map(|c| (points[i][c] - q[c]) / LOCAL_SCALE));
         }
     }
@@ -150,14 +136,13 @@ const SHAPE_FEATURES: usize = 6;
 /// normal n gives (I - n n^T) / 2, a straight edge along u gives u u^T, a blob I / 3 (also
 /// what coincident points get).
 fn shape_features(points: &[[f32; 3]], k: usize) -> Vec<f32> {
+    let k = k.min(points.len());
     let mut out = Vec::with_capacity(points.len() * SHAPE_FEATURES);
-    let mut d: Vec<(f32, usize)> = Vec::with_capacity(points.len());
-    for q in points {
-        let near = nearest(points, q, k, &mut d);
+    for near in k_nearest(points, k).chunks(k.max(1)) {
         let m = near.len().max(1) as f64;
-        let mean = [0, 1, 2].map(|c| near.iter().map(|&(_, i)| points[i][c] as f64).sum::<f64>() / m);
+        let mean = [0, 1, 2].map(|c| near.iter().map(|&i| points[i][c] as f64).sum::<f64>() / m);
         let mut cov = [0f64; SHAPE_FEATURES];
-        for &(_, i) in near {
+        for &i in near {
             let v = [0, 1, 2].map(|c| points[i][c] as f64 - mean[c]);
             for (slot, (a, b)) in cov.iter_mut().zip([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]) {
                 *slot += v[a] * v[b];
