@@ -71,7 +71,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     pub seg_local_neighbours: usize,
     /// Nearest neighbours per point whose covariance is a shape feature of the segmentation network (0: none)
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 16)]
     pub seg_shape_neighbours: usize,
     /// Scale each seg training cloud per axis by a random factor in [1 - J, 1 + J] every epoch (without --augment; 0: off)
     #[arg(long, default_value_t = 0.0)]
