@@ -58,6 +58,13 @@ pub struct SegConfig {
     pub shape_neighbours: usize,
 }
 
+impl SegConfig {
+    /// Shape features per point the network takes: `SHAPE_FEATURES`, or 0 when they are off.
+    fn shape_width(&self) -> usize {
+        if self.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 }
+    }
+}
+
 impl Default for SegConfig {
     fn default() -> Self {
         Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0, shape_neighbours: 16 }
@@ -203,7 +210,7 @@ fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
         }
         (g.into_iter().flatten().collect::<Vec<_>>(), rel)
     };
-    let width = if shape.is_empty() { 0 } else { SHAPE_FEATURES };
+    let width = config.shape_width();
     let (g1, r1) = group(points, &xyz1, config.radii[0], &shape, width);
     let (g2, r2) = group(&xyz1, &xyz2, config.radii[1], &[], 0);
     let local = if config.local_neighbours > 0 { local_neighbourhoods(points, config.local_neighbours) } else { Vec::new() };
@@ -302,7 +309,7 @@ impl SegInputs {
         let (n, [m1, m2], k) = (config.points, config.centres, config.neighbours);
         assert!(clouds.iter().all(|c| c.len() == n), "clouds of a batch have {n} points each");
         let lv: Vec<Levels> = clouds.par_iter().map(|c| levels(c, config)).collect();
-        let shape = if config.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 };
+        let shape = config.shape_width();
         let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
         let interp = |level: usize, rows: usize, fine: usize| {
             (gather_index(&lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, device), f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]))
@@ -342,7 +349,7 @@ impl burn::data::dataloader::batcher::Batcher<SegSample, SegBatch> for SegBatche
 impl SegNet {
     pub fn new(config: &SegConfig, device: &Device) -> Self {
         let local = if config.local_neighbours > 0 { LOCAL_FEATURES } else { 0 };
-        let shape = if config.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 };
+        let shape = config.shape_width();
         Self {
             sa0: (config.local_neighbours > 0).then(|| Mlp::new(&[3, 32, LOCAL_FEATURES], device)),
             sa1: Mlp::new(&[3 + shape, 32, 32, 64], device),
