@@ -32,7 +32,8 @@ fn train_ae_writes_a_run_folder_and_resumes() {
 
 // The whole learning half at the process boundary: generate a tiny set, train one short epoch
 // of every stage, evaluate. The tables are printed in the paper's layouts, the JSON report and
-// the dumped predictions agree (E_root recomputed here from the dump), and --noisy on clean
+// the dumped predictions agree (E_root recomputed here from the dump, the mAP by
+// tests/oracle/seg_map.py from the dump and the shards), and --noisy on clean
 // data is refused with a one-line reason.
 #[test]
 fn train_all_stages_then_eval_prints_the_tables() {
@@ -71,6 +72,10 @@ fn train_all_stages_then_eval_prints_the_tables() {
     for l in &gt {
         let parents = l["predicted"]["parent"].as_array().unwrap();
         assert_eq!(parents.iter().filter(|p| p.is_null()).count(), 1, "one root per predicted tree");
+    }
+    // The mAP again, from the dump and the shards alone (numpy and the public MCAP readers).
+    if let Some(oracle) = python_oracle("tests/oracle/seg_map.py", &[data.to_str().unwrap(), dump.to_str().unwrap(), json.to_str().unwrap()]) {
+        assert_success(&oracle, "seg_map.py");
     }
     let bad = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--noisy"]);
     assert_eq!(bad.status.code(), Some(1));

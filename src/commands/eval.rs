@@ -321,23 +321,24 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
     use crate::shard::reader::StoredSample;
 
     let GraphNet { encoder, ae, net, gnn } = *graph_net;
-    // Each sample reduced to the segmentation network's points (object frame, labels kept).
-    let subs: Vec<(StoredSample, Vec<[f32; 3]>)> = block
+    // Each sample reduced to the segmentation network's points (object frame, labels kept),
+    // with the indices of those points in the stored cloud.
+    let subs: Vec<(StoredSample, Vec<[f32; 3]>, Vec<usize>)> = block
         .into_iter()
         .map(|sample| {
             let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
             let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
-            (StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points)
+            (StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points, idx)
         })
         .collect();
-    let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n)| n.as_slice()).collect();
+    let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n, _)| n.as_slice()).collect();
     let predicted = segment(seg, &clouds, seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
 
     let mut truth_graphs = Vec::new();
     let mut pred_graphs = Vec::new();
     let mut matchings = Vec::new();
     let mut truth_parts = Vec::new();
-    for ((sample, _), parts) in subs.iter().zip(&predicted) {
+    for ((sample, _, _), parts) in subs.iter().zip(&predicted) {
         let n = sample.cloud.points.len();
         let ex_seed = crate::learn::graph_data::example_seed(args.seed, &sample.record);
         let truth = graph_example(sample, ae.points, ex_seed);
@@ -391,7 +392,7 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
     let pred_examples: Vec<GnnExample> = encode(&encoder, pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(), ae.latent, device);
     let predictions = predict(&net, &pred_examples, gnn.latent, 32, device);
     let mut next = 0;
-    for ((((truth, (sample, _)), parts), matching), truth_part_ids) in truth_examples.iter().zip(&subs).zip(&predicted).zip(&matchings).zip(&truth_parts) {
+    for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples.iter().zip(&subs).zip(&predicted).zip(&matchings).zip(&truth_parts) {
         let truth_graph = GraphTruth { motion: truth.motion.clone(), tree: truth.tree.clone(), candidates: truth.edges.clone() };
         if parts.is_empty() {
             // Nothing segmented: every node and the root are wrong, the tree empty.
@@ -414,6 +415,7 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
                 "data_type": data_type,
                 "segmentation": "predicted",
                 "seg_points": seg_config.points,
+                "seg_point_indices": cloud_index,
                 "predicted": {
                     "parts": parts,
                     "matched_truth_node": matching,
