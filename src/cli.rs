@@ -82,6 +82,12 @@ pub struct TrainArgs {
     /// Weigh the seg stage's assignment cross-entropy per point, not per part (every part weighing the same is the default)
     #[arg(long)]
     pub seg_unbalanced: bool,
+    /// Each seg mask's confidence from the global feature alone, not from its own points' features (the head of runs trained before the pooled one)
+    #[arg(long)]
+    pub seg_global_confidence: bool,
+    /// Train seg confidences toward the soft IoU of the matched mask, not the IoU of the part inference makes of it
+    #[arg(long)]
+    pub seg_soft_confidence: bool,
     /// Decay the seg stage's learning rate to 0 along a half cosine over its epochs
     #[arg(long)]
     pub seg_cosine: bool,

@@ -350,7 +350,7 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
             }
             m
         }).collect();
-        let seg_sample = SegmentationSample { truth: truth_masks.clone(), predicted: parts.iter().zip(&pred_masks).map(|(p, m)| (p.confidence as f64, m.clone())).collect() };
+        let seg_sample = SegmentationSample { truth: truth_masks.clone(), predicted: parts.iter().zip(&pred_masks).map(|(p, m)| (p.score as f64, m.clone())).collect() };
         for key in [sample.record.category.as_str(), OVERALL] {
             totals.ap.entry(key.to_string()).or_default().add(&seg_sample, 0.5);
         }

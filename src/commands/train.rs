@@ -202,9 +202,9 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
 
 fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
-    let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, shape_neighbours: args.seg_shape_neighbours, ..Default::default() };
+    let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, shape_neighbours: args.seg_shape_neighbours, pooled_confidence: !args.seg_global_confidence, ..Default::default() };
     let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, seed: args.seed };
+    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, hard_confidence: !args.seg_soft_confidence, seed: args.seed };
     if already_trained(args, "seg", &config, opts.epochs)? {
         return Ok(());
     }

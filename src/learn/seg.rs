@@ -13,10 +13,14 @@
 //!   nearest centres, concatenated with the skip features, MLP): 128 features per point.
 //!
 //! Heads: motion type per point (4 classes, cross-entropy); instance masks (softmax over
-//! `masks` = 24 per point) with a confidence per mask from the global feature. The mask loss
-//! matches predicted masks to ground-truth parts by Hungarian assignment on soft IoU and
-//! maximises the matched IoU; the confidence is trained (squared error) toward each mask's
-//! matched IoU (0 for unmatched masks). Inference: argmax mask per point; masks with fewer
+//! `masks` = 24 per point) with a confidence per mask from its own points' features (their
+//! mean weighted by the mask's probabilities, its share of the points and the global feature,
+//! MLP 385-64-1; `pooled_confidence`, else one linear layer from the global feature, as in
+//! older runs). The mask loss matches predicted masks to ground-truth parts by Hungarian
+//! assignment on soft IoU and maximises the matched IoU; the confidence is trained (squared
+//! error) toward each matched mask's IoU with its part (0 for unmatched masks): by default
+//! the IoU of the part inference makes of it, the points whose most probable mask it is
+//! (`hard_confidence`), else its soft IoU. Inference: argmax mask per point; masks with fewer
 //! than `min_points` points or confidence under `min_confidence` are dropped.
 //!
 //! Neighbour indices and interpolation weights depend on coordinates only and are computed on
@@ -30,6 +34,21 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::matching::max_weight_assignment;
 use super::sampling::{ball_query, farthest_point_sampling, k_nearest};
+
+/// The pooled confidence head's input per mask, in this order: 128 mean features, 256 global,
+/// 1 share (the order the trained runs' weights expect).
+const POOLED_CONFIDENCE_INPUT: usize = 128 + 256 + 1;
+
+/// Per mask, the mean of the points' features weighted by the mask's probabilities, and the
+/// mask's share of the points (its probabilities' sum over the point count): masks
+/// [b, n, m] and features [b, n, c] to [b, m, c] and [b, m, 1].
+fn mask_pooled(masks: Tensor<3>, features: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
+    let [_, n, _] = masks.dims();
+    let weights = masks.swap_dims(1, 2); // [b, m, n]
+    let mass = weights.clone().sum_dim(2); // [b, m, 1]
+    let mean = weights.matmul(features) / mass.clone().add_scalar(1e-6);
+    (mean, mass.div_scalar(n as f32))
+}
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct SegConfig {
@@ -56,6 +75,13 @@ pub struct SegConfig {
     /// against 0.785 without, storage furniture 0.650 against 0.545).
     #[serde(default)]
     pub shape_neighbours: usize,
+    /// Each mask's confidence from the features of its own points (the per-point features
+    /// averaged with the mask's probabilities as weights, with the global feature and the
+    /// mask's share of the points, MLP 385-64-1) instead of from the global feature alone (one
+    /// linear layer to all masks at once: it cannot see which points a mask holds). Default:
+    /// true (false in runs trained before it existed).
+    #[serde(default)]
+    pub pooled_confidence: bool,
 }
 
 impl SegConfig {
@@ -67,7 +93,7 @@ impl SegConfig {
 
 impl Default for SegConfig {
     fn default() -> Self {
-        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0, shape_neighbours: 16 }
+        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0, shape_neighbours: 16, pooled_confidence: true }
     }
 }
 
@@ -250,6 +276,8 @@ pub struct SegNet {
     motion_out: Linear,
     mask_hidden: Linear,
     mask_out: Linear,
+    /// The pooled confidence head's hidden layer (`pooled_confidence`).
+    confidence_hidden: Option<Linear>,
     confidence: Linear,
     masks: usize,
 }
@@ -362,7 +390,8 @@ impl SegNet {
             motion_out: LinearConfig::new(64, 4).init(device),
             mask_hidden: LinearConfig::new(128, 64).init(device),
             mask_out: LinearConfig::new(64, config.masks).init(device),
-            confidence: LinearConfig::new(256 + 128, config.masks).init(device),
+            confidence_hidden: config.pooled_confidence.then(|| LinearConfig::new(POOLED_CONFIDENCE_INPUT, 64).init(device)),
+            confidence: if config.pooled_confidence { LinearConfig::new(64, 1).init(device) } else { LinearConfig::new(256 + 128, config.masks).init(device) },
             masks: config.masks,
         }
     }
@@ -398,10 +427,24 @@ impl SegNet {
         let per_point = self.fp1.forward(Tensor::cat(fine, 1)); // [b n, 128]
         let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
         let mask_logits = self.mask_out.forward(relu(self.mask_hidden.forward(per_point.clone()))).reshape([b, n, self.masks]);
-        let pooled: Tensor<2> = per_point.reshape([b, n, 128]).max_dim(1).reshape([b, 128]);
-        let confidence = sigmoid(self.confidence.forward(Tensor::cat(vec![global, pooled], 1)));
         let mask_log = log_softmax(mask_logits, 2);
-        SegOutput { motion, masks: mask_log.clone().exp(), mask_log, confidence }
+        let masks = mask_log.clone().exp();
+        let confidence = match &self.confidence_hidden {
+            Some(hidden) => {
+                // Per mask: its points' features weighted by its probabilities (detached: the
+                // confidence loss does not move the masks), the global feature, its share.
+                let m = self.masks;
+                let (mean, share) = mask_pooled(masks.clone().detach(), per_point.reshape([b, n, 128]));
+                let g = global.reshape([b, 1, 256]).expand([b, m, 256]);
+                let input = Tensor::cat(vec![mean, g, share], 2).reshape([b * m, POOLED_CONFIDENCE_INPUT]);
+                sigmoid(self.confidence.forward(relu(hidden.forward(input)))).reshape([b, m])
+            }
+            None => {
+                let pooled: Tensor<2> = per_point.reshape([b, n, 128]).max_dim(1).reshape([b, 128]);
+                sigmoid(self.confidence.forward(Tensor::cat(vec![global, pooled], 1)))
+            }
+        };
+        SegOutput { motion, masks, mask_log, confidence }
     }
 }
 
@@ -461,7 +504,8 @@ impl LossScale {
 /// gradient per point shrinks with the part's size). Each term is divided by its denominator
 /// in `scale`: `LossScale::of(samples, ..)` for a batch on its own, the whole batch's for a
 /// part of it. Returns the total and its four terms.
-pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_weight: f32, balanced: bool, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
+pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: LossChoice, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
+    let LossChoice { assignment_weight, balanced, hard_confidence } = choice;
     let b = samples.len();
     let n = samples[0].points.len();
     let p_max = masks;
@@ -478,20 +522,26 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
     }
     let f3 = |v: Vec<f32>, sh: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, sh), device);
     let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4])).sum().neg().div_scalar(scale.points.max(1) as f32);
+    let probabilities: Vec<f32> = if hard_confidence { out.masks.clone().into_data().try_to_vec().expect("f32") } else { Vec::new() };
     let iou = soft_iou(out.masks, f3(parts, [b, n, p_max]));
     let values: Vec<f32> = iou.clone().into_data().try_to_vec().expect("f32");
     let mut matched = vec![0f32; b * masks * p_max];
     let mut conf_target = vec![0f32; b * masks];
     let mut gt_parts = 0usize;
     for (s, x) in samples.iter().enumerate() {
-        let present: Vec<usize> = part_points(x, p_max).iter().enumerate().filter(|(_, &c)| c > 0).map(|(p, _)| p).collect();
+        let count = part_points(x, p_max);
+        let present: Vec<usize> = count.iter().enumerate().filter(|(_, &c)| c > 0).map(|(p, _)| p).collect();
         gt_parts += present.len();
         let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
+        let hard = hard_confidence.then(|| ArgmaxOverlap::of(&probabilities[s * n * masks..(s + 1) * n * masks], &x.part, masks, p_max));
         for (m, col) in max_weight_assignment(&weights).into_iter().enumerate() {
             if let Some(c) = col {
                 let p = present[c];
                 matched[(s * masks + m) * p_max + p] = 1.0;
-                conf_target[s * masks + m] = values[(s * masks + m) * p_max + p];
+                conf_target[s * masks + m] = match &hard {
+                    Some(h) => h.iou(m, p, count[p]),
+                    None => values[(s * masks + m) * p_max + p],
+                };
             }
         }
     }
@@ -523,17 +573,76 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, assignment_
     (motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight), terms)
 }
 
+/// The choices `seg_loss` makes (from `SegTrainOptions`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossChoice {
+    /// Weight of the per-point mask-assignment cross-entropy.
+    pub assignment_weight: f32,
+    /// Every part's assignment cross-entropy weighs the same.
+    pub balanced: bool,
+    /// Confidence targets are the IoUs of the argmax parts (else the soft IoUs).
+    pub hard_confidence: bool,
+}
+
+impl SegTrainOptions {
+    pub fn loss_choice(&self) -> LossChoice {
+        LossChoice { assignment_weight: self.assignment_weight, balanced: self.balanced_assignment, hard_confidence: self.hard_confidence }
+    }
+}
+
+/// Each point's most probable mask, and how many points each (mask, part) pair shares: the
+/// overlaps of the parts that inference makes (`parts_from_masks`) before any is dropped.
+struct ArgmaxOverlap {
+    /// [masks * parts] points in both.
+    shared: Vec<usize>,
+    /// [masks] points whose most probable mask it is.
+    size: Vec<usize>,
+    parts: usize,
+}
+
+impl ArgmaxOverlap {
+    /// `probabilities`: [points, masks] of one cloud; `part`: each point's part (parts at or
+    /// past `parts` count in no pair).
+    fn of(probabilities: &[f32], part: &[u16], masks: usize, parts: usize) -> Self {
+        let mut shared = vec![0usize; masks * parts];
+        let mut size = vec![0usize; masks];
+        for (i, &p) in part.iter().enumerate() {
+            let m = super::gnn_train::argmax(&probabilities[i * masks..(i + 1) * masks]);
+            size[m] += 1;
+            if (p as usize) < parts {
+                shared[m * parts + p as usize] += 1;
+            }
+        }
+        Self { shared, size, parts }
+    }
+
+    /// IoU of mask `m`'s argmax points with part `p` (which has `part_size` points).
+    fn iou(&self, m: usize, p: usize, part_size: usize) -> f32 {
+        let inter = self.shared[m * self.parts + p];
+        let union = self.size[m] + part_size - inter;
+        if union == 0 { 0.0 } else { inter as f32 / union as f32 }
+    }
+}
+
 /// A predicted part: its points (indices into the cloud), confidence and motion type.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PredictedPart {
     pub points: Vec<u32>,
+    /// The confidence head's output for the mask.
     pub confidence: f32,
+    /// The mean probability of the mask over its points (SOLOv2's "maskness": how sure every
+    /// point of the part is of it).
+    pub maskness: f32,
+    /// `confidence` x `maskness`: the rank of the part among all predictions (mAP). On the
+    /// catalog it raised mAP in every run tried (0.003 to 0.006 overall, most on storage
+    /// furniture's small doors and drawers, whose masks are the least sure).
+    pub score: f32,
     pub motion: u8,
 }
 
 /// Turns one sample's outputs into parts: argmax mask per point, masks with fewer than
 /// `min_points` points or a confidence under `min_confidence` dropped (their points become
-/// unassigned), motion type by majority of the points' argmax.
+/// unassigned), motion type by majority of the points' argmax, score confidence x maskness.
 pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: usize, m: usize, min_points: usize, min_confidence: f32) -> Vec<PredictedPart> {
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); m];
     for i in 0..n {
@@ -550,7 +659,8 @@ pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: us
                 votes[super::gnn_train::argmax(&motion[i as usize * 4..i as usize * 4 + 4])] += 1;
             }
             let motion = (0..4).max_by_key(|&c| (votes[c], std::cmp::Reverse(c))).unwrap_or(0) as u8;
-            PredictedPart { points, confidence: confidence[k], motion }
+            let maskness = points.iter().map(|&i| masks[i as usize * m + k]).sum::<f32>() / points.len() as f32;
+            PredictedPart { points, confidence: confidence[k], maskness, score: confidence[k] * maskness, motion }
         })
         .collect()
 }
@@ -637,6 +747,13 @@ pub struct SegTrainOptions {
     /// (a function of the step, so resuming keeps the schedule). Default: false (constant).
     #[serde(default)]
     pub cosine: bool,
+    /// Train each matched mask's confidence toward the IoU of the part that inference makes of
+    /// it (the points whose most probable mask it is) with its ground-truth part, the overlap
+    /// the mAP then scores, instead of toward its soft IoU (which is low for a small part even
+    /// when every one of its points picks the right mask). Default: true (false in runs
+    /// trained before it existed).
+    #[serde(default)]
+    pub hard_confidence: bool,
     pub seed: u64,
 }
 
@@ -646,7 +763,7 @@ fn one() -> f32 {
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, seed: 0 }
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, hard_confidence: true, seed: 0 }
     }
 }
 
@@ -706,7 +823,7 @@ fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, confi
         move || {
             let batch = batcher.batch(items, device);
             let out = net.forward(&batch.inputs, config);
-            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.assignment_weight, opts.balanced_assignment, scale, device);
+            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.loss_choice(), scale, device);
             let value = loss.clone().into_scalar::<f32>() as f64;
             (burn::optim::GradientsParams::from_grads(loss.backward(), &net), value, t)
         }
@@ -833,6 +950,9 @@ mod tests {
         assert_eq!(parts[0].points, vec![0, 1, 2]);
         assert_eq!(parts[0].motion, 1);
         assert_eq!(parts[1].points, vec![3]);
+        // Maskness: mask 0's probabilities at points 0-2 are 0.9, 0.8, 0.7; mask 1's at 3, 0.8.
+        assert!((parts[0].maskness - 0.8).abs() < 1e-6 && (parts[1].maskness - 0.8).abs() < 1e-6);
+        assert!((parts[0].score - 0.72).abs() < 1e-6 && parts[0].confidence == 0.9);
         let parts = parts_from_masks(&masks, &motion, &[0.9, 0.9, 0.9], 5, 3, 2, 0.1);
         assert_eq!(parts.len(), 1, "masks under 2 points dropped");
     }
@@ -853,8 +973,8 @@ mod tests {
         };
         let sample = SegSample { points: vec![[0.0; 3]; 4], part: vec![0, 0, 0, 1], motion: vec![0; 4], parts: 2 };
         let one = std::slice::from_ref(&sample);
-        let (_, per_point) = seg_loss(out(), one, 2, 1.0, false, LossScale::of(one, 2, false), &device);
-        let (_, balanced) = seg_loss(out(), one, 2, 1.0, true, LossScale::of(one, 2, true), &device);
+        let (_, per_point) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: false, hard_confidence: false }, LossScale::of(one, 2, false), &device);
+        let (_, balanced) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: true, hard_confidence: false }, LossScale::of(one, 2, true), &device);
         let (a, b) = (-(3.0 * 0.9f32.ln() + 0.6f32.ln()) / 4.0, -(0.9f32.ln() + 0.6f32.ln()) / 2.0);
         assert!((per_point[3] - a).abs() < 1e-5, "{} vs {a}", per_point[3]);
         assert!((balanced[3] - b).abs() < 1e-5, "{} vs {b}", balanced[3]);
@@ -863,6 +983,44 @@ mod tests {
         // 1 - their mean.
         let iou = (2.7 / 3.4 + 0.6 / 1.3) / 2.0;
         assert!((per_point[1] - (1.0 - iou)).abs() < 1e-5 && (balanced[1] - per_point[1]).abs() < 1e-7);
+        // Confidences (0.5 each) against the soft IoUs, or against the argmax parts' IoUs: every
+        // point's most probable mask is its part's, so both are 1.
+        let soft = ((0.5f32 - 2.7 / 3.4).powi(2) + (0.5f32 - 0.6 / 1.3).powi(2)) / 2.0;
+        assert!((per_point[2] - soft).abs() < 1e-6, "{} vs {soft}", per_point[2]);
+        let (_, hard) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: true, hard_confidence: true }, LossScale::of(one, 2, true), &device);
+        assert!((hard[2] - 0.25).abs() < 1e-6, "{}", hard[2]);
+        assert_eq!(&hard[..2], &balanced[..2], "the other terms stay");
+    }
+
+    // 5 points of parts (0, 0, 0, 1, 1) whose most probable masks are (0, 0, 1, 1, 2); point 4's
+    // part is past `parts` = 1 in the second case, so it counts in no pair.
+    #[test]
+    fn argmax_overlap_by_hand() {
+        let probs = [0.8f32, 0.1, 0.1, 0.6, 0.3, 0.1, 0.2, 0.7, 0.1, 0.1, 0.5, 0.4, 0.2, 0.2, 0.6];
+        let o = ArgmaxOverlap::of(&probs, &[0, 0, 0, 1, 1], 3, 2);
+        assert_eq!(o.size, vec![2, 2, 1]);
+        // mask 0 and part 0 (3 points): 2 shared of 3; mask 1: 1 shared with each part, of
+        // 2 + 3 - 1 and 2 + 2 - 1; mask 2 and part 1: 1 of 2.
+        let got: Vec<f32> = [(0, 0, 3), (1, 0, 3), (1, 1, 2), (2, 1, 2), (2, 0, 3)].iter().map(|&(m, p, n)| o.iou(m, p, n)).collect();
+        let want = [2.0 / 3.0, 1.0 / 4.0, 1.0 / 3.0, 1.0 / 2.0, 0.0];
+        assert!(got.iter().zip(&want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?}");
+        let o = ArgmaxOverlap::of(&probs, &[0, 0, 0, 1, 1], 3, 1);
+        assert_eq!(o.shared, vec![2, 1, 0]);
+        assert_eq!(ArgmaxOverlap::of(&[], &[], 3, 2).iou(0, 0, 0), 0.0, "empty mask and part");
+    }
+
+    // Two masks over three points with features 1, 2, 4 (one channel): mask 0 holds them at
+    // (1, 1, 0), mask 1 at (0, 0.5, 1).
+    #[test]
+    fn mask_pooled_by_hand() {
+        let device = Device::flex();
+        let masks = Tensor::<3>::from_data(TensorData::new(vec![1f32, 0.0, 1.0, 0.5, 0.0, 1.0], [1, 3, 2]), &device);
+        let features = Tensor::<3>::from_data(TensorData::new(vec![1f32, 2.0, 4.0], [1, 3, 1]), &device);
+        let (mean, share) = mask_pooled(masks, features);
+        let (mean, share): (Vec<f32>, Vec<f32>) = (mean.into_data().try_to_vec().unwrap(), share.into_data().try_to_vec().unwrap());
+        // Means (1 + 2) / 2 and (0.5 x 2 + 4) / 1.5; shares 2 / 3 and 1.5 / 3.
+        assert!((mean[0] - 1.5).abs() < 1e-5 && (mean[1] - 5.0 / 1.5).abs() < 1e-5, "{mean:?}");
+        assert!((share[0] - 2.0 / 3.0).abs() < 1e-6 && (share[1] - 0.5).abs() < 1e-6, "{share:?}");
     }
 
     // Points at x = 0, 0.125, 0.375, 1 and 0.25 (equidistant from 0.125 and 0.375; all exact
@@ -902,7 +1060,7 @@ mod tests {
     #[test]
     fn halves_of_a_batch_add_up_to_the_batch() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0, pooled_confidence: true };
         let net = SegNet::new(&config, &device);
         let cloud = |shift: f32, parts: u16| {
             let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + shift, (i / 8) as f32 * 0.1, (i % 3) as f32 * 0.05]).collect();
@@ -914,7 +1072,7 @@ mod tests {
         assert_eq!(scale, LossScale { points: 128, clouds: 2, parts: 5, assignment: 5.0 });
         let loss_of = |samples: &[SegSample]| {
             let out = net.forward(&SegInputs::new(&samples.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &config, &device), &config);
-            seg_loss(out, samples, 4, 1.0, true, scale, &device)
+            seg_loss(out, samples, 4, SegTrainOptions::default().loss_choice(), scale, &device)
         };
         let grad = |loss: Tensor<1>| -> Vec<f32> { net.mask_out.weight.grad(&loss.backward()).unwrap().into_data().try_to_vec().unwrap() };
         let (whole, whole_terms) = loss_of(&both);
@@ -936,7 +1094,7 @@ mod tests {
     // network within seconds; at this size they do not, so this test does not catch that.)
     #[test]
     fn training_on_two_threads_matches_one_thread() {
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0, pooled_confidence: true };
         let clouds: Vec<SegSample> = (0..24)
             .map(|c| {
                 let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + (c % 5) as f32 * 0.07, (i / 8) as f32 * 0.1, ((i + c) % 3) as f32 * 0.05]).collect();
@@ -994,7 +1152,7 @@ mod tests {
     #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4, shape_neighbours: 5 };
+        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4, shape_neighbours: 5, pooled_confidence: true };
         let net = SegNet::new(&config, &device);
         let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
         normalise(&mut pts);
@@ -1003,10 +1161,18 @@ mod tests {
         assert_eq!(out.motion.dims(), [2, 64, 4]);
         assert_eq!(out.masks.dims(), [2, 64, 4]);
         assert_eq!(out.confidence.dims(), [2, 4]);
-        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, 1.0, true, LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
+        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, SegTrainOptions::default().loss_choice(), LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
         assert!(terms.iter().all(|t| t.is_finite()));
         let grads = loss.backward();
         let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();
         assert!(g.iter().any(|v| v.abs() > 0.0));
+        let hidden = net.confidence_hidden.as_ref().expect("pooled confidence head");
+        let g: Vec<f32> = hidden.weight.grad(&grads).expect("confidence head gradient").into_data().try_to_vec().unwrap();
+        assert!(g.iter().any(|v| v.abs() > 0.0));
+        // The head of runs trained before the pooled one.
+        let old = SegConfig { pooled_confidence: false, ..config };
+        let net = SegNet::new(&old, &device);
+        assert!(net.confidence_hidden.is_none());
+        assert_eq!(net.forward(&SegInputs::new(&[&sample.points], &old, &device), &old).confidence.dims(), [1, 4]);
     }
 }

@@ -6,10 +6,11 @@ dataset's shards, with the public MCAP libraries and numpy only (no khfarm code)
 
 Per end-to-end line of the dump: the ground-truth parts are the labels of the stored cloud's
 points at `seg_point_indices` (the points the network saw); the predicted parts are point
-lists into those. PartNet's AP: every prediction of a category, most confident first, is
+lists into those. PartNet's AP: every prediction of a category, highest score first, is
 matched to the ground-truth part it overlaps most; a hit when that IoU exceeds 0.5 and the
 part is not already taken in its sample; AP is the area under the precision envelope over
-recall. Checks the per-category and overall values against the report's `map_50` and prints
+recall; a prediction's rank is its `score`, the confidence times the maskness (checked
+here). Checks the per-category and overall values against the report's `map_50` and prints
 them, with the hit counts, as JSON.
 """
 import collections
@@ -66,11 +67,15 @@ def main():
         for k, p in enumerate(d["predicted"]["parts"]):
             mask = np.zeros(len(idx), dtype=bool)
             mask[np.asarray(p["points"], dtype=np.int64)] = True
+            # The rank: the confidence head's output times the mask's mean probability.
+            score = p["confidence"] * p["maskness"]
+            assert abs(score - p["score"]) <= 1e-6 * max(1.0, abs(score)), f"score {p['score']} vs confidence x maskness {score}"
+            score = p["score"]
             inter = (truth_masks & mask).sum(axis=1)
             union = (truth_masks | mask).sum(axis=1)
             iou = inter / np.maximum(union, 1)
             for cat in (d["category"], "Overall"):
-                predictions[cat].append((p["confidence"], sample_no, k, iou))
+                predictions[cat].append((score, sample_no, k, iou))
         sample_no += 1
 
     report = json.load(open(report_path))["segmentation"]
