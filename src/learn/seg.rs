@@ -504,8 +504,8 @@ impl LossScale {
 /// gradient per point shrinks with the part's size). Each term is divided by its denominator
 /// in `scale`: `LossScale::of(samples, ..)` for a batch on its own, the whole batch's for a
 /// part of it. Returns the total and its four terms.
-pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: LossChoice, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
-    let LossChoice { assignment_weight, balanced, hard_confidence } = choice;
+pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, opts: &SegTrainOptions, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
+    let (assignment_weight, balanced, hard_confidence) = (opts.assignment_weight, opts.balanced_assignment, opts.hard_confidence);
     let b = samples.len();
     let n = samples[0].points.len();
     let p_max = masks;
@@ -528,8 +528,8 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: Los
     let mut matched = vec![0f32; b * masks * p_max];
     let mut conf_target = vec![0f32; b * masks];
     let mut gt_parts = 0usize;
-    for (s, x) in samples.iter().enumerate() {
-        let count = part_points(x, p_max);
+    let counts: Vec<Vec<usize>> = samples.iter().map(|x| part_points(x, p_max)).collect();
+    for ((s, x), count) in samples.iter().enumerate().zip(&counts) {
         let present: Vec<usize> = count.iter().enumerate().filter(|(_, &c)| c > 0).map(|(p, _)| p).collect();
         gt_parts += present.len();
         let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
@@ -548,7 +548,7 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: Los
     // Each point's target mask: the one its part was matched to, weighted 1 per point, or
     // 1 / (its part's points) when `balanced` (every part then weighs the same).
     let mut assigned = vec![0f32; b * n * masks];
-    for (s, x) in samples.iter().enumerate() {
+    for ((s, x), count) in samples.iter().enumerate().zip(&counts) {
         let mut mask_of_part = vec![None; p_max];
         for m in 0..masks {
             for (p, slot) in mask_of_part.iter_mut().enumerate() {
@@ -557,7 +557,6 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: Los
                 }
             }
         }
-        let count = part_points(x, p_max);
         for i in 0..n {
             if let Some(m) = mask_of_part.get(x.part[i] as usize).copied().flatten() {
                 let w = if balanced { 1.0 / count[x.part[i] as usize] as f32 } else { 1.0 };
@@ -571,23 +570,6 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, choice: Los
     let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks])).sum().neg().div_scalar(scale.assignment.max(1e-9) as f32);
     let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>(), assignment_loss.clone().into_scalar::<f32>()];
     (motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight), terms)
-}
-
-/// The choices `seg_loss` makes (from `SegTrainOptions`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LossChoice {
-    /// Weight of the per-point mask-assignment cross-entropy.
-    pub assignment_weight: f32,
-    /// Every part's assignment cross-entropy weighs the same.
-    pub balanced: bool,
-    /// Confidence targets are the IoUs of the argmax parts (else the soft IoUs).
-    pub hard_confidence: bool,
-}
-
-impl SegTrainOptions {
-    pub fn loss_choice(&self) -> LossChoice {
-        LossChoice { assignment_weight: self.assignment_weight, balanced: self.balanced_assignment, hard_confidence: self.hard_confidence }
-    }
 }
 
 /// Each point's most probable mask, and how many points each (mask, part) pair shares: the
@@ -823,7 +805,7 @@ fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, confi
         move || {
             let batch = batcher.batch(items, device);
             let out = net.forward(&batch.inputs, config);
-            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts.loss_choice(), scale, device);
+            let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts, scale, device);
             let value = loss.clone().into_scalar::<f32>() as f64;
             (burn::optim::GradientsParams::from_grads(loss.backward(), &net), value, t)
         }
@@ -973,8 +955,8 @@ mod tests {
         };
         let sample = SegSample { points: vec![[0.0; 3]; 4], part: vec![0, 0, 0, 1], motion: vec![0; 4], parts: 2 };
         let one = std::slice::from_ref(&sample);
-        let (_, per_point) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: false, hard_confidence: false }, LossScale::of(one, 2, false), &device);
-        let (_, balanced) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: true, hard_confidence: false }, LossScale::of(one, 2, true), &device);
+        let (_, per_point) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: false, hard_confidence: false, ..Default::default() }, LossScale::of(one, 2, false), &device);
+        let (_, balanced) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: true, hard_confidence: false, ..Default::default() }, LossScale::of(one, 2, true), &device);
         let (a, b) = (-(3.0 * 0.9f32.ln() + 0.6f32.ln()) / 4.0, -(0.9f32.ln() + 0.6f32.ln()) / 2.0);
         assert!((per_point[3] - a).abs() < 1e-5, "{} vs {a}", per_point[3]);
         assert!((balanced[3] - b).abs() < 1e-5, "{} vs {b}", balanced[3]);
@@ -987,7 +969,7 @@ mod tests {
         // point's most probable mask is its part's, so both are 1.
         let soft = ((0.5f32 - 2.7 / 3.4).powi(2) + (0.5f32 - 0.6 / 1.3).powi(2)) / 2.0;
         assert!((per_point[2] - soft).abs() < 1e-6, "{} vs {soft}", per_point[2]);
-        let (_, hard) = seg_loss(out(), one, 2, LossChoice { assignment_weight: 1.0, balanced: true, hard_confidence: true }, LossScale::of(one, 2, true), &device);
+        let (_, hard) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: true, hard_confidence: true, ..Default::default() }, LossScale::of(one, 2, true), &device);
         assert!((hard[2] - 0.25).abs() < 1e-6, "{}", hard[2]);
         assert_eq!(&hard[..2], &balanced[..2], "the other terms stay");
     }
@@ -1072,7 +1054,7 @@ mod tests {
         assert_eq!(scale, LossScale { points: 128, clouds: 2, parts: 5, assignment: 5.0 });
         let loss_of = |samples: &[SegSample]| {
             let out = net.forward(&SegInputs::new(&samples.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &config, &device), &config);
-            seg_loss(out, samples, 4, SegTrainOptions::default().loss_choice(), scale, &device)
+            seg_loss(out, samples, 4, &SegTrainOptions::default(), scale, &device)
         };
         let grad = |loss: Tensor<1>| -> Vec<f32> { net.mask_out.weight.grad(&loss.backward()).unwrap().into_data().try_to_vec().unwrap() };
         let (whole, whole_terms) = loss_of(&both);
@@ -1161,7 +1143,7 @@ mod tests {
         assert_eq!(out.motion.dims(), [2, 64, 4]);
         assert_eq!(out.masks.dims(), [2, 64, 4]);
         assert_eq!(out.confidence.dims(), [2, 4]);
-        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, SegTrainOptions::default().loss_choice(), LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
+        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, &SegTrainOptions::default(), LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
         assert!(terms.iter().all(|t| t.is_finite()));
         let grads = loss.backward();
         let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();
