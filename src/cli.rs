@@ -91,6 +91,9 @@ pub struct TrainArgs {
     /// Decay the seg stage's learning rate to 0 along a half cosine over its epochs
     #[arg(long)]
     pub seg_cosine: bool,
+    /// Train the seg stage on one fixed draw of each cloud's points, not a new draw every epoch (as runs trained before the redraw)
+    #[arg(long)]
+    pub seg_fixed_draw: bool,
     /// Augment: rotation about z and scale jitter per axis (gnn: the part layout; seg: the cloud)
     #[arg(long)]
     pub augment: bool,

@@ -105,9 +105,9 @@ fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, see
 }
 
 /// The train split of every `--data` folder as segmentation samples (`points` drawn per
-/// cloud), read in order into `RUN_DIR/seg/clouds.tmp`.
-fn cloud_dataset(args: &TrainArgs, config: &crate::learn::seg::SegConfig, seed: u64) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
-    let clouds = crate::learn::seg::SegDataset::open(&args.data, Split::Train, config.points, seed)?;
+/// cloud, `None`: every stored point), read in order into `RUN_DIR/seg/clouds.tmp`.
+fn cloud_dataset(args: &TrainArgs, points: Option<usize>, seed: u64) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
+    let clouds = crate::learn::seg::SegDataset::open(&args.data, Split::Train, points, seed)?;
     let mut writer = DiskWriter::create(&stage_file(args, "seg", "clouds.tmp")?)?;
     for i in 0..clouds.len() {
         writer.push(&clouds.get(i)?)?;
@@ -204,17 +204,17 @@ fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
     let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, shape_neighbours: args.seg_shape_neighbours, pooled_confidence: !args.seg_global_confidence, ..Default::default() };
     let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, hard_confidence: !args.seg_soft_confidence, seed: args.seed };
+    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, hard_confidence: !args.seg_soft_confidence, redraw: !args.seg_fixed_draw, seed: args.seed };
     if already_trained(args, "seg", &config, opts.epochs)? {
         return Ok(());
     }
-    let samples = cloud_dataset(args, &config, opts.seed)?;
+    let samples = cloud_dataset(args, (!opts.redraw).then_some(config.points), opts.seed)?;
     record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
     eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, match (opts.augment, opts.scale_jitter > 0.0) {
         (true, _) => ", augmented".to_string(),
         (false, true) => format!(", scale jitter {}", opts.scale_jitter),
         (false, false) => String::new(),
-    });
+    } + if opts.redraw { ", drawn anew every epoch" } else { "" });
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
     let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
     bar.finish();

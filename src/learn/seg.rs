@@ -650,10 +650,18 @@ pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: us
 /// Draws `n` points of a stored cloud (without replacement when it has enough; seeded) and
 /// normalises them. Returns the sample and the drawn indices into the stored cloud.
 pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, seed: u64) -> (SegSample, Vec<usize>) {
+    let idx = draw_indices(cloud.points.len(), n, seed);
+    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| cloud.points[i]).collect();
+    normalise(&mut points);
+    (SegSample { points, part: idx.iter().map(|&i| cloud.part[i]).collect(), motion: idx.iter().map(|&i| cloud.motion[i]).collect(), parts }, idx)
+}
+
+/// `n` indices into `total` points in a seeded random order: each point at most once when
+/// there are enough, else every point and then repeats of the same order.
+fn draw_indices(total: usize, n: usize, seed: u64) -> Vec<usize> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let total = cloud.points.len();
     let mut idx: Vec<usize> = (0..total).collect();
     idx.shuffle(&mut rng);
     while idx.len() < n && total > 0 {
@@ -661,9 +669,16 @@ pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, s
         idx.push(extra);
     }
     idx.truncate(n);
-    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| cloud.points[i]).collect();
+    idx
+}
+
+/// `n` points of `sample` (a whole stored cloud) drawn as `seg_sample` draws them, normalised
+/// again: the same distribution as a draw from the stored cloud itself (normalising is affine).
+pub fn redrawn(sample: &SegSample, n: usize, seed: u64) -> SegSample {
+    let idx = draw_indices(sample.points.len(), n, seed);
+    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| sample.points[i]).collect();
     normalise(&mut points);
-    (SegSample { points, part: idx.iter().map(|&i| cloud.part[i]).collect(), motion: idx.iter().map(|&i| cloud.motion[i]).collect(), parts }, idx)
+    SegSample { points, part: idx.iter().map(|&i| sample.part[i]).collect(), motion: idx.iter().map(|&i| sample.motion[i]).collect(), parts: sample.parts }
 }
 
 /// The seed of a sample's point draw for the segmentation network (training and eval alike).
@@ -674,16 +689,17 @@ pub fn seg_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64 {
 
 /// The segmentation samples of a split of one or more datasets, drawn from the shards on
 /// demand (burn `Dataset`): sample `i` is stored sample `i`'s cloud, `points` points drawn with
-/// its `seg_seed`. Random access decompresses a chunk per sample (about 6 ms for 4 MiB
+/// its `seg_seed` (`None`: every stored point, normalised, for training that draws anew every
+/// epoch). Random access decompresses a chunk per sample (about 6 ms for 4 MiB
 /// chunks); `train` reads it in order once into a `DiskDataset` and trains from that.
 pub struct SegDataset {
     shards: burn::data::dataset::transform::ComposedDataset<super::data::ShardDataset>,
-    points: usize,
+    points: Option<usize>,
     seed: u64,
 }
 
 impl SegDataset {
-    pub fn open(data_dirs: &[std::path::PathBuf], split: crate::dataset::Split, points: usize, seed: u64) -> anyhow::Result<Self> {
+    pub fn open(data_dirs: &[std::path::PathBuf], split: crate::dataset::Split, points: Option<usize>, seed: u64) -> anyhow::Result<Self> {
         let shards = data_dirs.iter().map(|d| super::data::ShardDataset::open(d, split)).collect::<anyhow::Result<Vec<_>>>()?;
         Ok(Self { shards: burn::data::dataset::transform::ComposedDataset::new(shards), points, seed })
     }
@@ -692,7 +708,8 @@ impl SegDataset {
 impl Dataset<SegSample, crate::shard::reader::ReadError> for SegDataset {
     fn get(&self, index: usize) -> Result<SegSample, crate::shard::reader::ReadError> {
         let sample = self.shards.get(index)?;
-        Ok(seg_sample(&sample.cloud, sample.record.parts.len(), self.points, seg_seed(self.seed, &sample.record)).0)
+        let n = self.points.unwrap_or(sample.cloud.points.len());
+        Ok(seg_sample(&sample.cloud, sample.record.parts.len(), n, seg_seed(self.seed, &sample.record)).0)
     }
 
     fn len(&self) -> usize {
@@ -736,6 +753,12 @@ pub struct SegTrainOptions {
     /// trained before it existed).
     #[serde(default)]
     pub hard_confidence: bool,
+    /// Draw each training cloud's `points` anew from its stored points every epoch (seeded by
+    /// cloud and epoch; the samples given to `train_seg` are then whole stored clouds) instead
+    /// of training on one fixed draw per cloud. Default: true (false in runs trained before it
+    /// existed).
+    #[serde(default)]
+    pub redraw: bool,
     pub seed: u64,
 }
 
@@ -745,7 +768,7 @@ fn one() -> f32 {
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, hard_confidence: true, seed: 0 }
+        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, hard_confidence: true, redraw: true, seed: 0 }
     }
 }
 
@@ -848,9 +871,12 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
         for chunk in super::data::epoch_order(samples.len(), opts.seed, &[0x736567], epoch).chunks(opts.batch.max(1)) {
             let mut items = Vec::with_capacity(chunk.len());
             for &i in chunk {
-                let sample = samples.get(i)?;
-                anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
                 let seed = derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64]);
+                let sample = match opts.redraw {
+                    true => redrawn(&samples.get(i)?, config.points, derive_seed(seed, &[0x64726177])),
+                    false => samples.get(i)?,
+                };
+                anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
                 items.push(match (opts.augment, opts.scale_jitter > 0.0) {
                     (true, _) => augmented(sample, seed, true, 0.0),
                     (false, true) => augmented(sample, seed, false, opts.scale_jitter),
@@ -910,6 +936,36 @@ mod tests {
         let v: Vec<f32> = soft_iou(masks, parts).into_data().try_to_vec().unwrap();
         // mask 0: inter 2, union 2 + 3 - 2 = 3 -> 2/3; mask 1: inter 0.5, union 1 + 3 - 0.5 = 3.5.
         assert!((v[0] - 2.0 / 3.0).abs() < 1e-6 && (v[1] - 0.5 / 3.5).abs() < 1e-6, "{v:?}");
+    }
+
+    // A stored cloud whose coordinates carry its labels (y = motion, z = part, x = index):
+    // a redraw keeps every drawn point with its own labels, draws no point twice, comes out
+    // normalised, repeats itself for one seed and differs for another.
+    #[test]
+    fn redrawn_points_keep_their_labels_and_are_normalised() {
+        let n = 40;
+        let sample = SegSample {
+            points: (0..100).map(|i| [i as f32, (i % 4) as f32, (i % 5) as f32]).collect(),
+            part: (0..100).map(|i| (i % 5) as u16).collect(),
+            motion: (0..100).map(|i| (i % 4) as u8).collect(),
+            parts: 5,
+        };
+        let a = redrawn(&sample, n, 7);
+        assert_eq!((a.points.len(), a.part.len(), a.motion.len(), a.parts), (n, n, n, 5));
+        for i in 0..n {
+            for j in 0..n {
+                let (p, q) = (a.points[i], a.points[j]);
+                assert_eq!(a.part[i] == a.part[j], (p[2] - q[2]).abs() < 1e-5, "part labels follow the points");
+                assert_eq!(a.motion[i] == a.motion[j], (p[1] - q[1]).abs() < 1e-5, "motion labels follow the points");
+                assert!(i == j || (p[0] - q[0]).abs() > 1e-5, "point drawn twice");
+            }
+        }
+        let (lo, hi) = a.points.iter().fold(([f32::MAX; 3], [f32::MIN; 3]), |(lo, hi), p| ([0, 1, 2].map(|k| lo[k].min(p[k])), [0, 1, 2].map(|k| hi[k].max(p[k]))));
+        assert!((0..3).all(|k| (lo[k] + hi[k]).abs() < 1e-5), "bounding box centred: {lo:?} {hi:?}");
+        assert!(((0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt() - 2.0).abs() < 1e-5, "half-diagonal 1");
+        assert_eq!(redrawn(&sample, n, 7), a);
+        assert_ne!(redrawn(&sample, n, 8).points, a.points);
+        assert_eq!(redrawn(&sample, 150, 7).points.len(), 150, "fewer stored points than asked: repeats");
     }
 
     #[test]
