@@ -651,9 +651,14 @@ pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: us
 /// normalises them. Returns the sample and the drawn indices into the stored cloud.
 pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, seed: u64) -> (SegSample, Vec<usize>) {
     let idx = draw_indices(cloud.points.len(), n, seed);
-    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| cloud.points[i]).collect();
-    normalise(&mut points);
-    (SegSample { points, part: idx.iter().map(|&i| cloud.part[i]).collect(), motion: idx.iter().map(|&i| cloud.motion[i]).collect(), parts }, idx)
+    (gathered(&cloud.points, &cloud.part, &cloud.motion, parts, &idx), idx)
+}
+
+/// The labelled points at `idx`, normalised.
+fn gathered(points: &[[f32; 3]], part: &[u16], motion: &[u8], parts: usize, idx: &[usize]) -> SegSample {
+    let mut drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
+    normalise(&mut drawn);
+    SegSample { points: drawn, part: idx.iter().map(|&i| part[i]).collect(), motion: idx.iter().map(|&i| motion[i]).collect(), parts }
 }
 
 /// `n` indices into `total` points in a seeded random order: each point at most once when
@@ -675,10 +680,7 @@ fn draw_indices(total: usize, n: usize, seed: u64) -> Vec<usize> {
 /// `n` points of `sample` (a whole stored cloud) drawn as `seg_sample` draws them, normalised
 /// again: the same distribution as a draw from the stored cloud itself (normalising is affine).
 pub fn redrawn(sample: &SegSample, n: usize, seed: u64) -> SegSample {
-    let idx = draw_indices(sample.points.len(), n, seed);
-    let mut points: Vec<[f32; 3]> = idx.iter().map(|&i| sample.points[i]).collect();
-    normalise(&mut points);
-    SegSample { points, part: idx.iter().map(|&i| sample.part[i]).collect(), motion: idx.iter().map(|&i| sample.motion[i]).collect(), parts: sample.parts }
+    gathered(&sample.points, &sample.part, &sample.motion, sample.parts, &draw_indices(sample.points.len(), n, seed))
 }
 
 /// The seed of a sample's point draw for the segmentation network (training and eval alike).
