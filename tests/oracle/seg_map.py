@@ -48,7 +48,7 @@ def main():
             assert key not in labels, f"two test samples are {key}"
             labels[key] = np.asarray(cloud["instance"], dtype=np.int64)
 
-    # Per category: (confidence, sample number, prediction number, iou per truth part).
+    # Per category: (score, sample number, prediction number, iou per truth part).
     predictions = collections.defaultdict(list)
     n_truth = collections.Counter()
     sample_no = 0
