@@ -874,10 +874,7 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
             let mut items = Vec::with_capacity(chunk.len());
             for &i in chunk {
                 let seed = derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64]);
-                let sample = match opts.redraw {
-                    true => redrawn(&samples.get(i)?, config.points, derive_seed(seed, &[0x64726177])),
-                    false => samples.get(i)?,
-                };
+                let sample = if opts.redraw { redrawn(&samples.get(i)?, config.points, derive_seed(seed, &[0x64726177])) } else { samples.get(i)? };
                 anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
                 items.push(match (opts.augment, opts.scale_jitter > 0.0) {
                     (true, _) => augmented(sample, seed, true, 0.0),
