@@ -144,7 +144,11 @@ pub struct ScanArgs {
 }
 
 fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| format!("expected X,Y,Z, got '{s}'"))?;
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected X,Y,Z, got '{s}'"))?;
     match v.as_slice() {
         [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
         _ => Err(format!("expected three finite numbers X,Y,Z, got '{s}'")),
@@ -269,7 +273,9 @@ pub struct InspectArgs {
 }
 
 fn parse_joint(s: &str) -> Result<(String, f64), String> {
-    let (name, value) = s.split_once('=').ok_or_else(|| format!("expected NAME=VALUE, got '{s}'"))?;
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected NAME=VALUE, got '{s}'"))?;
     let v: f64 = value.trim().parse().map_err(|_| format!("'{value}' is not a number"))?;
     if !v.is_finite() {
         return Err(format!("'{value}' is not finite"));

@@ -90,12 +90,26 @@ impl GenerateConfig {
             Some(path) => JobSpec::read(path)?,
             None => JobSpec::default(),
         };
-        let input = if !args.input.is_empty() { args.input.clone() } else { job.input.unwrap_or_default() };
+        let input = if !args.input.is_empty() {
+            args.input.clone()
+        } else {
+            job.input.unwrap_or_default()
+        };
         let config = Self {
-            name: job.name.unwrap_or_else(|| if input.is_empty() { "default".into() } else { "custom".into() }),
+            name: job.name.unwrap_or_else(|| {
+                if input.is_empty() {
+                    "default".into()
+                } else {
+                    "custom".into()
+                }
+            }),
             input,
             out: args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data")),
-            categories: args.categories.clone().or(job.categories).unwrap_or_else(|| crate::catalog::CATEGORIES.iter().map(|s| s.to_string()).collect()),
+            categories: args
+                .categories
+                .clone()
+                .or(job.categories)
+                .unwrap_or_else(|| crate::catalog::CATEGORIES.iter().map(|s| s.to_string()).collect()),
             objects: args.objects.or(job.objects),
             poses: args.poses.or(job.poses).unwrap_or(18),
             points: args.points.or(job.points).unwrap_or(10_000),
@@ -110,10 +124,21 @@ impl GenerateConfig {
             views: args.views.or(job.views).unwrap_or(8),
             distance_m: job.distance_m.unwrap_or([1.0, 2.5]),
             elevation_deg: job.elevation_deg.unwrap_or([15.0, 45.0]),
-            renderer: args.renderer.or(job.renderer).unwrap_or(crate::render::RendererKind::Wgpu),
+            renderer: args
+                .renderer
+                .or(job.renderer)
+                .unwrap_or(crate::render::RendererKind::Wgpu),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
-            mesh_root: if !args.mesh_root.is_empty() { args.mesh_root.clone() } else { job.mesh_root.unwrap_or_default() },
-            cache: args.cache.clone().or(job.cache).unwrap_or_else(|| PathBuf::from("urdf_cache")),
+            mesh_root: if !args.mesh_root.is_empty() {
+                args.mesh_root.clone()
+            } else {
+                job.mesh_root.unwrap_or_default()
+            },
+            cache: args
+                .cache
+                .clone()
+                .or(job.cache)
+                .unwrap_or_else(|| PathBuf::from("urdf_cache")),
             threads: args.threads.unwrap_or(0),
             timings: args.timings,
         };
@@ -146,7 +171,10 @@ impl GenerateConfig {
         if !(self.distance_m[0] > 0.0 && self.distance_m[0] <= self.distance_m[1] && self.distance_m[1].is_finite()) {
             bail!("distance_m must be [min, max] with 0 < min <= max");
         }
-        if !(-90.0..=90.0).contains(&self.elevation_deg[0]) || !(-90.0..=90.0).contains(&self.elevation_deg[1]) || self.elevation_deg[0] > self.elevation_deg[1] {
+        if !(-90.0..=90.0).contains(&self.elevation_deg[0])
+            || !(-90.0..=90.0).contains(&self.elevation_deg[1])
+            || self.elevation_deg[0] > self.elevation_deg[1]
+        {
             bail!("elevation_deg must be [min, max] within [-90, 90]");
         }
         if self.max_draws == 0 {
@@ -155,7 +183,10 @@ impl GenerateConfig {
         if self.input.is_empty() {
             for c in &self.categories {
                 if !crate::catalog::CATEGORIES.contains(&c.as_str()) {
-                    bail!("unknown category '{c}' (the catalog has {})", crate::catalog::CATEGORIES.join(", "));
+                    bail!(
+                        "unknown category '{c}' (the catalog has {})",
+                        crate::catalog::CATEGORIES.join(", ")
+                    );
                 }
             }
             if self.categories.is_empty() {

@@ -14,18 +14,29 @@ use crate::shard::write_atomic;
 pub fn write_depth_exr(path: &Path, frame: &Frame) -> anyhow::Result<()> {
     use exr::prelude::*;
     let w = frame.width as usize;
-    let channels = SpecificChannels::build().with_channel("Z").with_pixel_fn(|p: Vec2<usize>| (frame.depth_m[p.y() * w + p.x()],));
+    let channels = SpecificChannels::build()
+        .with_channel("Z")
+        .with_pixel_fn(|p: Vec2<usize>| (frame.depth_m[p.y() * w + p.x()],));
     // ZIP scan lines in increasing order, written by one thread: the default encoding's
     // unspecified block order made the bytes differ from run to run.
-    let image = Image::from_encoded_channels((frame.width as usize, frame.height as usize), Encoding::SMALL_LOSSLESS, channels);
+    let image = Image::from_encoded_channels(
+        (frame.width as usize, frame.height as usize),
+        Encoding::SMALL_LOSSLESS,
+        channels,
+    );
     let mut bytes = Cursor::new(Vec::new());
-    image.write().non_parallel().to_buffered(&mut bytes).with_context(|| format!("cannot encode {}", path.display()))?;
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut bytes)
+        .with_context(|| format!("cannot encode {}", path.display()))?;
     write_atomic(path, bytes.get_ref()).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Part ids as 16-bit grey: the id itself, 65534 for the floor, 65535 for nothing.
 pub fn write_part_png(path: &Path, frame: &Frame) -> anyhow::Result<()> {
-    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(frame.width, frame.height, frame.part.clone()).expect("frame size");
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(frame.width, frame.height, frame.part.clone())
+        .expect("frame size");
     png_bytes(path, image::DynamicImage::ImageLuma16(img))
 }
 
@@ -34,13 +45,19 @@ pub fn write_part_png(path: &Path, frame: &Frame) -> anyhow::Result<()> {
 pub fn write_preview_png(path: &Path, frame: &Frame) -> anyhow::Result<()> {
     let (w, h) = (frame.width, frame.height);
     let valid: Vec<f32> = frame.depth_m.iter().copied().filter(|&d| d > 0.0).collect();
-    let (lo, hi) = valid.iter().fold((f32::MAX, f32::MIN), |(a, b), &d| (a.min(d), b.max(d)));
+    let (lo, hi) = valid
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &d| (a.min(d), b.max(d)));
     let mut img = image::RgbImage::new(2 * w, h);
     for j in 0..h {
         for i in 0..w {
             let n = (j * w + i) as usize;
             let d = frame.depth_m[n];
-            let shade = if d > 0.0 { (255.0 * (1.0 - 0.85 * (d - lo) / (hi - lo).max(1e-6))) as u8 } else { 0 };
+            let shade = if d > 0.0 {
+                (255.0 * (1.0 - 0.85 * (d - lo) / (hi - lo).max(1e-6))) as u8
+            } else {
+                0
+            };
             img.put_pixel(i, j, image::Rgb([shade, shade, shade]));
             let colour = match frame.part[n] {
                 NO_PART => [0, 0, 0],
@@ -59,13 +76,25 @@ fn dim(c: [u8; 3]) -> [u8; 3] {
 }
 
 fn palette(part: u16) -> [u8; 3] {
-    const COLOURS: [[u8; 3]; 10] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75], [227, 119, 194], [188, 189, 34], [23, 190, 207], [255, 187, 120]];
+    const COLOURS: [[u8; 3]; 10] = [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [227, 119, 194],
+        [188, 189, 34],
+        [23, 190, 207],
+        [255, 187, 120],
+    ];
     COLOURS[part as usize % COLOURS.len()]
 }
 
 fn png_bytes(path: &Path, img: image::DynamicImage) -> anyhow::Result<()> {
     let mut bytes = Cursor::new(Vec::new());
-    img.write_to(&mut bytes, image::ImageFormat::Png).with_context(|| format!("cannot encode {}", path.display()))?;
+    img.write_to(&mut bytes, image::ImageFormat::Png)
+        .with_context(|| format!("cannot encode {}", path.display()))?;
     write_atomic(path, bytes.get_ref()).with_context(|| format!("cannot write {}", path.display()))
 }
 

@@ -70,45 +70,100 @@ fn a_multi_object_job_skips_each_bad_object_with_a_one_line_reason() {
     cases.push(("cycle", cycle.to_string(), vec!["mobility.urdf", "cycle"]));
     let mut huge = good.clone();
     huge.push_str(&format!("<!--{}-->\n", "x".repeat(17 << 20)));
-    cases.push(("huge_file", huge, vec!["mobility.urdf", "over the", "limit for URDF files"]));
+    cases.push((
+        "huge_file",
+        huge,
+        vec!["mobility.urdf", "over the", "limit for URDF files"],
+    ));
     for (name, text, _) in &cases {
         object(&root, name, text);
     }
     std::fs::write(root.join("empty_mesh/textured_objs/empty.obj"), "").unwrap();
-    std::os::unix::fs::symlink(tmp.path().join("secret.obj"), root.join("symlink_escape/textured_objs/link.obj")).unwrap();
+    std::os::unix::fs::symlink(
+        tmp.path().join("secret.obj"),
+        root.join("symlink_escape/textured_objs/link.obj"),
+    )
+    .unwrap();
 
     let out_dir = tmp.path().join("out");
-    let run = khfarm(&["generate", "--input", root.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "--poses", "3", "--points", "500"]);
+    let run = khfarm(&[
+        "generate",
+        "--input",
+        root.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--poses",
+        "3",
+        "--points",
+        "500",
+    ]);
     let err = stderr(&run);
     assert_eq!(run.status.code(), Some(3), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     let m = read_json(&out_dir.join("manifest.json"));
     let skipped = m["skipped_objects"].as_array().unwrap();
     for (name, _, needles) in &cases {
-        let entry = skipped.iter().find(|s| s["id"] == *name).unwrap_or_else(|| panic!("{name} was not skipped; manifest: {m:#}"));
+        let entry = skipped
+            .iter()
+            .find(|s| s["id"] == *name)
+            .unwrap_or_else(|| panic!("{name} was not skipped; manifest: {m:#}"));
         let reason = entry["reason"].as_str().unwrap();
         assert!(!reason.contains('\n'), "{name}: reason is not one line: {reason}");
-        assert!(reason.contains(&format!("{name}/mobility.urdf")), "{name}: reason does not name the file: {reason}");
+        assert!(
+            reason.contains(&format!("{name}/mobility.urdf")),
+            "{name}: reason does not name the file: {reason}"
+        );
         for needle in needles {
             assert!(reason.contains(needle), "{name}: reason lacks '{needle}': {reason}");
         }
-        assert!(err.contains(&format!("skipped {name}: ")), "{name} not reported on stderr");
+        assert!(
+            err.contains(&format!("skipped {name}: ")),
+            "{name} not reported on stderr"
+        );
     }
     assert_eq!(skipped.len(), cases.len());
     let objects = m["objects"].as_array().unwrap();
-    assert_eq!(objects.iter().map(|o| o["id"].as_str().unwrap()).collect::<Vec<_>>(), ["good_a", "good_b"]);
+    assert_eq!(
+        objects.iter().map(|o| o["id"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["good_a", "good_b"]
+    );
     assert!(objects.iter().all(|o| o["samples"] == 3));
-    assert_eq!(m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap(), 6);
+    assert_eq!(
+        m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap(),
+        6
+    );
 }
 
 #[test]
 fn a_single_bad_urdf_is_an_error_with_exit_code_1() {
     let tmp = tempfile::tempdir().unwrap();
-    object(tmp.path(), "bad", &urdf("textured_objs/a.obj", r#"<limit lower="0" upper="oops"/>"#, "", "link_0"));
-    let run = khfarm(&["generate", "--input", tmp.path().join("bad").to_str().unwrap(), "--out", tmp.path().join("o").to_str().unwrap(), "--poses", "1"]);
+    object(
+        tmp.path(),
+        "bad",
+        &urdf(
+            "textured_objs/a.obj",
+            r#"<limit lower="0" upper="oops"/>"#,
+            "",
+            "link_0",
+        ),
+    );
+    let run = khfarm(&[
+        "generate",
+        "--input",
+        tmp.path().join("bad").to_str().unwrap(),
+        "--out",
+        tmp.path().join("o").to_str().unwrap(),
+        "--poses",
+        "1",
+    ]);
     assert_eq!(run.status.code(), Some(1));
     let err = stderr(&run);
-    assert!(err.contains("bad/mobility.urdf:8: <limit> in <joint name=\"joint_0\">: attribute upper=\"oops\" is not a number"), "{err}");
+    assert!(
+        err.contains(
+            "bad/mobility.urdf:8: <limit> in <joint name=\"joint_0\">: attribute upper=\"oops\" is not a number"
+        ),
+        "{err}"
+    );
     let run = khfarm(&["inspect", tmp.path().join("bad").to_str().unwrap()]);
     assert_eq!(run.status.code(), Some(1));
     assert_eq!(stderr(&run).lines().count(), 1, "{}", stderr(&run));
@@ -128,10 +183,32 @@ fn mesh_root_widens_the_allowed_roots() {
     let tmp = tempfile::tempdir().unwrap();
     let urdf = data.join("robots/xarm7/xarm7.urdf");
     let out = tmp.path().join("o");
-    let run = khfarm(&["generate", "--input", urdf.to_str().unwrap(), "--out", out.to_str().unwrap(), "--poses", "1", "--points", "500"]);
+    let run = khfarm(&[
+        "generate",
+        "--input",
+        urdf.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--poses",
+        "1",
+        "--points",
+        "500",
+    ]);
     assert_eq!(run.status.code(), Some(1));
     assert!(stderr(&run).contains("outside the input root"), "{}", stderr(&run));
     let robots = data.join("robots");
-    let run = khfarm(&["generate", "--input", urdf.to_str().unwrap(), "--mesh-root", robots.to_str().unwrap(), "--out", out.to_str().unwrap(), "--poses", "1", "--points", "500"]);
+    let run = khfarm(&[
+        "generate",
+        "--input",
+        urdf.to_str().unwrap(),
+        "--mesh-root",
+        robots.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--poses",
+        "1",
+        "--points",
+        "500",
+    ]);
     assert_success(&run, "generate --mesh-root");
 }

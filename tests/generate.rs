@@ -15,18 +15,46 @@ fn catalog_samples_agree_with_yourdfpy_and_trimesh() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("data");
     let cache = tmp.path().join("cache");
-    let run = generate(&out, &["--objects", "6", "--poses", "3", "--points", "3000", "--seed", "4", "--shard-samples", "4", "--cache", cache.to_str().unwrap()]);
+    let run = generate(
+        &out,
+        &[
+            "--objects",
+            "6",
+            "--poses",
+            "3",
+            "--points",
+            "3000",
+            "--seed",
+            "4",
+            "--shard-samples",
+            "4",
+            "--cache",
+            cache.to_str().unwrap(),
+        ],
+    );
     assert_success(&run, "generate");
     let m = read_json(&out.join("manifest.json"));
     assert_eq!(m["totals"]["objects"], 6);
     assert_eq!(m["totals"]["skipped_samples"], 0);
-    assert_eq!(m["totals"]["graph_violations"], 0, "catalog tree edges must all be in the part graph");
+    assert_eq!(
+        m["totals"]["graph_violations"], 0,
+        "catalog tree edges must all be in the part graph"
+    );
     let samples = m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap();
     assert_eq!(samples, 18);
     // Shards are bounded by --shard-samples and the split holds whole objects.
-    assert!(m["shards"].as_array().unwrap().iter().all(|s| s["samples"].as_u64().unwrap() <= 4));
+    assert!(m["shards"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|s| s["samples"].as_u64().unwrap() <= 4));
     let summary = tmp.path().join("summary.json");
-    let Some(read) = python_oracle("examples/read_shards.py", &[out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap()]) else { return };
+    let Some(read) = python_oracle(
+        "examples/read_shards.py",
+        &[out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap()],
+    ) else {
+        return;
+    };
     assert_success(&read, "examples/read_shards.py");
     let rows = read_json(&summary);
     let rows = rows.as_array().unwrap();
@@ -34,11 +62,22 @@ fn catalog_samples_agree_with_yourdfpy_and_trimesh() {
     let mut split_of = std::collections::BTreeMap::new();
     for r in rows {
         assert_eq!(r["points"], 3000);
-        let prev = split_of.insert(r["object_id"].as_str().unwrap().to_string(), r["split"].as_str().unwrap().to_string());
-        assert!(prev.is_none() || prev.as_deref() == r["split"].as_str(), "one object in two splits");
+        let prev = split_of.insert(
+            r["object_id"].as_str().unwrap().to_string(),
+            r["split"].as_str().unwrap().to_string(),
+        );
+        assert!(
+            prev.is_none() || prev.as_deref() == r["split"].as_str(),
+            "one object in two splits"
+        );
     }
     let root = cache.join("procedural/seed-4");
-    let Some(oracle) = python_oracle("tests/oracle/cloud_trimesh.py", &[out.to_str().unwrap(), root.to_str().unwrap(), "--per-object", "3"]) else { return };
+    let Some(oracle) = python_oracle(
+        "tests/oracle/cloud_trimesh.py",
+        &[out.to_str().unwrap(), root.to_str().unwrap(), "--per-object", "3"],
+    ) else {
+        return;
+    };
     assert_success(&oracle, "cloud_trimesh.py");
 }
 
@@ -50,18 +89,32 @@ fn real_objects_generate_and_match_the_oracles() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("data");
     let pm = data.join("partnet-mobility");
-    let run = generate(&out, &["--input", pm.to_str().unwrap(), "--poses", "2", "--points", "4000"]);
+    let run = generate(
+        &out,
+        &["--input", pm.to_str().unwrap(), "--poses", "2", "--points", "4000"],
+    );
     assert_eq!(run.status.code(), Some(3), "{}", stderr(&run));
     let m = read_json(&out.join("manifest.json"));
     let skipped = m["skipped_objects"].as_array().unwrap();
     assert_eq!(skipped.len(), 1);
     assert_eq!(skipped[0]["id"], "3763-malformed-limit");
     let reason = skipped[0]["reason"].as_str().unwrap();
-    assert!(reason.contains("mobility.urdf:61: <limit> in <joint name=\"joint_2\">") && !reason.contains('\n'), "{reason}");
+    assert!(
+        reason.contains("mobility.urdf:61: <limit> in <joint name=\"joint_2\">") && !reason.contains('\n'),
+        "{reason}"
+    );
     let good = std::fs::read_dir(&pm).unwrap().count() - 1;
     assert_eq!(m["objects"].as_array().unwrap().len(), good);
-    assert!(m["objects"].as_array().unwrap().iter().all(|o| o["samples"] == 2), "every good object is complete");
-    let Some(oracle) = python_oracle("tests/oracle/cloud_trimesh.py", &[out.to_str().unwrap(), pm.to_str().unwrap(), "--per-object", "1"]) else { return };
+    assert!(
+        m["objects"].as_array().unwrap().iter().all(|o| o["samples"] == 2),
+        "every good object is complete"
+    );
+    let Some(oracle) = python_oracle(
+        "tests/oracle/cloud_trimesh.py",
+        &[out.to_str().unwrap(), pm.to_str().unwrap(), "--per-object", "1"],
+    ) else {
+        return;
+    };
     assert_success(&oracle, "cloud_trimesh.py");
 }
 
@@ -73,7 +126,18 @@ fn output_is_byte_identical_across_thread_counts() {
     let cache = tmp.path().join("cache");
     let c = cache.to_str().unwrap();
     let (a, b, d) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("d"));
-    let common = ["--objects", "5", "--poses", "3", "--points", "2000", "--shard-samples", "5", "--cache", c];
+    let common = [
+        "--objects",
+        "5",
+        "--poses",
+        "3",
+        "--points",
+        "2000",
+        "--shard-samples",
+        "5",
+        "--cache",
+        c,
+    ];
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--threads", "1"]);
     assert_success(&generate(&a, &args), "generate --threads 1");
@@ -81,15 +145,25 @@ fn output_is_byte_identical_across_thread_counts() {
     args.extend(["--threads", "3"]);
     assert_success(&generate(&b, &args), "generate --threads 3");
     let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
-    assert_eq!(ta.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>(), tb.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>());
+    assert_eq!(
+        ta.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>(),
+        tb.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>()
+    );
     for ((pa, ba), (_, bb)) in ta.iter().zip(&tb) {
         assert!(ba == bb, "{pa} differs between --threads 1 and --threads 3");
     }
-    assert!(ta.iter().all(|(p, _)| !p.contains(".tmp")), "temporary files left: {:?}", ta.iter().map(|x| &x.0).collect::<Vec<_>>());
+    assert!(
+        ta.iter().all(|(p, _)| !p.contains(".tmp")),
+        "temporary files left: {:?}",
+        ta.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--seed", "1"]);
     assert_success(&generate(&d, &args), "generate --seed 1");
-    assert_ne!(std::fs::read(a.join("manifest.json")).unwrap(), std::fs::read(d.join("manifest.json")).unwrap());
+    assert_ne!(
+        std::fs::read(a.join("manifest.json")).unwrap(),
+        std::fs::read(d.join("manifest.json")).unwrap()
+    );
 }
 
 // A job file supplies the configuration and flags override it; the manifest records the
@@ -100,16 +174,36 @@ fn job_file_and_flag_overrides() {
     let job = tmp.path().join("job.toml");
     let out = tmp.path().join("out");
     std::fs::write(&job, format!("name = \"tiny\"\nobjects = 3\nposes = 5\npoints = 500\nshard_samples = 2\nseed = 9\nout = \"{}\"\ncache = \"{}\"\n", out.display(), tmp.path().join("cache").display())).unwrap();
-    assert_success(&khfarm(&["generate", "--job", job.to_str().unwrap(), "--poses", "2"]), "generate --job");
+    assert_success(
+        &khfarm(&["generate", "--job", job.to_str().unwrap(), "--poses", "2"]),
+        "generate --job",
+    );
     let m = read_json(&out.join("manifest.json"));
     assert_eq!(m["config"]["name"], "tiny");
     assert_eq!(m["config"]["poses"], 2);
     assert_eq!(m["config"]["points"], 500);
     assert_eq!(m["seed"], 9);
-    assert_eq!(m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap(), 6);
+    assert_eq!(
+        m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap(),
+        6
+    );
     let shards_before = m["shards"].as_array().unwrap().len();
-    assert_success(&khfarm(&["generate", "--job", job.to_str().unwrap(), "--poses", "1", "--shard-samples", "10"]), "rerun");
-    let on_disk = tree_bytes(&out).into_iter().filter(|(p, _)| p.ends_with(".mcap")).count();
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--job",
+            job.to_str().unwrap(),
+            "--poses",
+            "1",
+            "--shard-samples",
+            "10",
+        ]),
+        "rerun",
+    );
+    let on_disk = tree_bytes(&out)
+        .into_iter()
+        .filter(|(p, _)| p.ends_with(".mcap"))
+        .count();
     let m = read_json(&out.join("manifest.json"));
     assert_eq!(on_disk, m["shards"].as_array().unwrap().len());
     assert!(on_disk < shards_before);
@@ -130,7 +224,21 @@ fn shipped_job_specs_parse() {
     let out = tmp.path().join("o");
     let cache = tmp.path().join("c");
     let job = repo_root().join("jobs/default.toml");
-    let run = khfarm(&["generate", "--job", job.to_str().unwrap(), "--objects", "3", "--poses", "1", "--points", "300", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()]);
+    let run = khfarm(&[
+        "generate",
+        "--job",
+        job.to_str().unwrap(),
+        "--objects",
+        "3",
+        "--poses",
+        "1",
+        "--points",
+        "300",
+        "--out",
+        out.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+    ]);
     assert_success(&run, "generate --job jobs/default.toml");
 }
 
@@ -142,7 +250,21 @@ fn catalog_at_scale_has_no_impossible_poses_and_complete_graphs() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("data");
     let cache = tmp.path().join("cache");
-    let run = generate(&out, &["--objects", "120", "--poses", "4", "--points", "1500", "--seed", "7", "--cache", cache.to_str().unwrap()]);
+    let run = generate(
+        &out,
+        &[
+            "--objects",
+            "120",
+            "--poses",
+            "4",
+            "--points",
+            "1500",
+            "--seed",
+            "7",
+            "--cache",
+            cache.to_str().unwrap(),
+        ],
+    );
     assert_success(&run, "generate");
     let m = read_json(&out.join("manifest.json"));
     assert_eq!(m["totals"]["skipped_samples"], 0, "{:#}", m["skipped_samples"]);

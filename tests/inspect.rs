@@ -12,17 +12,27 @@ fn forward_kinematics_matches_yourdfpy_on_real_urdfs() {
         .map(|p| p.display().to_string())
         .collect();
     paths.sort();
-    for robot in ["robots/panda/panda.urdf", "robots/xarm7/xarm7.urdf", "robots/drones_cf2/cf2x.urdf"] {
+    for robot in [
+        "robots/panda/panda.urdf",
+        "robots/xarm7/xarm7.urdf",
+        "robots/drones_cf2/cf2x.urdf",
+    ] {
         paths.push(data.join(robot).display().to_string());
     }
     let bin = khfarm_bin().display().to_string();
     let mut args = vec![bin.as_str()];
     args.extend(paths.iter().map(String::as_str));
     args.extend(["--trials", "4", "--seed", "11"]);
-    let Some(out) = python_oracle("tests/oracle/fk_yourdfpy.py", &args) else { return };
+    let Some(out) = python_oracle("tests/oracle/fk_yourdfpy.py", &args) else {
+        return;
+    };
     assert_success(&out, "fk_yourdfpy.py");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), paths.len(), "{text}");
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("ok ")).count(),
+        paths.len(),
+        "{text}"
+    );
 }
 
 // PartNet-Mobility's swivel chair: the slider+ seat is one rotating+translating part whose
@@ -30,7 +40,13 @@ fn forward_kinematics_matches_yourdfpy_on_real_urdfs() {
 #[test]
 fn inspect_json_describes_parts_of_the_swivel_chair() {
     let Some(data) = shared_data() else { return };
-    let out = khfarm(&["inspect", data.join("partnet-mobility/179").to_str().unwrap(), "--json", "--joint", "joint_17=0.05"]);
+    let out = khfarm(&[
+        "inspect",
+        data.join("partnet-mobility/179").to_str().unwrap(),
+        "--json",
+        "--joint",
+        "joint_17=0.05",
+    ]);
     assert_success(&out, "inspect");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["category"], "Chair");
@@ -42,7 +58,11 @@ fn inspect_json_describes_parts_of_the_swivel_chair() {
     assert_eq!(seat[0]["joints"], serde_json::json!(["joint_17", "joint_15"]));
     assert_eq!(seat[0]["parent"], 0);
     assert_eq!(parts.iter().filter(|p| p["motion"] == "rotating").count(), 15);
-    assert!(v["filled_defaults"].as_array().unwrap().iter().any(|f| f.as_str().unwrap().contains("velocity")));
+    assert!(v["filled_defaults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f.as_str().unwrap().contains("velocity")));
     // The helper moved by 0.05 m along its unit axis: its translation changed by 0.05.
     let rest = khfarm(&["inspect", data.join("partnet-mobility/179").to_str().unwrap(), "--json"]);
     let r: serde_json::Value = serde_json::from_slice(&rest.stdout).unwrap();

@@ -4,7 +4,8 @@ use std::path::Path;
 
 use crate::util::*;
 
-const CUBE: &str = r#"<robot name="cube"><link name="base"><visual><geometry><box size="1 1 1"/></geometry></visual></link></robot>"#;
+const CUBE: &str =
+    r#"<robot name="cube"><link name="base"><visual><geometry><box size="1 1 1"/></geometry></visual></link></robot>"#;
 
 fn scan(urdf: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     let mut args = vec!["scan", urdf.to_str().unwrap(), "--out", out.to_str().unwrap()];
@@ -22,12 +23,29 @@ fn scan_files_read_back_with_openexr_pillow_and_numpy() {
     std::fs::write(&urdf, CUBE).unwrap();
     for renderer in ["raycast", "wgpu"] {
         let out = tmp.path().join(renderer);
-        let run = scan(&urdf, &out, &["--eye", "0,-3,0", "--target", "0,0,0", "--sensor", "none", "--renderer", renderer, "--points", "2000"]);
+        let run = scan(
+            &urdf,
+            &out,
+            &[
+                "--eye",
+                "0,-3,0",
+                "--target",
+                "0,0,0",
+                "--sensor",
+                "none",
+                "--renderer",
+                renderer,
+                "--points",
+                "2000",
+            ],
+        );
         assert_success(&run, "scan");
         if renderer == "wgpu" && !rendered_by_wgpu(&out) {
             continue;
         }
-        let Some(check) = python_oracle("tests/oracle/scan_files.py", &["check", out.to_str().unwrap(), "2.5"]) else { return };
+        let Some(check) = python_oracle("tests/oracle/scan_files.py", &["check", out.to_str().unwrap(), "2.5"]) else {
+            return;
+        };
         assert_success(&check, "scan_files.py check");
     }
 }
@@ -38,12 +56,31 @@ fn scan_files_read_back_with_openexr_pillow_and_numpy() {
 fn wgpu_depth_matches_raycast_on_real_objects() {
     let Some(data) = shared_data() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let mut objects: Vec<_> = std::fs::read_dir(data.join("partnet-mobility")).unwrap().flatten().map(|e| e.path()).filter(|p| !p.to_string_lossy().contains("malformed")).collect();
+    let mut objects: Vec<_> = std::fs::read_dir(data.join("partnet-mobility"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| !p.to_string_lossy().contains("malformed"))
+        .collect();
     objects.sort();
     for obj in objects {
         let name = obj.file_name().unwrap().to_string_lossy().to_string();
-        let (a, b) = (tmp.path().join(format!("{name}-raycast")), tmp.path().join(format!("{name}-wgpu")));
-        let common = ["--views", "2", "--distance", "3.0", "--sensor", "none", "--points", "500", "--seed", "3"];
+        let (a, b) = (
+            tmp.path().join(format!("{name}-raycast")),
+            tmp.path().join(format!("{name}-wgpu")),
+        );
+        let common = [
+            "--views",
+            "2",
+            "--distance",
+            "3.0",
+            "--sensor",
+            "none",
+            "--points",
+            "500",
+            "--seed",
+            "3",
+        ];
         let mut args = common.to_vec();
         args.extend(["--renderer", "raycast"]);
         assert_success(&scan(&obj, &a, &args), "scan --renderer raycast");
@@ -53,7 +90,12 @@ fn wgpu_depth_matches_raycast_on_real_objects() {
         if !rendered_by_wgpu(&b) {
             return;
         }
-        let Some(cmp) = python_oracle("tests/oracle/scan_files.py", &["compare", a.to_str().unwrap(), b.to_str().unwrap()]) else { return };
+        let Some(cmp) = python_oracle(
+            "tests/oracle/scan_files.py",
+            &["compare", a.to_str().unwrap(), b.to_str().unwrap()],
+        ) else {
+            return;
+        };
         assert_success(&cmp, &format!("scan_files.py compare on {name}"));
     }
 }
@@ -65,9 +107,17 @@ fn a_camera_inside_the_object_is_reported_not_a_panic() {
     let urdf = tmp.path().join("cube.urdf");
     std::fs::write(&urdf, CUBE).unwrap();
     let out = tmp.path().join("inside");
-    let run = scan(&urdf, &out, &["--eye", "0,0.3,0", "--target", "0,1,0", "--renderer", "raycast"]);
+    let run = scan(
+        &urdf,
+        &out,
+        &["--eye", "0,0.3,0", "--target", "0,1,0", "--renderer", "raycast"],
+    );
     assert_eq!(run.status.code(), Some(3), "{}", stderr(&run));
-    assert!(stderr(&run).contains("measured no pixel of the object"), "{}", stderr(&run));
+    assert!(
+        stderr(&run).contains("measured no pixel of the object"),
+        "{}",
+        stderr(&run)
+    );
     assert!(out.join("view_00_depth.exr").is_file());
     let bad = scan(&urdf, &out, &["--eye", "0,0,nan", "--target", "0,1,0"]);
     assert_eq!(bad.status.code(), Some(2));
@@ -80,8 +130,23 @@ fn a_camera_inside_the_object_is_reported_not_a_panic() {
 fn noisy_and_clean_datasets_pair_up() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
-    let common = ["--objects", "3", "--poses", "2", "--points", "1500", "--seed", "5", "--cache", cache.to_str().unwrap()];
-    let (clean, noisy, noisy3) = (tmp.path().join("clean"), tmp.path().join("noisy"), tmp.path().join("noisy3"));
+    let common = [
+        "--objects",
+        "3",
+        "--poses",
+        "2",
+        "--points",
+        "1500",
+        "--seed",
+        "5",
+        "--cache",
+        cache.to_str().unwrap(),
+    ];
+    let (clean, noisy, noisy3) = (
+        tmp.path().join("clean"),
+        tmp.path().join("noisy"),
+        tmp.path().join("noisy3"),
+    );
     let run = |out: &Path, extra: &[&str]| {
         let mut args = vec!["generate", "--out", out.to_str().unwrap()];
         args.extend_from_slice(&common);
@@ -89,8 +154,20 @@ fn noisy_and_clean_datasets_pair_up() {
         khfarm(&args)
     };
     assert_success(&run(&clean, &[]), "generate");
-    assert_success(&run(&noisy, &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "1"]), "generate --noisy");
-    assert_success(&run(&noisy3, &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "3"]), "generate --noisy --threads 3");
+    assert_success(
+        &run(
+            &noisy,
+            &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "1"],
+        ),
+        "generate --noisy",
+    );
+    assert_success(
+        &run(
+            &noisy3,
+            &["--noisy", "--views", "3", "--renderer", "raycast", "--threads", "3"],
+        ),
+        "generate --noisy --threads 3",
+    );
     let (ta, tb) = (tree_bytes(&noisy), tree_bytes(&noisy3));
     assert_eq!(ta.len(), tb.len());
     for ((pa, ba), (_, bb)) in ta.iter().zip(&tb) {
@@ -100,7 +177,10 @@ fn noisy_and_clean_datasets_pair_up() {
         .iter()
         .filter_map(|dir| {
             let s = dir.join("summary.json");
-            let out = python_oracle("examples/read_shards.py", &[dir.to_str().unwrap(), "--summary-json", s.to_str().unwrap()])?;
+            let out = python_oracle(
+                "examples/read_shards.py",
+                &[dir.to_str().unwrap(), "--summary-json", s.to_str().unwrap()],
+            )?;
             assert_success(&out, "read_shards.py");
             Some(read_json(&s))
         })
@@ -133,14 +213,39 @@ fn noisy_memory_does_not_grow_with_frames() {
     let bin = khfarm_bin().display().to_string();
     let peak = |objects: &str, out: &str| -> Option<u64> {
         let out = tmp.path().join(out).display().to_string();
-        let args = [bin.as_str(), "generate", "--noisy", "--objects", objects, "--poses", "2", "--views", "8", "--points", "2000", "--threads", "1", "--cache", cache.to_str().unwrap(), "--out", out.as_str()];
-        let run = std::process::Command::new("python3").arg(repo_root().join("tests/oracle/peak_rss.py")).args(args).output().unwrap();
+        let args = [
+            bin.as_str(),
+            "generate",
+            "--noisy",
+            "--objects",
+            objects,
+            "--poses",
+            "2",
+            "--views",
+            "8",
+            "--points",
+            "2000",
+            "--threads",
+            "1",
+            "--cache",
+            cache.to_str().unwrap(),
+            "--out",
+            out.as_str(),
+        ];
+        let run = std::process::Command::new("python3")
+            .arg(repo_root().join("tests/oracle/peak_rss.py"))
+            .args(args)
+            .output()
+            .unwrap();
         assert_success(&run, "generate --noisy");
         Some(String::from_utf8_lossy(&run.stdout).trim().parse().unwrap())
     };
     let (small, large) = (peak("2", "a").unwrap(), peak("12", "b").unwrap());
     eprintln!("peak RSS: {small} KiB for 64 frames, {large} KiB for 384 frames");
-    assert!(large < small + 40 * 1024, "peak RSS grew from {small} KiB to {large} KiB");
+    assert!(
+        large < small + 40 * 1024,
+        "peak RSS grew from {small} KiB to {large} KiB"
+    );
 }
 
 // --save-depth: every view's depth, calibration and camera pose are in the shard, and
@@ -150,9 +255,29 @@ fn saved_depth_agrees_with_the_fused_cloud() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("d");
     let cache = tmp.path().join("c");
-    let run = khfarm(&["generate", "--noisy", "--save-depth", "--objects", "2", "--poses", "1", "--views", "3", "--points", "3000", "--renderer", "raycast", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()]);
+    let run = khfarm(&[
+        "generate",
+        "--noisy",
+        "--save-depth",
+        "--objects",
+        "2",
+        "--poses",
+        "1",
+        "--views",
+        "3",
+        "--points",
+        "3000",
+        "--renderer",
+        "raycast",
+        "--out",
+        out.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+    ]);
     assert_success(&run, "generate --noisy --save-depth");
-    let Some(check) = python_oracle("tests/oracle/saved_depth.py", &[out.to_str().unwrap(), "3"]) else { return };
+    let Some(check) = python_oracle("tests/oracle/saved_depth.py", &[out.to_str().unwrap(), "3"]) else {
+        return;
+    };
     assert_success(&check, "saved_depth.py");
     let bad = khfarm(&["generate", "--save-depth", "--out", out.to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(1));
@@ -168,7 +293,14 @@ fn scan_output_is_byte_reproducible() {
     std::fs::write(&urdf, CUBE).unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     for out in [&a, &b] {
-        assert_success(&scan(&urdf, out, &["--views", "2", "--renderer", "raycast", "--points", "1000"]), "scan");
+        assert_success(
+            &scan(
+                &urdf,
+                out,
+                &["--views", "2", "--renderer", "raycast", "--points", "1000"],
+            ),
+            "scan",
+        );
     }
     assert_eq!(tree_bytes(&a), tree_bytes(&b));
 }

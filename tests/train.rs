@@ -8,24 +8,77 @@ use crate::util::*;
 fn train_ae_writes_a_run_folder_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
-    assert_success(&khfarm(&["generate", "--objects", "3", "--poses", "2", "--points", "1500", "--out", data.to_str().unwrap(), "--cache", cache.to_str().unwrap()]), "generate");
-    let train = |epochs: &str| khfarm(&["train", "--data", data.to_str().unwrap(), "--out", run.to_str().unwrap(), "--stage", "ae", "--epochs", epochs, "--points", "64", "--batch", "8"]);
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--objects",
+            "3",
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--out",
+            data.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ]),
+        "generate",
+    );
+    let train = |epochs: &str| {
+        khfarm(&[
+            "train",
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--stage",
+            "ae",
+            "--epochs",
+            epochs,
+            "--points",
+            "64",
+            "--batch",
+            "8",
+        ])
+    };
     assert_success(&train("2"), "train --epochs 2");
     let out = train("3");
     assert_success(&out, "train --epochs 3");
-    assert!(stderr(&out).contains("ae epoch 2:") && !stderr(&out).contains("ae epoch 0:"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("ae epoch 2:") && !stderr(&out).contains("ae epoch 0:"),
+        "{}",
+        stderr(&out)
+    );
     let again = train("3");
     assert_success(&again, "train --epochs 3 again");
-    assert!(stderr(&again).contains("already holds 3 ae epochs; nothing to do") && !stderr(&again).contains("training the part autoencoder"), "{}", stderr(&again));
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    assert_eq!(lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect::<Vec<_>>(), vec![0, 1, 2]);
+    assert!(
+        stderr(&again).contains("already holds 3 ae epochs; nothing to do")
+            && !stderr(&again).contains("training the part autoencoder"),
+        "{}",
+        stderr(&again)
+    );
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect::<Vec<_>>(),
+        vec![0, 1, 2]
+    );
     assert!(lines.iter().all(|l| l["loss"].as_f64().unwrap().is_finite()));
     let config = read_json(&run.join("config.json"));
     assert_eq!(config["ae"]["model"]["points"], 64);
     assert_eq!(config["backend"], "burn 0.22.1 flex (CPU)");
     assert_eq!(config["ae"]["data"][0], data.to_str().unwrap());
     assert!(run.join("ae/model.bpk").is_file());
-    let bad = khfarm(&["train", "--data", tmp.path().join("missing").to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    let bad = khfarm(&[
+        "train",
+        "--data",
+        tmp.path().join("missing").to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("manifest.json"), "{}", stderr(&bad));
 }
@@ -39,21 +92,74 @@ fn train_ae_writes_a_run_folder_and_resumes() {
 fn train_all_stages_then_eval_prints_the_tables() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
-    assert_success(&khfarm(&["generate", "--objects", "6", "--poses", "2", "--points", "1500", "--out", data.to_str().unwrap(), "--cache", cache.to_str().unwrap()]), "generate");
-    let out = khfarm(&["train", "--data", data.to_str().unwrap(), "--out", run.to_str().unwrap(), "--stage", "all", "--epochs", "1", "--points", "64", "--batch", "4", "--seg-points", "256"]);
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--objects",
+            "6",
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--out",
+            data.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ]),
+        "generate",
+    );
+    let out = khfarm(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--stage",
+        "all",
+        "--epochs",
+        "1",
+        "--points",
+        "64",
+        "--batch",
+        "4",
+        "--seg-points",
+        "256",
+    ]);
     assert_success(&out, "train --stage all");
     for stage in ["ae", "gnn", "seg"] {
         assert!(run.join(stage).join("model.bpk").is_file(), "{stage} checkpoint");
         assert!(stderr(&out).contains(&format!("{stage} epoch 0:")), "{}", stderr(&out));
         // The stage's on-disk dataset goes when the stage ends.
-        let left: Vec<_> = std::fs::read_dir(run.join(stage)).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().ends_with(".tmp")).collect();
+        let left: Vec<_> = std::fs::read_dir(run.join(stage))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .filter(|n| n.to_string_lossy().ends_with(".tmp"))
+            .collect();
         assert!(left.is_empty(), "{stage}: {left:?} left behind");
     }
     let (json, dump) = (tmp.path().join("eval.json"), tmp.path().join("pred.jsonl"));
-    let out = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--json", json.to_str().unwrap(), "--dump-predictions", dump.to_str().unwrap()]);
+    let out = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--dump-predictions",
+        dump.to_str().unwrap(),
+    ]);
     assert_success(&out, "eval");
     let text = String::from_utf8_lossy(&out.stdout).to_string();
-    for expected in ["Table II layout", "Table I layout", "end to end", "E_root", "Tree F1", "Overall", "99.73"] {
+    for expected in [
+        "Table II layout",
+        "Table I layout",
+        "end to end",
+        "E_root",
+        "Tree F1",
+        "Overall",
+        "99.73",
+    ] {
         assert!(text.contains(expected), "missing {expected:?} in\n{text}");
     }
     let report = read_json(&json);
@@ -63,21 +169,46 @@ fn train_all_stages_then_eval_prints_the_tables() {
     let map = report["segmentation"]["Overall"]["map_50"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&map), "{map}");
     assert!(report["predicted_segmentation"]["Overall"]["tree_f1"].as_f64().unwrap() >= 0.0);
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&dump).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&dump)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let gt: Vec<&serde_json::Value> = lines.iter().filter(|l| l["segmentation"] == "ground_truth").collect();
     assert_eq!(gt.len(), samples);
-    let wrong_roots = gt.iter().filter(|l| l["predicted"]["root"] != l["truth"]["root"]).count();
+    let wrong_roots = gt
+        .iter()
+        .filter(|l| l["predicted"]["root"] != l["truth"]["root"])
+        .count();
     let e_root = 100.0 * wrong_roots as f64 / samples as f64;
-    assert!((e_root - overall["e_root"].as_f64().unwrap()).abs() < 1e-9, "E_root from the dump {e_root} vs the report {}", overall["e_root"]);
+    assert!(
+        (e_root - overall["e_root"].as_f64().unwrap()).abs() < 1e-9,
+        "E_root from the dump {e_root} vs the report {}",
+        overall["e_root"]
+    );
     for l in &gt {
         let parents = l["predicted"]["parent"].as_array().unwrap();
-        assert_eq!(parents.iter().filter(|p| p.is_null()).count(), 1, "one root per predicted tree");
+        assert_eq!(
+            parents.iter().filter(|p| p.is_null()).count(),
+            1,
+            "one root per predicted tree"
+        );
     }
     // The mAP again, from the dump and the shards alone (numpy and the public MCAP readers).
-    if let Some(oracle) = python_oracle("tests/oracle/seg_map.py", &[data.to_str().unwrap(), dump.to_str().unwrap(), json.to_str().unwrap()]) {
+    if let Some(oracle) = python_oracle(
+        "tests/oracle/seg_map.py",
+        &[data.to_str().unwrap(), dump.to_str().unwrap(), json.to_str().unwrap()],
+    ) {
         assert_success(&oracle, "seg_map.py");
     }
-    let bad = khfarm(&["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap(), "--noisy"]);
+    let bad = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--noisy",
+    ]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("holds clean samples"), "{}", stderr(&bad));
 }

@@ -31,7 +31,12 @@ pub fn shared_data() -> Option<PathBuf> {
 /// Runs a Python oracle script; None (with a note) when its packages are missing, unless
 /// KHFARM_REQUIRE_ORACLES is set (scripts/test sets it), in which case that is a failure.
 pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
-    let probe = Command::new("python3").args(["-c", "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy, scipy, OpenEXR, PIL"]).output();
+    let probe = Command::new("python3")
+        .args([
+            "-c",
+            "import yourdfpy, trimesh, mcap, mcap_protobuf, numpy, scipy, OpenEXR, PIL",
+        ])
+        .output();
     let ok = probe.as_ref().map(|o| o.status.success()).unwrap_or(false);
     if !ok {
         if std::env::var_os("KHFARM_REQUIRE_ORACLES").is_some() {
@@ -40,7 +45,11 @@ pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
         eprintln!("SKIP: Python oracle packages missing (run ./scripts/test to install them)");
         return None;
     }
-    let out = Command::new("python3").arg(repo_root().join(script)).args(args).output().expect("python3 runs");
+    let out = Command::new("python3")
+        .arg(repo_root().join(script))
+        .args(args)
+        .output()
+        .expect("python3 runs");
     Some(out)
 }
 
@@ -68,7 +77,10 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+                out.push((
+                    p.strip_prefix(dir).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
             }
         }
     }
@@ -79,7 +91,10 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
 /// True when the scan in `dir` was rendered by wgpu. When it fell back to the ray caster, the
 /// test is skipped with a note, or fails if KHFARM_REQUIRE_GPU is set (scripts/test sets it).
 pub fn rendered_by_wgpu(dir: &Path) -> bool {
-    let renderer = read_json(&dir.join("scan.json"))["renderer"].as_str().unwrap_or("").to_string();
+    let renderer = read_json(&dir.join("scan.json"))["renderer"]
+        .as_str()
+        .unwrap_or("")
+        .to_string();
     if renderer.starts_with("wgpu") {
         return true;
     }

@@ -42,7 +42,11 @@ pub struct CatalogOptions {
 
 impl Default for CatalogOptions {
     fn default() -> Self {
-        Self { objects: 30, seed: 0, categories: CATEGORIES.iter().map(|s| s.to_string()).collect() }
+        Self {
+            objects: 30,
+            seed: 0,
+            categories: CATEGORIES.iter().map(|s| s.to_string()).collect(),
+        }
     }
 }
 
@@ -66,7 +70,12 @@ pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result
             "StorageFurniture" => storage(&mut rng),
             "Lamp" => lamp(&mut rng),
             "Chair" => chair(&mut rng),
-            other => return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("unknown catalog category '{other}' (use {})", CATEGORIES.join(", ")))),
+            other => {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    format!("unknown catalog category '{other}' (use {})", CATEGORIES.join(", ")),
+                ))
+            }
         };
         let short = match category {
             "StorageFurniture" => "storage",
@@ -108,8 +117,10 @@ impl Mesh {
     }
     fn append(&mut self, soup: &crate::urdf::mesh::TriangleSoup, f: impl Fn([f64; 3]) -> [f64; 3]) -> &mut Self {
         let base = self.vertices.len() as u32;
-        self.vertices.extend(soup.vertices.iter().map(|v| f([v[0] as f64, v[1] as f64, v[2] as f64])));
-        self.triangles.extend(soup.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        self.vertices
+            .extend(soup.vertices.iter().map(|v| f([v[0] as f64, v[1] as f64, v[2] as f64])));
+        self.triangles
+            .extend(soup.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
         self
     }
     /// Moves every vertex by `-origin`, to express body coordinates in a link frame.
@@ -159,27 +170,64 @@ struct Object {
 impl Object {
     fn new(body: Mesh) -> Self {
         let mut o = Object::default();
-        o.links.push(LinkSpec { name: "base".into(), mesh: None });
+        o.links.push(LinkSpec {
+            name: "base".into(),
+            mesh: None,
+        });
         o.link("link_0", Some(body));
         o.joint("fixed", "base", "link_0", [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], None);
         o
     }
     fn link(&mut self, name: &str, mesh: Option<Mesh>) -> String {
-        self.links.push(LinkSpec { name: name.into(), mesh });
+        self.links.push(LinkSpec {
+            name: name.into(),
+            mesh,
+        });
         name.into()
     }
     /// Adds a new link `link_N` (or `link_N_helper` when `mesh` is None) under `parent`.
-    fn child(&mut self, kind: &'static str, parent: &str, mesh: Option<Mesh>, xyz: [f64; 3], rpy: [f64; 3], axis: [f64; 3], limits: Option<(f64, f64)>) -> String {
+    fn child(
+        &mut self,
+        kind: &'static str,
+        parent: &str,
+        mesh: Option<Mesh>,
+        xyz: [f64; 3],
+        rpy: [f64; 3],
+        axis: [f64; 3],
+        limits: Option<(f64, f64)>,
+    ) -> String {
         let n = self.links.len() - 1;
-        let name = if mesh.is_some() { format!("link_{n}") } else { format!("link_{n}_helper") };
+        let name = if mesh.is_some() {
+            format!("link_{n}")
+        } else {
+            format!("link_{n}_helper")
+        };
         self.link(&name, mesh);
         self.joint(kind, parent, &name, xyz, rpy, axis, limits);
         name
     }
     #[allow(clippy::too_many_arguments)]
-    fn joint(&mut self, kind: &'static str, parent: &str, child: &str, xyz: [f64; 3], rpy: [f64; 3], axis: [f64; 3], limits: Option<(f64, f64)>) {
+    fn joint(
+        &mut self,
+        kind: &'static str,
+        parent: &str,
+        child: &str,
+        xyz: [f64; 3],
+        rpy: [f64; 3],
+        axis: [f64; 3],
+        limits: Option<(f64, f64)>,
+    ) {
         let name = format!("joint_{}", self.joints.len());
-        self.joints.push(JointSpec { name, kind, parent: parent.into(), child: child.into(), xyz, rpy, axis, limits });
+        self.joints.push(JointSpec {
+            name,
+            kind,
+            parent: parent.into(),
+            child: child.into(),
+            xyz,
+            rpy,
+            axis,
+            limits,
+        });
     }
 
     fn write(&self, dir: &Path, id: &str, category: &str) -> std::io::Result<()> {
@@ -208,7 +256,11 @@ impl Object {
             if j.kind != "fixed" {
                 let _ = writeln!(urdf, "    <axis xyz=\"{}\"/>", f(j.axis));
             }
-            let _ = writeln!(urdf, "    <parent link=\"{}\"/>\n    <child link=\"{}\"/>", j.parent, j.child);
+            let _ = writeln!(
+                urdf,
+                "    <parent link=\"{}\"/>\n    <child link=\"{}\"/>",
+                j.parent, j.child
+            );
             if let Some((lo, hi)) = j.limits {
                 // PartNet-Mobility style: only lower and upper.
                 let _ = writeln!(urdf, "    <limit lower=\"{lo:.6}\" upper=\"{hi:.6}\"/>");
@@ -218,14 +270,21 @@ impl Object {
         urdf.push_str("</robot>\n");
         crate::shard::write_atomic(&dir.join("mobility.urdf"), urdf.as_bytes())?;
         let meta = serde_json::json!({ "model_cat": category, "anno_id": id, "source": "khfarm procedural catalog" });
-        crate::shard::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta).unwrap().as_bytes())
+        crate::shard::write_atomic(
+            &dir.join("meta.json"),
+            serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
+        )
     }
 }
 
 const GAP: f64 = 0.004;
 
 fn storage<R: Rng>(rng: &mut R) -> Object {
-    let (w, h, d) = (rng.random_range(0.5..1.4), rng.random_range(0.45..1.6), rng.random_range(0.35..0.6));
+    let (w, h, d) = (
+        rng.random_range(0.5..1.4),
+        rng.random_range(0.45..1.6),
+        rng.random_range(0.35..0.6),
+    );
     let t = 0.018;
     let rows = rng.random_range(1..=4usize).min((h / 0.2) as usize).max(1);
     let cols = rng.random_range(1..=3usize).min((w / 0.3) as usize).max(1);
@@ -248,7 +307,17 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
     }
     let mut o = Object::new(body);
     // Decide every cell first so that the object has at least one moving part.
-    let mut kinds: Vec<u8> = (0..rows * cols).map(|_| if rng.random_bool(0.12) { 0 } else if rng.random_bool(0.5) { 1 } else { 2 }).collect();
+    let mut kinds: Vec<u8> = (0..rows * cols)
+        .map(|_| {
+            if rng.random_bool(0.12) {
+                0
+            } else if rng.random_bool(0.5) {
+                1
+            } else {
+                2
+            }
+        })
+        .collect();
     if kinds.iter().all(|&k| k == 0) {
         kinds[0] = 1;
     }
@@ -265,15 +334,41 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                     let ft = 0.016;
                     let origin = [xc, front, zc];
                     let mut m = Mesh::default();
-                    m.cuboid([x0 + GAP, front - GAP - ft, z0 + GAP], [x1 - GAP, front - GAP, z1 - GAP])
-                        .cuboid([x0 + GAP, front - GAP, z0 + GAP], [x1 - GAP, front + tray_d, z0 + GAP + 0.01])
-                        .cuboid([x0 + GAP, front - GAP, z0 + GAP], [x0 + GAP + 0.01, front + tray_d, z0 + GAP + tray_h])
-                        .cuboid([x1 - GAP - 0.01, front - GAP, z0 + GAP], [x1 - GAP, front + tray_d, z0 + GAP + tray_h])
-                        .cuboid([x0 + GAP, front + tray_d - 0.01, z0 + GAP], [x1 - GAP, front + tray_d, z0 + GAP + tray_h]);
-                    let drawer = o.child("prismatic", "link_0", Some(m.relative_to(origin)), origin, [0.0; 3], [0.0, -1.0, 0.0], Some((0.0, tray_d * rng.random_range(0.6..0.9))));
+                    m.cuboid(
+                        [x0 + GAP, front - GAP - ft, z0 + GAP],
+                        [x1 - GAP, front - GAP, z1 - GAP],
+                    )
+                    .cuboid(
+                        [x0 + GAP, front - GAP, z0 + GAP],
+                        [x1 - GAP, front + tray_d, z0 + GAP + 0.01],
+                    )
+                    .cuboid(
+                        [x0 + GAP, front - GAP, z0 + GAP],
+                        [x0 + GAP + 0.01, front + tray_d, z0 + GAP + tray_h],
+                    )
+                    .cuboid(
+                        [x1 - GAP - 0.01, front - GAP, z0 + GAP],
+                        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
+                    )
+                    .cuboid(
+                        [x0 + GAP, front + tray_d - 0.01, z0 + GAP],
+                        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
+                    );
+                    let drawer = o.child(
+                        "prismatic",
+                        "link_0",
+                        Some(m.relative_to(origin)),
+                        origin,
+                        [0.0; 3],
+                        [0.0, -1.0, 0.0],
+                        Some((0.0, tray_d * rng.random_range(0.6..0.9))),
+                    );
                     let hw = (cw * rng.random_range(0.25..0.6)).min(0.3);
                     let mut hm = Mesh::default();
-                    hm.cuboid([xc - hw / 2.0, front - GAP - ft - 0.025, zc - 0.008], [xc + hw / 2.0, front - GAP - ft, zc + 0.008]);
+                    hm.cuboid(
+                        [xc - hw / 2.0, front - GAP - ft - 0.025, zc - 0.008],
+                        [xc + hw / 2.0, front - GAP - ft, zc + 0.008],
+                    );
                     let n = o.links.len() - 1;
                     let handle = o.link(&format!("link_{n}"), Some(hm.relative_to(origin)));
                     o.joint("fixed", &drawer, &handle, [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], None);
@@ -289,8 +384,19 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                         _ => ([xc, pivot_y, z1 - GAP], [-1.0, 0.0, 0.0], rng.random_range(1.2..1.6)),
                     };
                     let mut m = Mesh::default();
-                    m.cuboid([x0 + GAP, front - GAP - ft, z0 + GAP], [x1 - GAP, front - GAP, z1 - GAP]);
-                    let door = o.child("revolute", "link_0", Some(m.relative_to(pivot)), pivot, [0.0; 3], axis, Some((0.0, upper)));
+                    m.cuboid(
+                        [x0 + GAP, front - GAP - ft, z0 + GAP],
+                        [x1 - GAP, front - GAP, z1 - GAP],
+                    );
+                    let door = o.child(
+                        "revolute",
+                        "link_0",
+                        Some(m.relative_to(pivot)),
+                        pivot,
+                        [0.0; 3],
+                        axis,
+                        Some((0.0, upper)),
+                    );
                     // The grip sits on the edge away from the hinge.
                     let (gx, gz) = match hinge {
                         0 => (x1 - GAP - 0.04, zc),
@@ -303,19 +409,40 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                         // A nested rotating knob (a latch) on the door: a third tree level.
                         let mut km = Mesh::default();
                         // The knob's stem sinks 4 mm into the door: in contact by design.
-                        km.cylinder_y(gx, gz, 0.018, y_face - 0.025, y_face + 0.004).cuboid([gx - 0.004, y_face - 0.03, gz - 0.025], [gx + 0.004, y_face - 0.024, gz + 0.025]);
+                        km.cylinder_y(gx, gz, 0.018, y_face - 0.025, y_face + 0.004).cuboid(
+                            [gx - 0.004, y_face - 0.03, gz - 0.025],
+                            [gx + 0.004, y_face - 0.024, gz + 0.025],
+                        );
                         let at = [gx, y_face, gz];
                         let door_origin = pivot;
                         let rel = [at[0] - door_origin[0], at[1] - door_origin[1], at[2] - door_origin[2]];
-                        o.child("revolute", &door, Some(km.relative_to(at)), rel, [0.0; 3], [0.0, -1.0, 0.0], Some((-1.5708, 1.5708)));
+                        o.child(
+                            "revolute",
+                            &door,
+                            Some(km.relative_to(at)),
+                            rel,
+                            [0.0; 3],
+                            [0.0, -1.0, 0.0],
+                            Some((-1.5708, 1.5708)),
+                        );
                     } else {
                         let mut hm = Mesh::default();
                         let vertical = hinge < 2;
-                        let l = if vertical { (ch * 0.3).min(0.25) } else { (cw * 0.3).min(0.25) };
-                        if vertical {
-                            hm.cuboid([gx - 0.008, y_face - 0.025, gz - l / 2.0], [gx + 0.008, y_face, gz + l / 2.0]);
+                        let l = if vertical {
+                            (ch * 0.3).min(0.25)
                         } else {
-                            hm.cuboid([gx - l / 2.0, y_face - 0.025, gz - 0.008], [gx + l / 2.0, y_face, gz + 0.008]);
+                            (cw * 0.3).min(0.25)
+                        };
+                        if vertical {
+                            hm.cuboid(
+                                [gx - 0.008, y_face - 0.025, gz - l / 2.0],
+                                [gx + 0.008, y_face, gz + l / 2.0],
+                            );
+                        } else {
+                            hm.cuboid(
+                                [gx - l / 2.0, y_face - 0.025, gz - 0.008],
+                                [gx + l / 2.0, y_face, gz + 0.008],
+                            );
                         }
                         let n = o.links.len() - 1;
                         let handle = o.link(&format!("link_{n}"), Some(hm.relative_to(pivot)));
@@ -333,7 +460,8 @@ fn lamp<R: Rng>(rng: &mut R) -> Object {
     let rb = rng.random_range(0.08..0.16);
     let hb = rng.random_range(0.02..0.045);
     let mut base = Mesh::default();
-    base.cylinder_z(0.0, 0.0, rb, 0.0, hb).cylinder_z(0.0, 0.0, 0.02, hb, hb + 0.03);
+    base.cylinder_z(0.0, 0.0, rb, 0.0, hb)
+        .cylinder_z(0.0, 0.0, 0.02, hb, hb + 0.03);
     let mut o = Object::new(base);
     let mut parent = "link_0".to_string();
     let mut at = [0.0, 0.0, hb + 0.03 + GAP];
@@ -350,28 +478,67 @@ fn lamp<R: Rng>(rng: &mut R) -> Object {
     for a in 0..arms {
         let len = rng.random_range(0.15..0.4);
         // Bends stay moderate so that most poses do not fold an arm into its neighbour.
-        let tilt = if a == 0 { rng.random_range(-0.4..0.4) } else { rng.random_range(-0.9..0.9) };
+        let tilt = if a == 0 {
+            rng.random_range(-0.4..0.4)
+        } else {
+            rng.random_range(-0.9..0.9)
+        };
         let mut m = Mesh::default();
-        m.cuboid([-width / 2.0, -width / 2.0, 0.01], [width / 2.0, width / 2.0, len - 0.01]);
+        m.cuboid(
+            [-width / 2.0, -width / 2.0, 0.01],
+            [width / 2.0, width / 2.0, len - 0.01],
+        );
         let limit = rng.random_range(0.4..0.9);
-        parent = o.child("revolute", &parent, Some(m), at, [0.0, tilt, 0.0], [0.0, 1.0, 0.0], Some((-limit, limit)));
+        parent = o.child(
+            "revolute",
+            &parent,
+            Some(m),
+            at,
+            [0.0, tilt, 0.0],
+            [0.0, 1.0, 0.0],
+            Some((-limit, limit)),
+        );
         at = [0.0, 0.0, len];
         if telescope == Some(a) {
             // A thinner sleeve sliding out of the arm's end; it pokes out of the arm at rest, so
             // the pair is in contact by design and only other parts can block it.
             let sl = len * rng.random_range(0.5..0.9);
             let mut s = Mesh::default();
-            s.cuboid([-width * 0.35, -width * 0.35, -sl + 0.02], [width * 0.35, width * 0.35, 0.025]);
-            parent = o.child("prismatic", &parent, Some(s), [0.0, 0.0, len - 0.015], [0.0; 3], [0.0, 0.0, 1.0], Some((0.0, sl * 0.8)));
+            s.cuboid(
+                [-width * 0.35, -width * 0.35, -sl + 0.02],
+                [width * 0.35, width * 0.35, 0.025],
+            );
+            parent = o.child(
+                "prismatic",
+                &parent,
+                Some(s),
+                [0.0, 0.0, len - 0.015],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                Some((0.0, sl * 0.8)),
+            );
             at = [0.0, 0.0, 0.025 + GAP];
         }
     }
     // The head: a shade hanging off the last joint, rotating about y or about its own axis.
     let (hs, hh) = (rng.random_range(0.06..0.12), rng.random_range(0.06..0.14));
     let mut head = Mesh::default();
-    head.cylinder_z(0.0, 0.0, 0.015, 0.01, 0.04).cuboid([-hs, -hs, 0.04], [hs, hs, 0.04 + hh]);
-    let (axis, limits) = if rng.random_bool(0.7) { ([0.0, 1.0, 0.0], (-1.2, 1.2)) } else { ([0.0, 0.0, 1.0], (-3.0, 3.0)) };
-    o.child("revolute", &parent, Some(head), at, [0.0, rng.random_range(-0.8..0.8), 0.0], axis, Some(limits));
+    head.cylinder_z(0.0, 0.0, 0.015, 0.01, 0.04)
+        .cuboid([-hs, -hs, 0.04], [hs, hs, 0.04 + hh]);
+    let (axis, limits) = if rng.random_bool(0.7) {
+        ([0.0, 1.0, 0.0], (-1.2, 1.2))
+    } else {
+        ([0.0, 0.0, 1.0], (-3.0, 3.0))
+    };
+    o.child(
+        "revolute",
+        &parent,
+        Some(head),
+        at,
+        [0.0, rng.random_range(-0.8..0.8), 0.0],
+        axis,
+        Some(limits),
+    );
     o
 }
 
@@ -413,19 +580,37 @@ fn chair<R: Rng>(rng: &mut R) -> Object {
     if with_casters {
         for (x, y, leg_z) in &casters {
             let mut m = Mesh::default();
-            m.cylinder_z(0.0, 0.0, 0.008, -0.015, 0.0).cylinder_y(0.02, -0.02 - 0.025 + 0.005, 0.025, -0.012, 0.012);
-            o.child("continuous", "link_0", Some(m), [*x, *y, leg_z - GAP], [0.0; 3], [0.0, 0.0, 1.0], None);
+            m.cylinder_z(0.0, 0.0, 0.008, -0.015, 0.0)
+                .cylinder_y(0.02, -0.02 - 0.025 + 0.005, 0.025, -0.012, 0.012);
+            o.child(
+                "continuous",
+                "link_0",
+                Some(m),
+                [*x, *y, leg_z - GAP],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                None,
+            );
         }
     }
     let mut seat = Mesh::default();
     let seat_bottom = 0.03; // the seat's own frame sits below its cushion
-    seat.cuboid([-seat_w / 2.0, -seat_d / 2.0, seat_bottom], [seat_w / 2.0, seat_d / 2.0, seat_bottom + seat_t]);
+    seat.cuboid(
+        [-seat_w / 2.0, -seat_d / 2.0, seat_bottom],
+        [seat_w / 2.0, seat_d / 2.0, seat_bottom + seat_t],
+    );
     let armrests = rng.random_range(0..3u8); // none, fixed, flip-up
     let arm_h = rng.random_range(0.18..0.26);
     let arm_boxes = |m: &mut Mesh, side: f64| {
         let x = side * (seat_w / 2.0 + 0.02);
-        m.cuboid([x - 0.02, -seat_d / 2.0 + 0.05, seat_bottom + seat_t + arm_h - 0.03], [x + 0.02, seat_d / 2.0 - 0.04, seat_bottom + seat_t + arm_h])
-            .cuboid([x - 0.012, seat_d / 2.0 - 0.09, seat_bottom + 0.01], [x + 0.012, seat_d / 2.0 - 0.06, seat_bottom + seat_t + arm_h - 0.03]);
+        m.cuboid(
+            [x - 0.02, -seat_d / 2.0 + 0.05, seat_bottom + seat_t + arm_h - 0.03],
+            [x + 0.02, seat_d / 2.0 - 0.04, seat_bottom + seat_t + arm_h],
+        )
+        .cuboid(
+            [x - 0.012, seat_d / 2.0 - 0.09, seat_bottom + 0.01],
+            [x + 0.012, seat_d / 2.0 - 0.06, seat_bottom + seat_t + arm_h - 0.03],
+        );
     };
     if armrests == 1 {
         arm_boxes(&mut seat, -1.0);
@@ -437,16 +622,56 @@ fn chair<R: Rng>(rng: &mut R) -> Object {
             // A visible gas column that lifts, and a seat that swivels on it.
             let mut col = Mesh::default();
             col.cylinder_z(0.0, 0.0, 0.025, -0.1, 0.02);
-            let column = o.child("prismatic", "link_0", Some(col), [0.0, 0.0, seat_z], [0.0; 3], [0.0, 0.0, 1.0], Some((0.0, lift)));
-            o.child("continuous", &column, Some(seat), [0.0, 0.0, 0.02 + GAP - seat_bottom], [0.0; 3], [0.0, 0.0, 1.0], None)
+            let column = o.child(
+                "prismatic",
+                "link_0",
+                Some(col),
+                [0.0, 0.0, seat_z],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                Some((0.0, lift)),
+            );
+            o.child(
+                "continuous",
+                &column,
+                Some(seat),
+                [0.0, 0.0, 0.02 + GAP - seat_bottom],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                None,
+            )
         } else {
             // PartNet-Mobility's slider+: prismatic into an empty helper, continuous into the seat.
             seat.cylinder_z(0.0, 0.0, 0.025, seat_bottom - 0.12, seat_bottom);
-            let helper = o.child("prismatic", "link_0", None, [0.0, 0.0, seat_z + GAP], [0.0; 3], [0.0, 0.0, 1.0], Some((0.0, lift)));
-            o.child("continuous", &helper, Some(seat), [0.0; 3], [0.0; 3], [0.0, 0.0, 1.0], None)
+            let helper = o.child(
+                "prismatic",
+                "link_0",
+                None,
+                [0.0, 0.0, seat_z + GAP],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                Some((0.0, lift)),
+            );
+            o.child(
+                "continuous",
+                &helper,
+                Some(seat),
+                [0.0; 3],
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                None,
+            )
         }
     } else {
-        o.child("fixed", "link_0", Some(seat), [0.0, 0.0, seat_z + GAP - seat_bottom], [0.0; 3], [1.0, 0.0, 0.0], None)
+        o.child(
+            "fixed",
+            "link_0",
+            Some(seat),
+            [0.0, 0.0, seat_z + GAP - seat_bottom],
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            None,
+        )
     };
     if armrests == 2 {
         for side in [-1.0, 1.0] {
@@ -454,7 +679,15 @@ fn chair<R: Rng>(rng: &mut R) -> Object {
             arm_boxes(&mut m, side);
             // Hinged at the foot of its post, beside the seat, so it folds back and stays attached.
             let pivot = [side * (seat_w / 2.0 + 0.02), seat_d / 2.0 - 0.075, seat_bottom + 0.01];
-            o.child("revolute", &seat_link, Some(m.relative_to(pivot)), pivot, [0.0; 3], [-1.0, 0.0, 0.0], Some((0.0, 1.2)));
+            o.child(
+                "revolute",
+                &seat_link,
+                Some(m.relative_to(pivot)),
+                pivot,
+                [0.0; 3],
+                [-1.0, 0.0, 0.0],
+                Some((0.0, 1.2)),
+            );
         }
     }
     let back_h = rng.random_range(0.35..0.6);
@@ -463,7 +696,15 @@ fn chair<R: Rng>(rng: &mut R) -> Object {
     let pivot = [0.0, seat_d / 2.0 + GAP, seat_bottom + seat_t + GAP];
     // A four-legged chair always reclines, so that every chair has a moving part.
     if !office || rng.random_bool(0.75) {
-        o.child("revolute", &seat_link, Some(back), pivot, [0.0; 3], [-1.0, 0.0, 0.0], Some((0.0, rng.random_range(0.25..0.45))));
+        o.child(
+            "revolute",
+            &seat_link,
+            Some(back),
+            pivot,
+            [0.0; 3],
+            [-1.0, 0.0, 0.0],
+            Some((0.0, rng.random_range(0.25..0.45))),
+        );
     } else {
         o.child("fixed", &seat_link, Some(back), pivot, [0.0; 3], [1.0, 0.0, 0.0], None);
     }
@@ -480,9 +721,26 @@ mod tests {
     #[test]
     fn catalog_objects_ingest_and_cover_motion_types() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = write_catalog(tmp.path(), &CatalogOptions { objects: 30, seed: 5, ..Default::default() }).unwrap().root;
+        let root = write_catalog(
+            tmp.path(),
+            &CatalogOptions {
+                objects: 30,
+                seed: 5,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+        .root;
         // A smaller catalog written over it names only its own objects.
-        let small = write_catalog(tmp.path(), &CatalogOptions { objects: 4, seed: 5, ..Default::default() }).unwrap();
+        let small = write_catalog(
+            tmp.path(),
+            &CatalogOptions {
+                objects: 4,
+                seed: 5,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         assert_eq!(small.objects.len(), 4);
         let objects = crate::urdf::object::discover(&root).unwrap();
         assert_eq!(objects.len(), 30);

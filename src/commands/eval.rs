@@ -68,16 +68,28 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let (net, gnn) = load_gnn(&args.run, &device)?;
     let split = if args.train_split { Split::Train } else { Split::Test };
     let data = crate::learn::data::ShardDataset::open(&args.data, split)?;
-    anyhow::ensure!(!data.is_empty(), "{}: the {split:?} split holds no sample", args.data.display());
+    anyhow::ensure!(
+        !data.is_empty(),
+        "{}: the {split:?} split holds no sample",
+        args.data.display()
+    );
     let seg = if args.gt_segmentation {
         None
     } else if args.run.join("seg").join("state.json").exists() {
         Some(crate::learn::seg::load_seg(&args.run, &device)?)
     } else {
-        eprintln!("khfarm: {} has no trained `seg` stage; only the ground-truth-segmentation table (train with --stage seg)", args.run.display());
+        eprintln!(
+            "khfarm: {} has no trained `seg` stage; only the ground-truth-segmentation table (train with --stage seg)",
+            args.run.display()
+        );
         None
     };
-    let graph_net = GraphNet { encoder: &encoder, ae: &ae, net: &net, gnn: &gnn };
+    let graph_net = GraphNet {
+        encoder: &encoder,
+        ae: &ae,
+        net: &net,
+        gnn: &gnn,
+    };
     let mut dumps = match &args.dump_predictions {
         Some(path) => Some(DumpWriter::create(path)?),
         None => None,
@@ -93,11 +105,33 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
                 check_data_type(&sample.record.data_type, args)?;
                 data_type = Some(sample.record.data_type.clone());
             }
-            anyhow::ensure!(data_type.as_deref() == Some(sample.record.data_type.as_str()), "{}: mixes clean and noisy samples", args.data.display());
+            anyhow::ensure!(
+                data_type.as_deref() == Some(sample.record.data_type.as_str()),
+                "{}: mixes clean and noisy samples",
+                args.data.display()
+            );
         }
         let kind = data_type.clone().expect("a sample was read");
-        let graphs: Vec<GraphExample> = samples.iter().map(|s| crate::learn::graph_data::graph_example(s, ae.points, crate::learn::graph_data::example_seed(args.seed, &s.record))).collect();
-        let ids: Vec<(String, u32, Vec<u16>)> = graphs.iter().map(|g| (g.object_id.clone(), g.pose_index, g.nodes.iter().map(|n| n.part).collect())).collect();
+        let graphs: Vec<GraphExample> = samples
+            .iter()
+            .map(|s| {
+                crate::learn::graph_data::graph_example(
+                    s,
+                    ae.points,
+                    crate::learn::graph_data::example_seed(args.seed, &s.record),
+                )
+            })
+            .collect();
+        let ids: Vec<(String, u32, Vec<u16>)> = graphs
+            .iter()
+            .map(|g| {
+                (
+                    g.object_id.clone(),
+                    g.pose_index,
+                    g.nodes.iter().map(|n| n.part).collect(),
+                )
+            })
+            .collect();
         let examples = encode(&encoder, graphs, ae.latent, &device);
         let predictions = predict(&net, &examples, gnn.latent, 32, &device);
         for ((example, prediction), (object, pose, parts)) in examples.iter().zip(&predictions).zip(&ids) {
@@ -107,7 +141,16 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             }
         }
         if let Some((seg, seg_config)) = &seg {
-            end_to_end(args, samples, &kind, &graph_net, (seg, seg_config), &device, &mut e2e, dumps.as_mut())?;
+            end_to_end(
+                args,
+                samples,
+                &kind,
+                &graph_net,
+                (seg, seg_config),
+                &device,
+                &mut e2e,
+                dumps.as_mut(),
+            )?;
         }
     }
     let data_type = data_type.expect("the split is not empty");
@@ -120,9 +163,29 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         segmentation: None,
         predicted_segmentation: None,
     };
-    print!("{}", format_structure(&report.gt_segmentation, &data_type, "Kinematic structure with ground-truth segmentation (paper's Table II layout; percent)"));
+    print!(
+        "{}",
+        format_structure(
+            &report.gt_segmentation,
+            &data_type,
+            "Kinematic structure with ground-truth segmentation (paper's Table II layout; percent)"
+        )
+    );
     if seg.is_some() {
-        let seg_rows: BTreeMap<String, SegmentationRow> = e2e.ap.iter().map(|(c, ap)| (c.clone(), SegmentationRow { samples: ap.samples(), map_50: ap.value(), paper: paper::segmentation_map(c, &data_type) })).collect();
+        let seg_rows: BTreeMap<String, SegmentationRow> = e2e
+            .ap
+            .iter()
+            .map(|(c, ap)| {
+                (
+                    c.clone(),
+                    SegmentationRow {
+                        samples: ap.samples(),
+                        map_50: ap.value(),
+                        paper: paper::segmentation_map(c, &data_type),
+                    },
+                )
+            })
+            .collect();
         let structure_rows = e2e.structure.rows(&data_type, false);
         println!();
         print!("{}", format_segmentation(&seg_rows, &data_type));
@@ -152,21 +215,32 @@ struct DumpWriter {
 
 impl DumpWriter {
     fn create(path: &std::path::Path) -> anyhow::Result<Self> {
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+        let dir = path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let open = |k: usize| -> anyhow::Result<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)> {
             let tmp = dir.join(format!(".{name}.{k}.tmp"));
             let file = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
             Ok((tmp, std::io::BufWriter::new(file)))
         };
-        Ok(Self { path: path.to_path_buf(), parts: [open(0)?, open(1)?], lines: 0 })
+        Ok(Self {
+            path: path.to_path_buf(),
+            parts: [open(0)?, open(1)?],
+            lines: 0,
+        })
     }
 
     fn write(&mut self, k: usize, line: &serde_json::Value) -> anyhow::Result<()> {
         let (tmp, out) = &mut self.parts[k];
         serde_json::to_writer(&mut *out, line).with_context(|| format!("cannot write {}", tmp.display()))?;
-        out.write_all(b"\n").with_context(|| format!("cannot write {}", tmp.display()))?;
+        out.write_all(b"\n")
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         self.lines += 1;
         Ok(())
     }
@@ -197,8 +271,14 @@ impl DumpWriter {
 /// `--noisy` must agree with the data type of the samples.
 fn check_data_type(kind: &str, args: &EvalArgs) -> anyhow::Result<()> {
     match (args.noisy, kind) {
-        (true, "clean") => anyhow::bail!("{} holds clean samples but --noisy was given; generate noisy scans with `khfarm generate --noisy`", args.data.display()),
-        (false, "noisy") => eprintln!("khfarm: {} holds noisy scans; comparing with the paper's noisy rows", args.data.display()),
+        (true, "clean") => anyhow::bail!(
+            "{} holds clean samples but --noisy was given; generate noisy scans with `khfarm generate --noisy`",
+            args.data.display()
+        ),
+        (false, "noisy") => eprintln!(
+            "khfarm: {} holds noisy scans; comparing with the paper's noisy rows",
+            args.data.display()
+        ),
         _ => {}
     }
     Ok(())
@@ -213,7 +293,11 @@ pub struct StructureTable {
 impl StructureTable {
     /// The graph network on ground-truth parts: nodes are the truth's.
     pub fn add(&mut self, e: &GnnExample, p: &GraphPrediction) {
-        let truth = GraphTruth { motion: e.motion.clone(), tree: e.tree.clone(), candidates: e.edges.clone() };
+        let truth = GraphTruth {
+            motion: e.motion.clone(),
+            tree: e.tree.clone(),
+            candidates: e.edges.clone(),
+        };
         self.each(&e.category, |errors| errors.add(&truth, p));
     }
 
@@ -232,8 +316,23 @@ impl StructureTable {
             .iter()
             .map(|(category, (samples, e))| {
                 let [e_type, e_exist, e_dir, e_root, tree_f1] = e.percent();
-                let paper = if with_paper { paper::structure(category, data_type) } else { None };
-                (category.clone(), StructureRow { samples: *samples, e_type, e_exist, e_dir, e_root, tree_f1, paper })
+                let paper = if with_paper {
+                    paper::structure(category, data_type)
+                } else {
+                    None
+                };
+                (
+                    category.clone(),
+                    StructureRow {
+                        samples: *samples,
+                        e_type,
+                        e_exist,
+                        e_dir,
+                        e_root,
+                        tree_f1,
+                        paper,
+                    },
+                )
             })
             .collect()
     }
@@ -242,19 +341,47 @@ impl StructureTable {
 pub fn format_structure(rows: &BTreeMap<String, StructureRow>, data_type: &str, title: &str) -> String {
     let mut out = format!("{title}\n");
     out += &format!("{:<33} | {:^40} | {:^40}\n", "", "khfarm", "paper");
-    out += &format!("{:<18} {:<6} {:>7} | {:>7} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>8}\n", "Category", "Data", "Samples", "E_type", "E_exist", "E_dir", "E_root", "Tree F1", "E_type", "E_exist", "E_dir", "E_root", "Tree F1");
-    let ordered = rows.iter().filter(|(c, _)| c.as_str() != OVERALL).chain(rows.iter().filter(|(c, _)| c.as_str() == OVERALL));
+    out += &format!(
+        "{:<18} {:<6} {:>7} | {:>7} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>8}\n",
+        "Category",
+        "Data",
+        "Samples",
+        "E_type",
+        "E_exist",
+        "E_dir",
+        "E_root",
+        "Tree F1",
+        "E_type",
+        "E_exist",
+        "E_dir",
+        "E_root",
+        "Tree F1"
+    );
+    let ordered = rows
+        .iter()
+        .filter(|(c, _)| c.as_str() != OVERALL)
+        .chain(rows.iter().filter(|(c, _)| c.as_str() == OVERALL));
     for (category, r) in ordered {
         let paper = match r.paper {
             Some(p) => format!("{:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2}", p[0], p[1], p[2], p[3], p[4]),
             None => format!("{:>40}", "-"),
         };
-        out += &format!("{:<18} {:<6} {:>7} | {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} | {paper}\n", category, data_type, r.samples, r.e_type, r.e_exist, r.e_dir, r.e_root, r.tree_f1);
+        out += &format!(
+            "{:<18} {:<6} {:>7} | {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} | {paper}\n",
+            category, data_type, r.samples, r.e_type, r.e_exist, r.e_dir, r.e_root, r.tree_f1
+        );
     }
     out
 }
 
-fn dump_line(object: &str, pose: u32, parts: &[u16], e: &GnnExample, p: &GraphPrediction, data_type: &str) -> serde_json::Value {
+fn dump_line(
+    object: &str,
+    pose: u32,
+    parts: &[u16],
+    e: &GnnExample,
+    p: &GraphPrediction,
+    data_type: &str,
+) -> serde_json::Value {
     serde_json::json!({
         "object_id": object,
         "pose_index": pose,
@@ -279,11 +406,20 @@ fn dump_line(object: &str, pose: u32, parts: &[u16], e: &GnnExample, p: &GraphPr
 
 pub fn format_segmentation(rows: &BTreeMap<String, SegmentationRow>, data_type: &str) -> String {
     let mut out = String::from("Part segmentation mAP at IoU 0.5 (paper's Table I layout)\n");
-    out += &format!("{:<18} {:<6} {:>7} | {:>7} | {:>7}\n", "Category", "Data", "Samples", "khfarm", "paper");
-    let ordered = rows.iter().filter(|(c, _)| c.as_str() != OVERALL).chain(rows.iter().filter(|(c, _)| c.as_str() == OVERALL));
+    out += &format!(
+        "{:<18} {:<6} {:>7} | {:>7} | {:>7}\n",
+        "Category", "Data", "Samples", "khfarm", "paper"
+    );
+    let ordered = rows
+        .iter()
+        .filter(|(c, _)| c.as_str() != OVERALL)
+        .chain(rows.iter().filter(|(c, _)| c.as_str() == OVERALL));
     for (category, r) in ordered {
         let paper = r.paper.map_or("-".to_string(), |p| format!("{p:.3}"));
-        out += &format!("{:<18} {:<6} {:>7} | {:>7.3} | {:>7}\n", category, data_type, r.samples, r.map_50, paper);
+        out += &format!(
+            "{:<18} {:<6} {:>7} | {:>7.3} | {:>7}\n",
+            category, data_type, r.samples, r.map_50, paper
+        );
     }
     out
 }
@@ -310,7 +446,16 @@ struct EndToEndTotals {
 /// score against the ground truth on the same points (predicted parts matched to
 /// ground-truth parts by Hungarian assignment on IoU, a match needing IoU > 0.5).
 #[allow(clippy::too_many_arguments)]
-fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, data_type: &str, graph_net: &GraphNet, (seg, seg_config): (&crate::learn::seg::SegNet, &crate::learn::seg::SegConfig), device: &crate::learn::backend::Device, totals: &mut EndToEndTotals, mut dumps: Option<&mut DumpWriter>) -> anyhow::Result<()> {
+fn end_to_end(
+    args: &EvalArgs,
+    block: Vec<crate::shard::reader::StoredSample>,
+    data_type: &str,
+    graph_net: &GraphNet,
+    (seg, seg_config): (&crate::learn::seg::SegNet, &crate::learn::seg::SegConfig),
+    device: &crate::learn::backend::Device,
+    totals: &mut EndToEndTotals,
+    mut dumps: Option<&mut DumpWriter>,
+) -> anyhow::Result<()> {
     use crate::dataset::graph::{connect_components, proximity_pairs};
     use crate::learn::graph_data::{graph_example, nodes_from_cloud};
     use crate::learn::hierarchy::Tree;
@@ -326,9 +471,27 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
     let subs: Vec<(StoredSample, Vec<[f32; 3]>, Vec<usize>)> = block
         .into_iter()
         .map(|sample| {
-            let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seg_seed(args.seed, &sample.record));
-            let cloud = LabelledCloud { points: idx.iter().map(|&i| sample.cloud.points[i]).collect(), part: idx.iter().map(|&i| sample.cloud.part[i]).collect(), motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect() };
-            (StoredSample { log_time: sample.log_time, record: sample.record, cloud, frames: Vec::new() }, normalised.points, idx)
+            let (normalised, idx) = seg_sample(
+                &sample.cloud,
+                sample.record.parts.len(),
+                seg_config.points,
+                seg_seed(args.seed, &sample.record),
+            );
+            let cloud = LabelledCloud {
+                points: idx.iter().map(|&i| sample.cloud.points[i]).collect(),
+                part: idx.iter().map(|&i| sample.cloud.part[i]).collect(),
+                motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect(),
+            };
+            (
+                StoredSample {
+                    log_time: sample.log_time,
+                    record: sample.record,
+                    cloud,
+                    frames: Vec::new(),
+                },
+                normalised.points,
+                idx,
+            )
         })
         .collect();
     let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n, _)| n.as_slice()).collect();
@@ -342,15 +505,29 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
         let n = sample.cloud.points.len();
         let ex_seed = crate::learn::graph_data::example_seed(args.seed, &sample.record);
         let truth = graph_example(sample, ae.points, ex_seed);
-        let truth_masks: Vec<Vec<bool>> = truth.nodes.iter().map(|node| sample.cloud.part.iter().map(|&p| p == node.part).collect()).collect();
-        let pred_masks: Vec<Vec<bool>> = parts.iter().map(|p| {
-            let mut m = vec![false; n];
-            for &i in &p.points {
-                m[i as usize] = true;
-            }
-            m
-        }).collect();
-        let seg_sample = SegmentationSample { truth: truth_masks.clone(), predicted: parts.iter().zip(&pred_masks).map(|(p, m)| (p.score as f64, m.clone())).collect() };
+        let truth_masks: Vec<Vec<bool>> = truth
+            .nodes
+            .iter()
+            .map(|node| sample.cloud.part.iter().map(|&p| p == node.part).collect())
+            .collect();
+        let pred_masks: Vec<Vec<bool>> = parts
+            .iter()
+            .map(|p| {
+                let mut m = vec![false; n];
+                for &i in &p.points {
+                    m[i as usize] = true;
+                }
+                m
+            })
+            .collect();
+        let seg_sample = SegmentationSample {
+            truth: truth_masks.clone(),
+            predicted: parts
+                .iter()
+                .zip(&pred_masks)
+                .map(|(p, m)| (p.score as f64, m.clone()))
+                .collect(),
+        };
         for key in [sample.record.category.as_str(), OVERALL] {
             totals.ap.entry(key.to_string()).or_default().add(&seg_sample, 0.5);
         }
@@ -363,13 +540,36 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
         }
         let (nodes, node_of) = nodes_from_cloud(&sample.cloud.points, &labels, parts.len(), ae.points, ex_seed);
         let assigned: Vec<usize> = (0..n).filter(|&i| labels[i] != u16::MAX).collect();
-        let labelled = LabelledCloud { points: assigned.iter().map(|&i| sample.cloud.points[i]).collect(), part: assigned.iter().map(|&i| labels[i]).collect(), motion: vec![0; assigned.len()] };
-        let pairs = connect_components(&labelled, parts.len(), &proximity_pairs(&labelled, parts.len(), sample.record.graph_threshold_m));
-        let edges: Vec<(usize, usize)> = pairs.iter().filter_map(|&(a, b)| Some((node_of[a as usize]?, node_of[b as usize]?))).collect();
+        let labelled = LabelledCloud {
+            points: assigned.iter().map(|&i| sample.cloud.points[i]).collect(),
+            part: assigned.iter().map(|&i| labels[i]).collect(),
+            motion: vec![0; assigned.len()],
+        };
+        let pairs = connect_components(
+            &labelled,
+            parts.len(),
+            &proximity_pairs(&labelled, parts.len(), sample.record.graph_threshold_m),
+        );
+        let edges: Vec<(usize, usize)> = pairs
+            .iter()
+            .filter_map(|&(a, b)| Some((node_of[a as usize]?, node_of[b as usize]?)))
+            .collect();
         let n_nodes = nodes.len();
         let matching = {
-            let weights: Vec<Vec<f64>> = nodes.iter().map(|node| truth_masks.iter().map(|t| iou(&pred_masks[node.part as usize], t)).collect()).collect();
-            max_weight_assignment(&weights).into_iter().enumerate().map(|(r, c)| c.filter(|&c| weights[r][c] > 0.5)).collect::<Vec<_>>()
+            let weights: Vec<Vec<f64>> = nodes
+                .iter()
+                .map(|node| {
+                    truth_masks
+                        .iter()
+                        .map(|t| iou(&pred_masks[node.part as usize], t))
+                        .collect()
+                })
+                .collect();
+            max_weight_assignment(&weights)
+                .into_iter()
+                .enumerate()
+                .map(|(r, c)| c.filter(|&c| weights[r][c] > 0.5))
+                .collect::<Vec<_>>()
         };
         matchings.push(matching);
         // Labels of the predicted graph are unknown (and unused by prediction).
@@ -383,17 +583,35 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
             edge_first_is_parent: vec![false; edges.len()],
             edges,
             motion: vec![0; n_nodes],
-            tree: Tree { root: 0, parent: (0..n_nodes).map(|i| (i > 0).then_some(0)).collect() },
+            tree: Tree {
+                root: 0,
+                parent: (0..n_nodes).map(|i| (i > 0).then_some(0)).collect(),
+            },
         });
         truth_parts.push(truth.nodes.iter().map(|n| n.part).collect::<Vec<u16>>());
         truth_graphs.push(truth);
     }
     let truth_examples = encode(&encoder, truth_graphs, ae.latent, device);
-    let pred_examples: Vec<GnnExample> = encode(&encoder, pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(), ae.latent, device);
+    let pred_examples: Vec<GnnExample> = encode(
+        &encoder,
+        pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(),
+        ae.latent,
+        device,
+    );
     let predictions = predict(&net, &pred_examples, gnn.latent, 32, device);
     let mut next = 0;
-    for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples.iter().zip(&subs).zip(&predicted).zip(&matchings).zip(&truth_parts) {
-        let truth_graph = GraphTruth { motion: truth.motion.clone(), tree: truth.tree.clone(), candidates: truth.edges.clone() };
+    for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples
+        .iter()
+        .zip(&subs)
+        .zip(&predicted)
+        .zip(&matchings)
+        .zip(&truth_parts)
+    {
+        let truth_graph = GraphTruth {
+            motion: truth.motion.clone(),
+            tree: truth.tree.clone(),
+            candidates: truth.edges.clone(),
+        };
         if parts.is_empty() {
             // Nothing segmented: every node and the root are wrong, the tree empty.
             totals.structure.each(&truth.category, |e| {
@@ -406,7 +624,9 @@ fn end_to_end(args: &EvalArgs, block: Vec<crate::shard::reader::StoredSample>, d
         }
         let (e, p) = (&pred_examples[next], &predictions[next]);
         next += 1;
-        totals.structure.each(&truth.category, |errors| errors.add_matched(&truth_graph, p, &e.edges, matching));
+        totals.structure.each(&truth.category, |errors| {
+            errors.add_matched(&truth_graph, p, &e.edges, matching)
+        });
         if let Some(d) = dumps.as_deref_mut() {
             d.end_to_end(&serde_json::json!({
                 "object_id": sample.record.object_id,

@@ -19,10 +19,12 @@ use rayon::prelude::*;
 use super::Outcome;
 use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
-use crate::dataset::{assign_splits, object_samples, Cloud, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes};
+use crate::dataset::noisy::ScanOptions;
+use crate::dataset::{
+    assign_splits, object_samples, Cloud, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes,
+};
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
-use crate::dataset::noisy::ScanOptions;
 use crate::render::{open as open_renderer, Renderer};
 use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
@@ -44,8 +46,15 @@ struct Planned {
 
 pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
     let config = GenerateConfig::resolve(args)?;
-    let threads = if config.threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { config.threads };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("cannot start worker threads")?;
+    let threads = if config.threads == 0 {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    } else {
+        config.threads
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start worker threads")?;
     pool.install(|| generate(&config, threads))
 }
 
@@ -54,13 +63,27 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     // Plan: find the objects.
     let mut sources = Vec::new();
     if config.input.is_empty() {
-        let opts = CatalogOptions { objects: config.objects.unwrap_or(DEFAULT_CATALOG_OBJECTS), seed: config.seed, categories: config.categories.clone() };
-        let written = write_catalog(&config.cache, &opts).with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
-        eprintln!("khfarm: wrote {} procedural objects to {}", opts.objects, written.root.display());
+        let opts = CatalogOptions {
+            objects: config.objects.unwrap_or(DEFAULT_CATALOG_OBJECTS),
+            seed: config.seed,
+            categories: config.categories.clone(),
+        };
+        let written = write_catalog(&config.cache, &opts)
+            .with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
+        eprintln!(
+            "khfarm: wrote {} procedural objects to {}",
+            opts.objects,
+            written.root.display()
+        );
         // Only this catalog's objects: the folder may hold more from an earlier, larger run.
         let canonical = |p: &std::path::Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
         let ours: std::collections::BTreeSet<PathBuf> = written.objects.iter().map(|p| canonical(p)).collect();
-        sources.extend(discover(&written.root).with_context(|| format!("cannot list {}", written.root.display()))?.into_iter().filter(|s| s.urdf.parent().is_some_and(|dir| ours.contains(&canonical(dir)))));
+        sources.extend(
+            discover(&written.root)
+                .with_context(|| format!("cannot list {}", written.root.display()))?
+                .into_iter()
+                .filter(|s| s.urdf.parent().is_some_and(|dir| ours.contains(&canonical(dir)))),
+        );
     } else {
         for input in &config.input {
             let found = discover(input).with_context(|| format!("cannot read input {}", input.display()))?;
@@ -77,13 +100,20 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let mut seen = std::collections::BTreeSet::new();
     for s in &sources {
         if !seen.insert(&s.id) {
-            bail!("two inputs give the object id '{}' ({}); pass distinct folders", s.id, s.urdf.display());
+            bail!(
+                "two inputs give the object id '{}' ({}); pass distinct folders",
+                s.id,
+                s.urdf.display()
+            );
         }
     }
     let mesh_roots: Vec<PathBuf> = config
         .mesh_root
         .iter()
-        .map(|r| r.canonicalize().with_context(|| format!("--mesh-root {} does not exist", r.display())))
+        .map(|r| {
+            r.canonicalize()
+                .with_context(|| format!("--mesh-root {} does not exist", r.display()))
+        })
         .collect::<anyhow::Result<_>>()?;
 
     // Plan: parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
@@ -93,11 +123,18 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
             let clock = Instant::now();
             let result = crate::urdf::read_file(&s.urdf, &Default::default())
                 .map_err(|e| e.to_string())
-                .and_then(|urdf| KinematicModel::from_urdf(&urdf).map(|m| (m, urdf.filled_defaults)).map_err(|e| e.to_string()));
+                .and_then(|urdf| {
+                    KinematicModel::from_urdf(&urdf)
+                        .map(|m| (m, urdf.filled_defaults))
+                        .map_err(|e| e.to_string())
+                });
             (result, clock.elapsed())
         })
         .collect();
-    let times = StageTimes { parse: parsed.iter().map(|(_, t)| *t).sum(), ..Default::default() };
+    let times = StageTimes {
+        parse: parsed.iter().map(|(_, t)| *t).sum(),
+        ..Default::default()
+    };
     let parsed = parsed.into_iter().map(|(r, _)| r);
     let mut skipped_objects: Vec<SkippedObject> = Vec::new();
     let mut planned = Vec::new();
@@ -106,12 +143,26 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         match result {
             Ok((model, filled_defaults)) => {
                 let category = category(&source.urdf);
-                planned.push(Planned { source, rel_source, category, model, filled_defaults, split: Split::Train });
+                planned.push(Planned {
+                    source,
+                    rel_source,
+                    category,
+                    model,
+                    filled_defaults,
+                    split: Split::Train,
+                });
             }
-            Err(reason) => skipped_objects.push(SkippedObject { id: source.id.clone(), source: rel_source, reason }),
+            Err(reason) => skipped_objects.push(SkippedObject {
+                id: source.id.clone(),
+                source: rel_source,
+                reason,
+            }),
         }
     }
-    let ids: Vec<(String, String)> = planned.iter().map(|p| (p.source.id.clone(), p.category.clone())).collect();
+    let ids: Vec<(String, String)> = planned
+        .iter()
+        .map(|p| (p.source.id.clone(), p.category.clone()))
+        .collect();
     let splits = assign_splits(&ids, config.seed, config.test_fraction);
     for p in &mut planned {
         p.split = splits[&p.source.id];
@@ -120,7 +171,10 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         eprintln!("khfarm: skipped {}: {}", s.id, s.reason);
     }
     if planned.is_empty() {
-        bail!("none of the {} objects could be read (see above)", skipped_objects.len());
+        bail!(
+            "none of the {} objects could be read (see above)",
+            skipped_objects.len()
+        );
     }
 
     // Run.
@@ -132,12 +186,29 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         min_part_points: config.min_part_points,
         seed: config.seed,
     };
-    let shard_opts = ShardOptions { shard_samples: config.shard_samples, save_depth: config.save_depth, ..Default::default() };
+    let shard_opts = ShardOptions {
+        shard_samples: config.shard_samples,
+        save_depth: config.save_depth,
+        ..Default::default()
+    };
     std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
-    let writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test].into_iter().map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone()))).collect();
+    let writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test]
+        .into_iter()
+        .map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone())))
+        .collect();
     let total_samples = (planned.len() * config.poses) as u64;
     let progress = progress_bar(total_samples);
-    let mut state = RunState { writers, objects: Vec::new(), skipped_objects, skipped_samples: Vec::new(), times, progress: &progress, objects_done: 0, total_objects: planned.len(), poses: config.poses };
+    let mut state = RunState {
+        writers,
+        objects: Vec::new(),
+        skipped_objects,
+        skipped_samples: Vec::new(),
+        times,
+        progress: &progress,
+        objects_done: 0,
+        total_objects: planned.len(),
+        poses: config.poses,
+    };
     // Renderers (a GPU device each) are made once per worker and handed back after each object.
     let scan_opts = ScanOptions {
         views: config.views,
@@ -149,7 +220,12 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
     if config.noisy {
         let first = open_renderer(config.renderer);
-        eprintln!("khfarm: noisy scans: {} views, sensor {:?}, renderer {}", config.views, config.sensor, first.name());
+        eprintln!(
+            "khfarm: noisy scans: {} views, sensor {:?}, renderer {}",
+            config.views,
+            config.sensor,
+            first.name()
+        );
         renderers.lock().unwrap().push(first);
     }
     let compute = |chunk: &[Planned]| -> Vec<Result<ObjectSamples, String>> {
@@ -161,11 +237,26 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
                 let clock = Instant::now();
                 let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
                 let load_meshes = clock.elapsed();
-                let info = ObjectInfo { id: &p.source.id, category: &p.category, source: &p.rel_source, split: p.split };
+                let info = ObjectInfo {
+                    id: &p.source.id,
+                    category: &p.category,
+                    source: &p.rel_source,
+                    split: p.split,
+                };
                 let mut result = if config.noisy {
                     let taken = renderers.lock().unwrap().pop();
                     let mut renderer = taken.unwrap_or_else(|| open_renderer(config.renderer));
-                    let result = object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Noisy { opts: &scan_opts, renderer: &mut renderer, save_depth: config.save_depth });
+                    let result = object_samples(
+                        &p.model,
+                        &geometry,
+                        &info,
+                        &sample_opts,
+                        Cloud::Noisy {
+                            opts: &scan_opts,
+                            renderer: &mut renderer,
+                            save_depth: config.save_depth,
+                        },
+                    );
                     renderers.lock().unwrap().push(renderer);
                     result
                 } else {
@@ -181,14 +272,24 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
     let mut pending: Option<(&[Planned], Vec<Result<ObjectSamples, String>>)> = None;
     for chunk in planned.chunks(batch) {
-        let (written, results) = rayon::join(|| pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)), || compute(chunk));
+        let (written, results) = rayon::join(
+            || pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)),
+            || compute(chunk),
+        );
         written?;
         pending = Some((chunk, results));
     }
     if let Some((c, r)) = pending.take() {
         state.write_batch(c, r)?;
     }
-    let RunState { writers, objects, mut skipped_objects, skipped_samples, mut times, .. } = state;
+    let RunState {
+        writers,
+        objects,
+        mut skipped_objects,
+        skipped_samples,
+        mut times,
+        ..
+    } = state;
     progress.finish_and_clear();
 
     let clock = Instant::now();
@@ -226,7 +327,8 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let manifest_path = config.out.join("manifest.json");
     let mut text = serde_json::to_string_pretty(&manifest)?;
     text.push('\n');
-    write_atomic(&manifest_path, text.as_bytes()).with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    write_atomic(&manifest_path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", manifest_path.display()))?;
 
     let secs = started.elapsed().as_secs_f64();
     let samples = totals.train_samples + totals.test_samples;
@@ -251,13 +353,24 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         let total: f64 = times.rows().iter().map(|r| r.1).sum();
         eprintln!("khfarm: thread time by stage (all threads, summed):");
         for (stage, secs) in times.rows() {
-            eprintln!("  {stage:<36} {secs:>9.3} s {:>6.1}%  {:>8.3} ms/sample", 100.0 * secs / total.max(1e-12), 1e3 * secs / (samples.max(1) as f64));
+            eprintln!(
+                "  {stage:<36} {secs:>9.3} s {:>6.1}%  {:>8.3} ms/sample",
+                100.0 * secs / total.max(1e-12),
+                1e3 * secs / (samples.max(1) as f64)
+            );
         }
     }
     if samples == 0 {
-        bail!("no sample was written: every object or pose was skipped (reasons in {})", manifest_path.display());
+        bail!(
+            "no sample was written: every object or pose was skipped (reasons in {})",
+            manifest_path.display()
+        );
     }
-    Ok(if totals.skipped_objects + totals.skipped_samples > 0 { Outcome::Partial } else { Outcome::Success })
+    Ok(if totals.skipped_objects + totals.skipped_samples > 0 {
+        Outcome::Partial
+    } else {
+        Outcome::Success
+    })
 }
 
 /// What the writing side of the run accumulates, in plan order.
@@ -279,19 +392,30 @@ impl RunState<'_> {
             self.objects_done += 1;
             match result {
                 Err(reason) => {
-                    self.progress.suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
-                    self.skipped_objects.push(SkippedObject { id: p.source.id.clone(), source: p.rel_source.clone(), reason });
+                    self.progress
+                        .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
+                    self.skipped_objects.push(SkippedObject {
+                        id: p.source.id.clone(),
+                        source: p.rel_source.clone(),
+                        reason,
+                    });
                 }
                 Ok(mut result) => {
                     let clock = Instant::now();
                     let writer = self.writers.get_mut(&p.split).unwrap();
                     for sample in &result.samples {
-                        writer.write(sample).with_context(|| format!("writing {}", p.source.id))?;
+                        writer
+                            .write(sample)
+                            .with_context(|| format!("writing {}", p.source.id))?;
                     }
                     result.times.write = clock.elapsed();
                     self.times += result.times;
                     for (pose, reason) in &result.skipped {
-                        self.skipped_samples.push(SkippedSample { object: p.source.id.clone(), pose: *pose, reason: reason.clone() });
+                        self.skipped_samples.push(SkippedSample {
+                            object: p.source.id.clone(),
+                            pose: *pose,
+                            reason: reason.clone(),
+                        });
                     }
                     self.objects.push(ObjectEntry {
                         id: p.source.id.clone(),
@@ -309,7 +433,8 @@ impl RunState<'_> {
                 }
             }
             self.progress.inc(self.poses as u64);
-            self.progress.set_message(format!("{}/{} objects", self.objects_done, self.total_objects));
+            self.progress
+                .set_message(format!("{}/{} objects", self.objects_done, self.total_objects));
         }
         Ok(())
     }
@@ -320,13 +445,20 @@ fn progress_bar(len: u64) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} samples {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} samples {per_sec} ETA {eta} {msg}")
+            .unwrap()
+            .progress_chars("=> "),
+    );
     bar
 }
 
 fn relative(path: &Path, root: &Path) -> String {
     let rel = path.strip_prefix(root).unwrap_or(path);
-    let root_name = root.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let root_name = root
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     format!("{root_name}/{}", rel.display())
 }
 
@@ -339,7 +471,8 @@ fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry]) -> anyho
             let name = e.file_name().to_string_lossy().to_string();
             let rel = format!("{}/{name}", split.name());
             if name.starts_with("shard-") && name.ends_with(".mcap") && !shards.iter().any(|s| s.path == rel) {
-                std::fs::remove_file(e.path()).with_context(|| format!("cannot remove stale shard {}", e.path().display()))?;
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("cannot remove stale shard {}", e.path().display()))?;
             }
         }
     }

@@ -9,8 +9,8 @@ use super::inspect::{joint_values, load};
 use super::Outcome;
 use crate::cli::ScanArgs;
 use crate::dataset::noisy::{fuse_views, object_pixels, render_with_projectors, rig, simulate_views, ScanOptions};
-use crate::kinematics::pose::derive_seed;
 use crate::kinematics::iso_to_rows;
+use crate::kinematics::pose::derive_seed;
 use crate::output::{write_depth_exr, write_part_png, write_ply, write_preview_png};
 use crate::render::{open, Camera, PosedScene};
 use crate::scene::load_geometry;
@@ -22,15 +22,27 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     let q = joint_values(&model, &args.joints)?;
     let mut roots = vec![source.root.clone()];
     for r in &args.mesh_root {
-        roots.push(r.canonicalize().with_context(|| format!("--mesh-root {} does not exist", r.display()))?);
+        roots.push(
+            r.canonicalize()
+                .with_context(|| format!("--mesh-root {} does not exist", r.display()))?,
+        );
     }
     let geometry = load_geometry(&model, &roots, &MeshLimits::default())?;
     let world_from_part = model.part_poses(&model.forward(&q));
     let scene = PosedScene::new(&geometry, &world_from_part, Some(50.0));
     let sensor = SensorModel::of_kind(args.sensor);
-    let opts = ScanOptions { views: args.views, sensor: sensor.clone(), ..Default::default() };
+    let opts = ScanOptions {
+        views: args.views,
+        sensor: sensor.clone(),
+        ..Default::default()
+    };
     let cameras: Vec<Camera> = match (args.eye, args.target) {
-        (Some(eye), Some(target)) => vec![Camera::look_at(sensor.intrinsics, Point3::from(eye), Point3::from(target), Vector3::z())],
+        (Some(eye), Some(target)) => vec![Camera::look_at(
+            sensor.intrinsics,
+            Point3::from(eye),
+            Point3::from(target),
+            Vector3::z(),
+        )],
         (None, None) => {
             let mut opts = opts.clone();
             if let Some(d) = args.distance {
@@ -44,11 +56,21 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         _ => bail!("--eye and --target go together"),
     };
     let mut renderer = open(args.renderer);
-    eprintln!("khfarm: scanning {} ({category}) from {} views with {}", source.id, cameras.len(), renderer.name());
+    eprintln!(
+        "khfarm: scanning {} ({category}) from {} views with {}",
+        source.id,
+        cameras.len(),
+        renderer.name()
+    );
     let clock = std::time::Instant::now();
     let frames = render_with_projectors(&scene, &cameras, &sensor, &mut renderer)?;
     let render_ms = clock.elapsed().as_secs_f64() * 1e3;
-    eprintln!("khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)", frames.len(), cameras.len(), render_ms / frames.len() as f64);
+    eprintln!(
+        "khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)",
+        frames.len(),
+        cameras.len(),
+        render_ms / frames.len() as f64
+    );
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let views = simulate_views(&frames, &cameras, &sensor, args.seed);
     let mut empty_views = Vec::new();
@@ -70,7 +92,15 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     }
     let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
     let min_part_points = crate::dataset::SampleOptions::default().min_part_points;
-    let (cloud, observed, _) = fuse_views(&views, &motions, geometry.rest_diagonal_m, args.points, min_part_points, &opts, args.seed);
+    let (cloud, observed, _) = fuse_views(
+        &views,
+        &motions,
+        geometry.rest_diagonal_m,
+        args.points,
+        min_part_points,
+        &opts,
+        args.seed,
+    );
     write_ply(&args.out.join("fused.ply"), &cloud)?;
     let summary = serde_json::json!({
         "object": source.id, "category": category, "renderer": renderer.name(),
@@ -78,8 +108,16 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         "sensor": sensor, "views": view_json, "fused_points": cloud.points.len(), "observed_points": observed,
         "joint_values": model.joints.iter().enumerate().filter(|(_, j)| j.is_moving()).map(|(i, j)| (j.name.clone(), q.0[i])).collect::<std::collections::BTreeMap<_, _>>(),
     });
-    crate::shard::write_atomic(&args.out.join("scan.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
-    eprintln!("khfarm: wrote {} views and fused.ply ({} points from {observed} observed) to {}", cameras.len(), cloud.points.len(), args.out.display());
+    crate::shard::write_atomic(
+        &args.out.join("scan.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    eprintln!(
+        "khfarm: wrote {} views and fused.ply ({} points from {observed} observed) to {}",
+        cameras.len(),
+        cloud.points.len(),
+        args.out.display()
+    );
     if !empty_views.is_empty() {
         eprintln!("khfarm: views {empty_views:?} measured no pixel of the object");
         return Ok(Outcome::Partial);

@@ -15,15 +15,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::Outcome;
 use crate::cli::{Stage, TrainArgs};
 use crate::dataset::Split;
-use crate::learn::ae::{load_encoder, train_ae, AeConfig, AeTrainOptions};
-use crate::learn::gnn::GnnConfig;
-use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
 use crate::learn::ae::PointNetEncoder;
+use crate::learn::ae::{load_encoder, train_ae, AeConfig, AeTrainOptions};
 use crate::learn::data::{for_each_sample, DiskDataset, DiskWriter};
+use crate::learn::gnn::GnnConfig;
 use crate::learn::gnn_train::GnnExample;
+use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
 use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
 use burn::data::dataset::Dataset;
-
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -52,18 +51,29 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
 /// (other stages kept).
 fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> anyhow::Result<()> {
     let path = args.out.join("config.json");
-    let mut all: serde_json::Map<String, serde_json::Value> = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    let mut all: serde_json::Map<String, serde_json::Value> = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
     all.insert("backend".into(), args.backend.name().into());
     let mut resolved = resolved;
     resolved["data"] = serde_json::json!(args.data);
     all.insert(stage.into(), resolved);
-    Ok(crate::shard::write_atomic(&path, serde_json::to_string_pretty(&all)?.as_bytes())?)
+    Ok(crate::shard::write_atomic(
+        &path,
+        serde_json::to_string_pretty(&all)?.as_bytes(),
+    )?)
 }
 
 /// The parts of the train split of every `--data` folder (in the order given; only poses
 /// under `poses_per_object`), `points` normalised points each, written to
 /// `RUN_DIR/ae/parts.tmp` and read back from there while training.
-fn part_dataset(args: &TrainArgs, points: usize, seed: u64, poses_per_object: u32) -> anyhow::Result<DiskDataset<Vec<[f32; 3]>>> {
+fn part_dataset(
+    args: &TrainArgs,
+    points: usize,
+    seed: u64,
+    poses_per_object: u32,
+) -> anyhow::Result<DiskDataset<Vec<[f32; 3]>>> {
     let path = stage_file(args, "ae", "parts.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
     for_each_sample(&args.data, Split::Train, |sample| {
@@ -80,7 +90,13 @@ fn part_dataset(args: &TrainArgs, points: usize, seed: u64, poses_per_object: u3
 /// The train split of every `--data` folder as encoded graph examples (the frozen encoder's
 /// latents), encoded `ENCODE_BLOCK` samples at a time into `RUN_DIR/gnn/graphs.tmp`; also
 /// returns how many nodes they have.
-fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, seed: u64, device: &crate::learn::backend::Device) -> anyhow::Result<(DiskDataset<GnnExample>, usize)> {
+fn graph_dataset(
+    args: &TrainArgs,
+    encoder: &PointNetEncoder,
+    ae: &AeConfig,
+    seed: u64,
+    device: &crate::learn::backend::Device,
+) -> anyhow::Result<(DiskDataset<GnnExample>, usize)> {
     const ENCODE_BLOCK: usize = 64;
     let path = stage_file(args, "gnn", "graphs.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
@@ -106,7 +122,11 @@ fn graph_dataset(args: &TrainArgs, encoder: &PointNetEncoder, ae: &AeConfig, see
 
 /// The train split of every `--data` folder as segmentation samples (`points` drawn per
 /// cloud, `None`: every stored point), read in order into `RUN_DIR/seg/clouds.tmp`.
-fn cloud_dataset(args: &TrainArgs, points: Option<usize>, seed: u64) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
+fn cloud_dataset(
+    args: &TrainArgs,
+    points: Option<usize>,
+    seed: u64,
+) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
     let clouds = crate::learn::seg::SegDataset::open(&args.data, Split::Train, points, seed)?;
     let mut writer = DiskWriter::create(&stage_file(args, "seg", "clouds.tmp")?)?;
     for i in 0..clouds.len() {
@@ -117,10 +137,18 @@ fn cloud_dataset(args: &TrainArgs, points: Option<usize>, seed: u64) -> anyhow::
 
 /// True (and says so) when RUN_DIR already holds `epochs` epochs of `stage` with `config`:
 /// nothing to prepare or train.
-fn already_trained<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(args: &TrainArgs, stage: &str, config: &C, epochs: usize) -> anyhow::Result<bool> {
+fn already_trained<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(
+    args: &TrainArgs,
+    stage: &str,
+    config: &C,
+    epochs: usize,
+) -> anyhow::Result<bool> {
     let done = crate::learn::checkpoint::Checkpoint::completed(&args.out, stage, config, epochs)?;
     if done {
-        eprintln!("khfarm: {} already holds {epochs} {stage} epochs; nothing to do", args.out.display());
+        eprintln!(
+            "khfarm: {} already holds {epochs} {stage} epochs; nothing to do",
+            args.out.display()
+        );
     }
     Ok(done)
 }
@@ -142,14 +170,27 @@ struct StageBar {
 impl StageBar {
     fn new(stage: &'static str, items: usize, batch: usize, epochs: usize) -> Self {
         let steps_per_epoch = items.div_ceil(batch.max(1)) as u64;
-        let bar = if std::io::stderr().is_terminal() { ProgressBar::new(steps_per_epoch * epochs as u64) } else { ProgressBar::hidden() };
-        bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}").unwrap().progress_chars("=> "));
-        Self { stage, bar, steps_per_epoch }
+        let bar = if std::io::stderr().is_terminal() {
+            ProgressBar::new(steps_per_epoch * epochs as u64)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}")
+                .unwrap()
+                .progress_chars("=> "),
+        );
+        Self {
+            stage,
+            bar,
+            steps_per_epoch,
+        }
     }
 
     fn step(&self, epoch: usize, step: usize, loss: f64) {
         self.bar.set_position(epoch as u64 * self.steps_per_epoch + step as u64);
-        self.bar.set_message(format!("{} epoch {epoch} loss {loss:.5}", self.stage));
+        self.bar
+            .set_message(format!("{} epoch {epoch} loss {loss:.5}", self.stage));
     }
 
     fn finish(&self) {
@@ -158,20 +199,44 @@ impl StageBar {
 }
 
 fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
-    let config = AeConfig { points: args.points, ..Default::default() };
+    let config = AeConfig {
+        points: args.points,
+        ..Default::default()
+    };
     let defaults = AeTrainOptions::default();
-    let opts = AeTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), seed: args.seed, ..defaults };
+    let opts = AeTrainOptions {
+        epochs: args.epochs.unwrap_or(defaults.epochs),
+        batch: args.batch.unwrap_or(defaults.batch),
+        lr: args.lr.unwrap_or(defaults.lr),
+        seed: args.seed,
+        ..defaults
+    };
     if already_trained(args, "ae", &config, opts.epochs)? {
         return Ok(());
     }
     let parts = part_dataset(args, config.points, opts.seed, opts.poses_per_object)?;
-    record_config(args, "ae", serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }))?;
-    eprintln!("khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})", parts.len(), opts.epochs, opts.batch, opts.lr);
+    record_config(
+        args,
+        "ae",
+        serde_json::json!({ "model": config, "train": opts, "parts": parts.len() }),
+    )?;
+    eprintln!(
+        "khfarm: training the part autoencoder on {} parts ({} epochs, batch {}, Nesterov SGD lr {})",
+        parts.len(),
+        opts.epochs,
+        opts.batch,
+        opts.lr
+    );
     let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
-    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
+    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| {
+        bar.step(e, s, l)
+    })?;
     bar.finish();
     for log in &logs {
-        eprintln!("khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)", log.epoch, log.loss, log.steps, log.parts_per_s);
+        eprintln!(
+            "khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)",
+            log.epoch, log.loss, log.steps, log.parts_per_s
+        );
     }
     Ok(())
 }
@@ -179,19 +244,46 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
 fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.out, &device)?;
-    let config = GnnConfig { latent: ae.latent, ..Default::default() };
+    let config = GnnConfig {
+        latent: ae.latent,
+        ..Default::default()
+    };
     let defaults = GnnTrainOptions::default();
-    let opts = GnnTrainOptions { epochs: args.epochs.unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.lr.unwrap_or(defaults.lr), augment: args.augment, seed: args.seed };
+    let opts = GnnTrainOptions {
+        epochs: args.epochs.unwrap_or(defaults.epochs),
+        batch: args.batch.unwrap_or(defaults.batch),
+        lr: args.lr.unwrap_or(defaults.lr),
+        augment: args.augment,
+        seed: args.seed,
+    };
     if already_trained(args, "gnn", &config, opts.epochs)? {
         return Ok(());
     }
     let clock = std::time::Instant::now();
     let (examples, nodes) = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
-    eprintln!("khfarm: encoded {} graphs ({} parts) in {:.1} s", examples.len(), nodes, clock.elapsed().as_secs_f64());
-    record_config(args, "gnn", serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }))?;
-    eprintln!("khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})", examples.len(), opts.epochs, opts.batch, opts.lr, if opts.augment { ", augmented" } else { "" });
+    eprintln!(
+        "khfarm: encoded {} graphs ({} parts) in {:.1} s",
+        examples.len(),
+        nodes,
+        clock.elapsed().as_secs_f64()
+    );
+    record_config(
+        args,
+        "gnn",
+        serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }),
+    )?;
+    eprintln!(
+        "khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})",
+        examples.len(),
+        opts.epochs,
+        opts.batch,
+        opts.lr,
+        if opts.augment { ", augmented" } else { "" }
+    );
     let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
-    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |e, s, l| bar.step(e, s, l))?;
+    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |e, s, l| {
+        bar.step(e, s, l)
+    })?;
     bar.finish();
     for log in &logs {
         let [m, r, e, d] = log.parts;
@@ -202,21 +294,58 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
 
 fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
     use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
-    let config = SegConfig { points: args.seg_points, local_neighbours: args.seg_local_neighbours, shape_neighbours: args.seg_shape_neighbours, pooled_confidence: !args.seg_global_confidence, ..Default::default() };
+    let config = SegConfig {
+        points: args.seg_points,
+        local_neighbours: args.seg_local_neighbours,
+        shape_neighbours: args.seg_shape_neighbours,
+        pooled_confidence: !args.seg_global_confidence,
+        ..Default::default()
+    };
     let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions { epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs), batch: args.batch.unwrap_or(defaults.batch), lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr), augment: args.augment, scale_jitter: args.seg_scale_jitter, assignment_weight: args.seg_assignment_weight, balanced_assignment: !args.seg_unbalanced, cosine: args.seg_cosine, hard_confidence: !args.seg_soft_confidence, redraw: !args.seg_fixed_draw, seed: args.seed };
+    let opts = SegTrainOptions {
+        epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs),
+        batch: args.batch.unwrap_or(defaults.batch),
+        lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr),
+        augment: args.augment,
+        scale_jitter: args.seg_scale_jitter,
+        assignment_weight: args.seg_assignment_weight,
+        balanced_assignment: !args.seg_unbalanced,
+        cosine: args.seg_cosine,
+        hard_confidence: !args.seg_soft_confidence,
+        redraw: !args.seg_fixed_draw,
+        seed: args.seed,
+    };
     if already_trained(args, "seg", &config, opts.epochs)? {
         return Ok(());
     }
     let samples = cloud_dataset(args, (!opts.redraw).then_some(config.points), opts.seed)?;
-    record_config(args, "seg", serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }))?;
-    eprintln!("khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})", samples.len(), config.points, opts.epochs, opts.batch, opts.lr, match (opts.augment, opts.scale_jitter > 0.0) {
-        (true, _) => ", augmented".to_string(),
-        (false, true) => format!(", scale jitter {}", opts.scale_jitter),
-        (false, false) => String::new(),
-    } + if opts.redraw { ", drawn anew every epoch" } else { "" });
+    record_config(
+        args,
+        "seg",
+        serde_json::json!({ "model": config, "train": opts, "clouds": samples.len() }),
+    )?;
+    eprintln!(
+        "khfarm: training the segmentation network on {} clouds of {} points ({} epochs, batch {}, Adam lr {}{})",
+        samples.len(),
+        config.points,
+        opts.epochs,
+        opts.batch,
+        opts.lr,
+        match (opts.augment, opts.scale_jitter > 0.0) {
+            (true, _) => ", augmented".to_string(),
+            (false, true) => format!(", scale jitter {}", opts.scale_jitter),
+            (false, false) => String::new(),
+        } + if opts.redraw { ", drawn anew every epoch" } else { "" }
+    );
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
-    let logs = train_seg(&samples, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| bar.step(e, s, l))?;
+    let logs = train_seg(
+        &samples,
+        &config,
+        &opts,
+        &args.out,
+        &args.backend.device()?,
+        |e, s, l| bar.step(e, s, l),
+    )?;
     bar.finish();
     for log in &logs {
         let [m, i, c, a] = log.parts;

@@ -43,7 +43,11 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
     let [nx, ny, nz] = dims(cell);
     let inv = 1.0 / cell;
     let coord = |p: &[f32; 3], k: usize, d: usize| ((((p[k] - lo[k]) as f64) * inv) as usize).min(d - 1);
-    let cell_of: Vec<u32> = cloud.points.iter().map(|p| ((coord(p, 0, nx) * ny + coord(p, 1, ny)) * nz + coord(p, 2, nz)) as u32).collect();
+    let cell_of: Vec<u32> = cloud
+        .points
+        .iter()
+        .map(|p| ((coord(p, 0, nx) * ny + coord(p, 1, ny)) * nz + coord(p, 2, nz)) as u32)
+        .collect();
     // Counting sort by cell, then by part within each cell.
     let ncells = nx * ny * nz;
     let mut start = vec![0u32; ncells + 1];
@@ -190,7 +194,15 @@ pub fn connect_components(cloud: &LabelledCloud, parts: usize, pairs: &[(u16, u1
             members[*p as usize].push(q);
         }
     }
-    let strided: Vec<Vec<[f32; 3]>> = members.iter().map(|m| m.iter().step_by(m.len().div_ceil(CONNECT_POINTS).max(1)).copied().collect()).collect();
+    let strided: Vec<Vec<[f32; 3]>> = members
+        .iter()
+        .map(|m| {
+            m.iter()
+                .step_by(m.len().div_ceil(CONNECT_POINTS).max(1))
+                .copied()
+                .collect()
+        })
+        .collect();
     let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
     for (i, &a) in seen.iter().enumerate() {
         for &b in &seen[i + 1..] {
@@ -228,7 +240,12 @@ pub fn label_edges(pairs: &[(u16, u16)], tree: &[(PartId, PartId)]) -> (Vec<Grap
                 let (p, c) = (p.0 as u16, c.0 as u16);
                 ((p == a && c == b) || (p == b && c == a)).then_some(p)
             });
-            GraphEdge { a, b, in_tree: parent.is_some(), parent }
+            GraphEdge {
+                a,
+                b,
+                in_tree: parent.is_some(),
+                parent,
+            }
         })
         .collect();
     let violations = tree
@@ -257,7 +274,11 @@ mod tests {
             for _ in 0..n {
                 let part: u16 = rng.random_range(0..parts as u16);
                 let c = part as f32 * 0.3;
-                cloud.points.push([c + rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2), rng.random_range(-0.5..0.5)]);
+                cloud.points.push([
+                    c + rng.random_range(-0.2..0.2),
+                    rng.random_range(-0.2..0.2),
+                    rng.random_range(-0.5..0.5),
+                ]);
                 cloud.part.push(part);
                 cloud.motion.push(0);
             }
@@ -272,7 +293,11 @@ mod tests {
                     }
                 }
             }
-            assert_eq!(proximity_pairs(&cloud, parts, t), brute.into_iter().collect::<Vec<_>>(), "threshold {t}");
+            assert_eq!(
+                proximity_pairs(&cloud, parts, t),
+                brute.into_iter().collect::<Vec<_>>(),
+                "threshold {t}"
+            );
         }
     }
 
@@ -281,8 +306,24 @@ mod tests {
         let tree = [(PartId(0), PartId(1)), (PartId(1), PartId(2)), (PartId(0), PartId(3))];
         let (edges, missing) = label_edges(&[(0, 1), (0, 2), (1, 2)], &tree);
         assert_eq!(missing, 1);
-        assert_eq!(edges[0], GraphEdge { a: 0, b: 1, in_tree: true, parent: Some(0) });
-        assert_eq!(edges[1], GraphEdge { a: 0, b: 2, in_tree: false, parent: None });
+        assert_eq!(
+            edges[0],
+            GraphEdge {
+                a: 0,
+                b: 1,
+                in_tree: true,
+                parent: Some(0)
+            }
+        );
+        assert_eq!(
+            edges[1],
+            GraphEdge {
+                a: 0,
+                b: 2,
+                in_tree: false,
+                parent: None
+            }
+        );
         assert_eq!(edges[2].parent, Some(1));
     }
 

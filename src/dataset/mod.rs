@@ -41,7 +41,14 @@ pub struct SampleOptions {
 
 impl Default for SampleOptions {
     fn default() -> Self {
-        Self { poses: 18, points: 10_000, max_draws: 20, graph_threshold_rel: 0.05, min_part_points: 50, seed: 0 }
+        Self {
+            poses: 18,
+            points: 10_000,
+            max_draws: 20,
+            graph_threshold_rel: 0.05,
+            min_part_points: 50,
+            seed: 0,
+        }
     }
 }
 
@@ -237,15 +244,28 @@ pub enum Cloud<'a> {
     /// Area-weighted samples of the posed surface.
     Clean,
     /// A simulated multi-view scan, fused.
-    Noisy { opts: &'a noisy::ScanOptions, renderer: &'a mut crate::render::Renderer, save_depth: bool },
+    Noisy {
+        opts: &'a noisy::ScanOptions,
+        renderer: &'a mut crate::render::Renderer,
+        save_depth: bool,
+    },
 }
 
 /// Every pose of one object: pose draws with interpenetration re-draws (shared by clean and
 /// noisy data, so both pair up), then the cloud, the part graph and the record.
-pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &ObjectInfo, opts: &SampleOptions, mut cloud_kind: Cloud) -> ObjectSamples {
+pub fn object_samples(
+    model: &KinematicModel,
+    geometry: &ObjectGeometry,
+    info: &ObjectInfo,
+    opts: &SampleOptions,
+    mut cloud_kind: Cloud,
+) -> ObjectSamples {
     let clock = std::time::Instant::now();
     let checker = CollisionChecker::new(geometry, model);
-    let mut times = StageTimes { collision_setup: clock.elapsed(), ..Default::default() };
+    let mut times = StageTimes {
+        collision_setup: clock.elapsed(),
+        ..Default::default()
+    };
     let motions: Vec<Motion> = model.parts.iter().map(|p| p.motion).collect();
     // Relative to the object's size, but never below twice the mean point spacing: sparse
     // clouds (few --points) would otherwise split touching parts apart.
@@ -253,8 +273,16 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
     let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
     let object_key = hash_str(info.id);
     let link_names: std::sync::Arc<[String]> = model.links.iter().map(|l| l.name.clone()).collect();
-    let link_parents: std::sync::Arc<[Option<usize>]> = model.links.iter().map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0)).collect();
-    let mut out = ObjectSamples { touching_pairs_at_rest: checker.touching_at_rest, checked_pairs: checker.checked_pairs(), ..Default::default() };
+    let link_parents: std::sync::Arc<[Option<usize>]> = model
+        .links
+        .iter()
+        .map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0))
+        .collect();
+    let mut out = ObjectSamples {
+        touching_pairs_at_rest: checker.touching_at_rest,
+        checked_pairs: checker.checked_pairs(),
+        ..Default::default()
+    };
     for pose in 0..opts.poses as u64 {
         let clock = std::time::Instant::now();
         let mut accepted = None;
@@ -275,11 +303,20 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
         out.rejected_draws += rejected as u64;
         times.poses += clock.elapsed();
         let Some((q, world_from_link)) = accepted else {
-            let ((a, b), n) = culprits.iter().max_by_key(|(pair, n)| (**n, std::cmp::Reverse(**pair))).map(|(p, n)| (*p, *n)).unwrap();
+            let ((a, b), n) = culprits
+                .iter()
+                .max_by_key(|(pair, n)| (**n, std::cmp::Reverse(**pair)))
+                .map(|(p, n)| (*p, *n))
+                .unwrap();
             let name = |p: usize| &model.links[model.parts[p].frame_link().0].name;
             out.skipped.push((
                 pose as u32,
-                format!("every one of {} pose draws interpenetrates (parts {a} '{}' and {b} '{}' in {n} of them)", opts.max_draws, name(a), name(b)),
+                format!(
+                    "every one of {} pose draws interpenetrates (parts {a} '{}' and {b} '{}' in {n} of them)",
+                    opts.max_draws,
+                    name(a),
+                    name(b)
+                ),
             ));
             continue;
         };
@@ -290,15 +327,41 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
         let (cloud, floor, noisy_info) = match &mut cloud_kind {
             Cloud::Clean => {
                 let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
-                let (cloud, floor) = sample_surface(geometry, &world_from_part, &motions, opts.points, opts.min_part_points, &mut rng);
+                let (cloud, floor) = sample_surface(
+                    geometry,
+                    &world_from_part,
+                    &motions,
+                    opts.points,
+                    opts.min_part_points,
+                    &mut rng,
+                );
                 (cloud, floor, None)
             }
-            Cloud::Noisy { opts: scan, renderer, save_depth } => {
+            Cloud::Noisy {
+                opts: scan,
+                renderer,
+                save_depth,
+            } => {
                 let motion_codes: Vec<u8> = motions.iter().map(|m| *m as u8).collect();
-                match noisy::scan_pose(geometry, &world_from_part, &motion_codes, opts.points, opts.min_part_points, scan, renderer, sample_seed) {
+                match noisy::scan_pose(
+                    geometry,
+                    &world_from_part,
+                    &motion_codes,
+                    opts.points,
+                    opts.min_part_points,
+                    scan,
+                    renderer,
+                    sample_seed,
+                ) {
                     Ok((cloud, info, floor, views)) => {
                         if *save_depth {
-                            saved = views.into_iter().map(|(f, camera)| SavedView { depth_m: f.depth_m, camera }).collect();
+                            saved = views
+                                .into_iter()
+                                .map(|(f, camera)| SavedView {
+                                    depth_m: f.depth_m,
+                                    camera,
+                                })
+                                .collect();
                         }
                         (cloud, floor, Some(info))
                     }
@@ -310,18 +373,35 @@ pub fn object_samples(model: &KinematicModel, geometry: &ObjectGeometry, info: &
             }
         };
         if cloud.points.is_empty() {
-            out.skipped.push((pose as u32, "the object has no surface to sample".into()));
+            out.skipped
+                .push((pose as u32, "the object has no surface to sample".into()));
             continue;
         }
         times.sampling += clock.elapsed();
         let clock = std::time::Instant::now();
         let tree = model.tree_edges();
-        let pairs = graph::connect_components(&cloud, model.parts.len(), &graph::proximity_pairs(&cloud, model.parts.len(), threshold_m));
+        let pairs = graph::connect_components(
+            &cloud,
+            model.parts.len(),
+            &graph::proximity_pairs(&cloud, model.parts.len(), threshold_m),
+        );
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
         times.graph += clock.elapsed();
         let clock = std::time::Instant::now();
-        let mut record = record(model, info, pose as u32, &q, &world_from_link, &cloud, geometry.rest_diagonal_m, graph_edges, threshold_m, violations as u32, rejected);
+        let mut record = record(
+            model,
+            info,
+            pose as u32,
+            &q,
+            &world_from_link,
+            &cloud,
+            geometry.rest_diagonal_m,
+            graph_edges,
+            threshold_m,
+            violations as u32,
+            rejected,
+        );
         record.min_part_points = floor as u32;
         if let Some(info) = noisy_info {
             record.data_type = "noisy".into();
@@ -371,7 +451,14 @@ fn record(
                     let world_from_joint = world_from_link[j.parent.0] * j.parent_from_joint;
                     let axis = world_from_joint.rotation * j.axis.into_inner();
                     let o = world_from_joint.translation.vector;
-                    JointRecord { name: j.name.clone(), kind: j.kind.name().into(), axis: [axis.x, axis.y, axis.z], origin: [o.x, o.y, o.z], limits: [j.lower, j.upper], value: q.0[jid.0] }
+                    JointRecord {
+                        name: j.name.clone(),
+                        kind: j.kind.name().into(),
+                        axis: [axis.x, axis.y, axis.z],
+                        origin: [o.x, o.y, o.z],
+                        limits: [j.lower, j.upper],
+                        value: q.0[jid.0],
+                    }
                 })
                 .collect();
             let last = joints.last();
@@ -381,7 +468,11 @@ fn record(
                 motion: p.motion as u8,
                 motion_name: p.motion.name().into(),
                 parent: p.parent.map(|x| x.0 as u16),
-                joint_type: if joints.is_empty() { "none".into() } else { joints.iter().map(|j| j.kind.as_str()).collect::<Vec<_>>().join("+") },
+                joint_type: if joints.is_empty() {
+                    "none".into()
+                } else {
+                    joints.iter().map(|j| j.kind.as_str()).collect::<Vec<_>>().join("+")
+                },
                 axis: last.map(|j| j.axis),
                 origin: last.map(|j| j.origin),
                 limits: last.map(|j| j.limits),
@@ -398,9 +489,19 @@ fn record(
         split: info.split,
         data_type: "clean".into(),
         scale_m,
-        joint_values: model.joints.iter().enumerate().filter(|(_, j)| j.is_moving()).map(|(i, j)| (j.name.clone(), q.0[i])).collect(),
+        joint_values: model
+            .joints
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| j.is_moving())
+            .map(|(i, j)| (j.name.clone(), q.0[i]))
+            .collect(),
         parts,
-        tree_edges: model.tree_edges().iter().map(|(a, b)| [a.0 as u16, b.0 as u16]).collect(),
+        tree_edges: model
+            .tree_edges()
+            .iter()
+            .map(|(a, b)| [a.0 as u16, b.0 as u16])
+            .collect(),
         root: model.root_part().0 as u16,
         graph_edges,
         graph_threshold_m,
@@ -417,7 +518,10 @@ mod tests {
 
     #[test]
     fn splits_are_per_object_stratified_and_stable() {
-        let objects: Vec<(String, String)> = (0..10).map(|i| (format!("s{i}"), "StorageFurniture".to_string())).chain((0..5).map(|i| (format!("l{i}"), "Lamp".to_string()))).collect();
+        let objects: Vec<(String, String)> = (0..10)
+            .map(|i| (format!("s{i}"), "StorageFurniture".to_string()))
+            .chain((0..5).map(|i| (format!("l{i}"), "Lamp".to_string())))
+            .collect();
         let a = assign_splits(&objects, 3, 0.2);
         let test: Vec<&String> = a.iter().filter(|(_, s)| **s == Split::Test).map(|(id, _)| id).collect();
         assert_eq!(test.iter().filter(|id| id.starts_with('s')).count(), 2);
@@ -425,6 +529,10 @@ mod tests {
         let mut shuffled = objects.clone();
         shuffled.reverse();
         assert_eq!(assign_splits(&shuffled, 3, 0.2), a);
-        assert_ne!(assign_splits(&objects, 4, 0.2), a, "a different seed should move some object");
+        assert_ne!(
+            assign_splits(&objects, 4, 0.2),
+            a,
+            "a different seed should move some object"
+        );
     }
 }

@@ -28,7 +28,13 @@ pub struct ScanOptions {
 
 impl Default for ScanOptions {
     fn default() -> Self {
-        Self { views: 8, distance_m: (1.0, 2.5), elevation_deg: (15.0, 45.0), voxel_rel: 1.0 / 400.0, sensor: SensorModel::kinect_v1() }
+        Self {
+            views: 8,
+            distance_m: (1.0, 2.5),
+            elevation_deg: (15.0, 45.0),
+            voxel_rel: 1.0 / 400.0,
+            sensor: SensorModel::kinect_v1(),
+        }
     }
 }
 
@@ -54,7 +60,9 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
     (0..opts.views)
         .map(|v| {
             let az = offset + std::f64::consts::TAU * (v as f64 + rng.random_range(-0.25..0.25)) / opts.views as f64;
-            let el = rng.random_range(opts.elevation_deg.0..=opts.elevation_deg.1).to_radians();
+            let el = rng
+                .random_range(opts.elevation_deg.0..=opts.elevation_deg.1)
+                .to_radians();
             let d = rng.random_range(opts.distance_m.0..=opts.distance_m.1);
             let eye = target + parry3d::na::Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * d;
             Camera::look_at(opts.sensor.intrinsics, eye, target, parry3d::na::Vector3::z())
@@ -63,7 +71,12 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
 }
 
 /// Renders `cameras` and their projector views in one submission.
-pub fn render_with_projectors(scene: &PosedScene, cameras: &[Camera], sensor: &SensorModel, renderer: &mut Renderer) -> Result<Vec<Frame>, crate::render::RenderError> {
+pub fn render_with_projectors(
+    scene: &PosedScene,
+    cameras: &[Camera],
+    sensor: &SensorModel,
+    renderer: &mut Renderer,
+) -> Result<Vec<Frame>, crate::render::RenderError> {
     let mut all = cameras.to_vec();
     all.extend(cameras.iter().map(|c| sensor.projector(c)));
     renderer.render(scene, &all)
@@ -85,12 +98,25 @@ pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel
 
 /// Pixels of a sensor frame that measured the object (not the floor, not nothing).
 pub fn object_pixels(frame: &Frame) -> usize {
-    frame.depth_m.iter().zip(&frame.part).filter(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART).count()
+    frame
+        .depth_m
+        .iter()
+        .zip(&frame.part)
+        .filter(|(&d, &p)| d > 0.0 && p != FLOOR && p != NO_PART)
+        .count()
 }
 
 /// Fuses sensor views into exactly `points` points, seeded by (`seed`, 2). Returns the cloud,
 /// the observed voxels and the per-part floor used.
-pub fn fuse_views(views: &[(Frame, Camera)], motions: &[u8], rest_diagonal_m: f64, points: usize, min_part_points: usize, opts: &ScanOptions, seed: u64) -> (LabelledCloud, usize, usize) {
+pub fn fuse_views(
+    views: &[(Frame, Camera)],
+    motions: &[u8],
+    rest_diagonal_m: f64,
+    points: usize,
+    min_part_points: usize,
+    opts: &ScanOptions,
+    seed: u64,
+) -> (LabelledCloud, usize, usize) {
     let voxel_m = (opts.voxel_rel * rest_diagonal_m).max(0.002);
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
     fuse(views, motions, voxel_m, points, min_part_points, &mut rng)
@@ -110,11 +136,15 @@ pub fn scan_pose(
 ) -> Result<(LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>), String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
     let cameras = rig(scene.object_centre(), opts, derive_seed(seed, &[0]));
-    let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer).map_err(|e| format!("rendering failed: {e}"))?;
+    let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer)
+        .map_err(|e| format!("rendering failed: {e}"))?;
     let views = simulate_views(&frames, &cameras, &opts.sensor, seed);
     let views_with_object = views.iter().filter(|(f, _)| object_pixels(f) > 0).count();
     if views_with_object == 0 {
-        return Err(format!("none of the {} views measured any pixel of the object", views.len()));
+        return Err(format!(
+            "none of the {} views measured any pixel of the object",
+            views.len()
+        ));
     }
     let mut seen = vec![false; geometry.part_area_m2.len()];
     for (f, _) in &views {
@@ -124,8 +154,19 @@ pub fn scan_pose(
             }
         }
     }
-    let unseen_parts = (0..seen.len()).filter(|&p| !seen[p] && geometry.part_area_m2[p] > 0.0).map(|p| p as u16).collect();
-    let (cloud, observed, floor) = fuse_views(&views, motions, geometry.rest_diagonal_m, points, min_part_points, opts, seed);
+    let unseen_parts = (0..seen.len())
+        .filter(|&p| !seen[p] && geometry.part_area_m2[p] > 0.0)
+        .map(|p| p as u16)
+        .collect();
+    let (cloud, observed, floor) = fuse_views(
+        &views,
+        motions,
+        geometry.rest_diagonal_m,
+        points,
+        min_part_points,
+        opts,
+        seed,
+    );
     let info = NoisyInfo {
         sensor: match opts.sensor.kind {
             crate::sensor::SensorKind::Kinect => "kinect_v1",

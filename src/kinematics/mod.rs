@@ -139,7 +139,10 @@ impl Joint {
             JointKind::Revolute | JointKind::Continuous => {
                 Iso::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&self.axis, q))
             }
-            JointKind::Prismatic => Iso::from_parts(Translation3::from(self.axis.into_inner() * q), UnitQuaternion::identity()),
+            JointKind::Prismatic => Iso::from_parts(
+                Translation3::from(self.axis.into_inner() * q),
+                UnitQuaternion::identity(),
+            ),
         }
     }
 }
@@ -169,9 +172,19 @@ pub struct JointValues(pub Vec<f64>);
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     #[error("{path}:{line}: <joint name=\"{joint}\">: {msg}")]
-    Joint { path: PathBuf, line: u32, joint: String, msg: String },
+    Joint {
+        path: PathBuf,
+        line: u32,
+        joint: String,
+        msg: String,
+    },
     #[error("{path}:{line}: <link name=\"{link}\">: {msg}")]
-    Link { path: PathBuf, line: u32, link: String, msg: String },
+    Link {
+        path: PathBuf,
+        line: u32,
+        link: String,
+        msg: String,
+    },
     #[error("{path}: <robot>: {msg}")]
     Robot { path: PathBuf, msg: String },
 }
@@ -200,22 +213,46 @@ impl KinematicModel {
             msg,
         };
         if robot.links.is_empty() {
-            return Err(ModelError::Robot { path, msg: "no <link> elements".into() });
+            return Err(ModelError::Robot {
+                path,
+                msg: "no <link> elements".into(),
+            });
         }
-        let by_name: HashMap<&str, usize> = robot.links.iter().enumerate().map(|(i, l)| (l.name.as_str(), i)).collect();
+        let by_name: HashMap<&str, usize> = robot
+            .links
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.name.as_str(), i))
+            .collect();
         let mut parent_of: Vec<Option<usize>> = vec![None; robot.links.len()]; // urdf joint index
         let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
         for (ji, j) in robot.joints.iter().enumerate() {
             match j.joint_type {
-                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic | urdf_rs::JointType::Fixed => {}
+                urdf_rs::JointType::Revolute
+                | urdf_rs::JointType::Continuous
+                | urdf_rs::JointType::Prismatic
+                | urdf_rs::JointType::Fixed => {}
                 ref other => {
-                    return Err(joint_err(j, format!("{} joints are not supported (revolute, continuous, prismatic and fixed are)", format!("{other:?}").to_lowercase())))
+                    return Err(joint_err(
+                        j,
+                        format!(
+                            "{} joints are not supported (revolute, continuous, prismatic and fixed are)",
+                            format!("{other:?}").to_lowercase()
+                        ),
+                    ))
                 }
             }
-            let parent = *by_name.get(j.parent.link.as_str()).ok_or_else(|| joint_err(j, format!("parent link '{}' is not defined", j.parent.link)))?;
-            let child = *by_name.get(j.child.link.as_str()).ok_or_else(|| joint_err(j, format!("child link '{}' is not defined", j.child.link)))?;
+            let parent = *by_name
+                .get(j.parent.link.as_str())
+                .ok_or_else(|| joint_err(j, format!("parent link '{}' is not defined", j.parent.link)))?;
+            let child = *by_name
+                .get(j.child.link.as_str())
+                .ok_or_else(|| joint_err(j, format!("child link '{}' is not defined", j.child.link)))?;
             if parent == child {
-                return Err(joint_err(j, format!("link '{}' is its own parent (a cycle)", j.parent.link)));
+                return Err(joint_err(
+                    j,
+                    format!("link '{}' is its own parent (a cycle)", j.parent.link),
+                ));
             }
             if let Some(other) = parent_of[child] {
                 return Err(joint_err(
@@ -228,11 +265,17 @@ impl KinematicModel {
         }
         let roots: Vec<usize> = (0..robot.links.len()).filter(|&i| parent_of[i].is_none()).collect();
         if roots.is_empty() {
-            return Err(ModelError::Robot { path, msg: "every link has a parent joint: the joints form a cycle".into() });
+            return Err(ModelError::Robot {
+                path,
+                msg: "every link has a parent joint: the joints form a cycle".into(),
+            });
         }
         if roots.len() > 1 {
             let names: Vec<&str> = roots.iter().map(|&i| robot.links[i].name.as_str()).collect();
-            return Err(ModelError::Robot { path, msg: format!("several root links ({}): a URDF is one tree", names.join(", ")) });
+            return Err(ModelError::Robot {
+                path,
+                msg: format!("several root links ({}): a URDF is one tree", names.join(", ")),
+            });
         }
         // Breadth-first from the root gives the topological order.
         let mut order = Vec::with_capacity(robot.links.len());
@@ -257,7 +300,11 @@ impl KinematicModel {
 
         // Joints in the order of their child links, so parents come first.
         let joint_order: Vec<usize> = order.iter().filter_map(|&l| parent_of[l]).collect();
-        let new_joint: HashMap<&str, JointId> = joint_order.iter().enumerate().map(|(n, &o)| (robot.joints[o].name.as_str(), JointId(n))).collect();
+        let new_joint: HashMap<&str, JointId> = joint_order
+            .iter()
+            .enumerate()
+            .map(|(n, &o)| (robot.joints[o].name.as_str(), JointId(n)))
+            .collect();
         let mut joints = Vec::with_capacity(joint_order.len());
         for &ji in &joint_order {
             let j = &robot.joints[ji];
@@ -284,8 +331,14 @@ impl KinematicModel {
             let mimic = match &j.mimic {
                 None => None,
                 Some(m) => {
-                    let target = *new_joint.get(m.joint.as_str()).ok_or_else(|| joint_err(j, format!("<mimic joint=\"{}\"> names no joint", m.joint)))?;
-                    Some(Mimic { joint: target, multiplier: m.multiplier.unwrap_or(1.0), offset: m.offset.unwrap_or(0.0) })
+                    let target = *new_joint
+                        .get(m.joint.as_str())
+                        .ok_or_else(|| joint_err(j, format!("<mimic joint=\"{}\"> names no joint", m.joint)))?;
+                    Some(Mimic {
+                        joint: target,
+                        multiplier: m.multiplier.unwrap_or(1.0),
+                        offset: m.offset.unwrap_or(0.0),
+                    })
                 }
             };
             joints.push(Joint {
@@ -304,11 +357,20 @@ impl KinematicModel {
             if let Some(m) = j.mimic {
                 if joints[m.joint.0].mimic.is_some() {
                     let src = robot.joints.iter().find(|x| x.name == j.name).unwrap();
-                    return Err(joint_err(src, format!("mimics '{}', which is itself a mimic joint (unsupported)", joints[m.joint.0].name)));
+                    return Err(joint_err(
+                        src,
+                        format!(
+                            "mimics '{}', which is itself a mimic joint (unsupported)",
+                            joints[m.joint.0].name
+                        ),
+                    ));
                 }
                 if !joints[m.joint.0].is_moving() {
                     let src = robot.joints.iter().find(|x| x.name == j.name).unwrap();
-                    return Err(joint_err(src, format!("mimics fixed joint '{}'", joints[m.joint.0].name)));
+                    return Err(joint_err(
+                        src,
+                        format!("mimics fixed joint '{}'", joints[m.joint.0].name),
+                    ));
                 }
             }
         }
@@ -319,7 +381,14 @@ impl KinematicModel {
                 let l = &robot.links[o];
                 Link {
                     name: l.name.clone(),
-                    visuals: l.visual.iter().map(|v| Visual { link_from_visual: pose_to_iso(&v.origin), geometry: convert_geometry(&v.geometry) }).collect(),
+                    visuals: l
+                        .visual
+                        .iter()
+                        .map(|v| Visual {
+                            link_from_visual: pose_to_iso(&v.origin),
+                            geometry: convert_geometry(&v.geometry),
+                        })
+                        .collect(),
                     parent_joint: None,
                 }
             })
@@ -328,7 +397,14 @@ impl KinematicModel {
             links[j.child.0].parent_joint = Some(JointId(n));
         }
         let (parts, link_part) = build_parts(&links, &joints);
-        Ok(Self { name: robot.name.clone(), source: urdf.path.clone(), links, joints, parts, link_part })
+        Ok(Self {
+            name: robot.name.clone(),
+            source: urdf.path.clone(),
+            links,
+            joints,
+            parts,
+            link_part,
+        })
     }
 
     pub fn root_part(&self) -> PartId {
@@ -341,7 +417,11 @@ impl KinematicModel {
 
     /// Joints that are drawn independently when sampling poses: moving and not mimic.
     pub fn free_joints(&self) -> impl Iterator<Item = JointId> + '_ {
-        self.joints.iter().enumerate().filter(|(_, j)| j.is_moving() && j.mimic.is_none()).map(|(i, _)| JointId(i))
+        self.joints
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| j.is_moving() && j.mimic.is_none())
+            .map(|(i, _)| JointId(i))
     }
 
     pub fn rest_values(&self) -> JointValues {
@@ -373,7 +453,10 @@ impl KinematicModel {
 
     /// Ground-truth tree edges (parent part, child part), sorted by child.
     pub fn tree_edges(&self) -> Vec<(PartId, PartId)> {
-        self.parts.iter().filter_map(|p| p.parent.map(|parent| (parent, p.id))).collect()
+        self.parts
+            .iter()
+            .filter_map(|p| p.parent.map(|parent| (parent, p.id)))
+            .collect()
     }
 }
 
@@ -393,7 +476,10 @@ fn build_parts(links: &[Link], joints: &[Joint]) -> (Vec<Part>, Vec<Option<PartI
             }
         }
     }
-    let has_geometry: Vec<bool> = group_links.iter().map(|ls| ls.iter().any(|l| !links[l.0].visuals.is_empty())).collect();
+    let has_geometry: Vec<bool> = group_links
+        .iter()
+        .map(|ls| ls.iter().any(|l| !links[l.0].visuals.is_empty()))
+        .collect();
     // Groups in creation order are topological (their top links are).
     let mut part_of_group: Vec<Option<PartId>> = vec![None; group_links.len()];
     let mut parts: Vec<Part> = Vec::new();
@@ -429,7 +515,14 @@ fn build_parts(links: &[Link], joints: &[Joint]) -> (Vec<Part>, Vec<Option<PartI
         };
         let id = PartId(parts.len());
         part_of_group[g] = Some(id);
-        parts.push(Part { id, links: ls.clone(), parent: parent_part, joints: chain, motion, has_geometry: has_geometry[g] });
+        parts.push(Part {
+            id,
+            links: ls.clone(),
+            parent: parent_part,
+            joints: chain,
+            motion,
+            has_geometry: has_geometry[g],
+        });
     }
     // Drop empty leaf helpers: nothing to do, they never became parts. Map links to parts.
     let link_part = (0..links.len()).map(|i| part_of_group[group_of[i]]).collect();
@@ -444,9 +537,17 @@ pub fn pose_to_iso(p: &urdf_rs::Pose) -> Iso {
 
 fn convert_geometry(g: &urdf_rs::Geometry) -> Geometry {
     match g {
-        urdf_rs::Geometry::Mesh { filename, scale } => Geometry::Mesh { filename: filename.clone(), scale: scale.as_ref().map(|s| s.0).unwrap_or([1.0; 3]) },
+        urdf_rs::Geometry::Mesh { filename, scale } => Geometry::Mesh {
+            filename: filename.clone(),
+            scale: scale.as_ref().map(|s| s.0).unwrap_or([1.0; 3]),
+        },
         urdf_rs::Geometry::Box { size } => Geometry::Box { size: size.0 },
-        urdf_rs::Geometry::Cylinder { radius, length } | urdf_rs::Geometry::Capsule { radius, length } => Geometry::Cylinder { radius: *radius, length: *length },
+        urdf_rs::Geometry::Cylinder { radius, length } | urdf_rs::Geometry::Capsule { radius, length } => {
+            Geometry::Cylinder {
+                radius: *radius,
+                length: *length,
+            }
+        }
         urdf_rs::Geometry::Sphere { radius } => Geometry::Sphere { radius: *radius },
     }
 }
@@ -500,7 +601,10 @@ mod tests {
         assert_eq!(m.parts[1].motion, Motion::RotatingTranslating);
         assert_eq!(m.parts[1].parent, Some(PartId(0)));
         assert_eq!(m.parts[1].joints.len(), 2);
-        assert_eq!(m.link_part[m.links.iter().position(|l| l.name == "helper").unwrap()], None);
+        assert_eq!(
+            m.link_part[m.links.iter().position(|l| l.name == "helper").unwrap()],
+            None
+        );
     }
 
     #[test]

@@ -10,7 +10,11 @@ pub fn sample_joint_values<R: Rng>(model: &KinematicModel, rng: &mut R) -> Joint
     let mut q = model.rest_values();
     for j in model.free_joints() {
         let joint = &model.joints[j.0];
-        q.0[j.0] = if joint.upper > joint.lower { rng.random_range(joint.lower..joint.upper) } else { joint.lower };
+        q.0[j.0] = if joint.upper > joint.lower {
+            rng.random_range(joint.lower..joint.upper)
+        } else {
+            joint.lower
+        };
     }
     model.apply_mimic(&mut q);
     q

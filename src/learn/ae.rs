@@ -22,7 +22,10 @@ pub struct AeConfig {
 
 impl Default for AeConfig {
     fn default() -> Self {
-        Self { points: 256, latent: 128 }
+        Self {
+            points: 256,
+            latent: 128,
+        }
     }
 }
 
@@ -131,7 +134,13 @@ pub struct AeTrainOptions {
 
 impl Default for AeTrainOptions {
     fn default() -> Self {
-        Self { epochs: 10, batch: 32, lr: 1e-3, seed: 0, poses_per_object: 3 }
+        Self {
+            epochs: 10,
+            batch: 32,
+            lr: 1e-3,
+            seed: 0,
+            poses_per_object: 3,
+        }
     }
 }
 
@@ -152,7 +161,10 @@ pub struct PartBatcher;
 impl burn::data::dataloader::batcher::Batcher<Vec<[f32; 3]>, Tensor<3>> for PartBatcher {
     fn batch(&self, items: Vec<Vec<[f32; 3]>>, device: &Device) -> Tensor<3> {
         let n = items.first().map_or(0, Vec::len);
-        assert!(items.iter().all(|p| p.len() == n), "parts of a batch have {n} points each");
+        assert!(
+            items.iter().all(|p| p.len() == n),
+            "parts of a batch have {n} points each"
+        );
         let flat: Vec<f32> = items.iter().flat_map(|p| p.iter().flatten().copied()).collect();
         Tensor::<3>::from_data(burn::tensor::TensorData::new(flat, [items.len(), n, 3]), device)
     }
@@ -161,15 +173,35 @@ impl burn::data::dataloader::batcher::Batcher<Vec<[f32; 3]>, Tensor<3>> for Part
 /// Trains (or resumes training of) the autoencoder on `parts` (any burn `Dataset` of parts,
 /// each `config.points` normalised points) in `run_dir/ae/`, appending one `EpochLog` per
 /// epoch to `run_dir/metrics.jsonl`. Returns the logs of the epochs run now.
-pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(parts: &impl Dataset<Vec<[f32; 3]>, E>, config: &AeConfig, opts: &AeTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<EpochLog>> {
+pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
+    parts: &impl Dataset<Vec<[f32; 3]>, E>,
+    config: &AeConfig,
+    opts: &AeTrainOptions,
+    run_dir: &std::path::Path,
+    device: &Device,
+    mut on_step: impl FnMut(usize, usize, f64),
+) -> anyhow::Result<Vec<EpochLog>> {
     use burn::data::dataloader::batcher::Batcher;
     use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
 
-    anyhow::ensure!(!parts.is_empty(), "no training parts: the dataset's train split has no part with points");
+    anyhow::ensure!(
+        !parts.is_empty(),
+        "no training parts: the dataset's train split has no part with points"
+    );
     let checkpoint = Checkpoint::create(run_dir, "ae")?;
     let device = device.clone().autodiff();
-    let model = seeded(&device, crate::kinematics::pose::derive_seed(opts.seed, &[0x6165]), || PartAutoencoder::new(config, &device));
-    let optim = SgdConfig::new().with_momentum(Some(MomentumConfig { momentum: 0.9, dampening: 0.0, nesterov: true })).init();
+    let model = seeded(
+        &device,
+        crate::kinematics::pose::derive_seed(opts.seed, &[0x6165]),
+        || PartAutoencoder::new(config, &device),
+    );
+    let optim = SgdConfig::new()
+        .with_momentum(Some(MomentumConfig {
+            momentum: 0.9,
+            dampening: 0.0,
+            nesterov: true,
+        }))
+        .init();
     let (mut model, mut optim, start) = checkpoint.resume(model, optim, config)?;
     let mut logs = Vec::new();
     for epoch in start..opts.epochs {
@@ -177,7 +209,11 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(parts: &impl Datas
         let (mut sum, mut steps) = (0.0, 0);
         for chunk in super::data::epoch_order(parts.len(), opts.seed, &[], epoch).chunks(opts.batch.max(1)) {
             let items = chunk.iter().map(|&i| parts.get(i)).collect::<Result<Vec<_>, E>>()?;
-            anyhow::ensure!(items.iter().all(|p| p.len() == config.points), "a training part does not have {} points", config.points);
+            anyhow::ensure!(
+                items.iter().all(|p| p.len() == config.points),
+                "a training part does not have {} points",
+                config.points
+            );
             let x = PartBatcher.batch(items, &device);
             let loss = chamfer(x.clone(), model.forward(x));
             let value: f64 = loss.clone().into_scalar::<f32>() as f64;
@@ -188,7 +224,13 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(parts: &impl Datas
             on_step(epoch, steps, value);
         }
         let secs = clock.elapsed().as_secs_f64();
-        let log = EpochLog { stage: "ae".into(), epoch, loss: sum / steps.max(1) as f64, steps, parts_per_s: parts.len() as f64 / secs.max(1e-9) };
+        let log = EpochLog {
+            stage: "ae".into(),
+            epoch,
+            loss: sum / steps.max(1) as f64,
+            steps,
+            parts_per_s: parts.len() as f64 / secs.max(1e-9),
+        };
         checkpoint.save(&model, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
         logs.push(log);
@@ -211,7 +253,10 @@ mod tests {
     #[test]
     fn chamfer_by_hand() {
         let device = Device::flex();
-        let x = Tensor::<3>::from_data(burn::tensor::TensorData::new(vec![0f32, 0., 0., 1., 0., 0.], [1, 2, 3]), &device);
+        let x = Tensor::<3>::from_data(
+            burn::tensor::TensorData::new(vec![0f32, 0., 0., 1., 0., 0.], [1, 2, 3]),
+            &device,
+        );
         let y = Tensor::<3>::from_data(burn::tensor::TensorData::new(vec![0f32, 0., 0.], [1, 1, 3]), &device);
         let v: f32 = chamfer(x.clone(), y).into_scalar();
         assert!((v - 0.5).abs() < 1e-6, "{v}");
@@ -226,10 +271,24 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let device = Device::flex().autodiff();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let mut cloud = |n: usize| Tensor::<3>::from_data(burn::tensor::TensorData::new((0..2 * n * 3).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>(), [2, n, 3]), &device).require_grad();
+        let mut cloud = |n: usize| {
+            Tensor::<3>::from_data(
+                burn::tensor::TensorData::new(
+                    (0..2 * n * 3)
+                        .map(|_| rng.random_range(-1.0f32..1.0))
+                        .collect::<Vec<_>>(),
+                    [2, n, 3],
+                ),
+                &device,
+            )
+            .require_grad()
+        };
         let (x, y) = (cloud(7), cloud(5));
         let full = {
-            let d = (x.clone().reshape([2, 7, 1, 3]) - y.clone().reshape([2, 1, 5, 3])).powi_scalar(2).sum_dim(3).reshape([2, 7, 5]);
+            let d = (x.clone().reshape([2, 7, 1, 3]) - y.clone().reshape([2, 1, 5, 3]))
+                .powi_scalar(2)
+                .sum_dim(3)
+                .reshape([2, 7, 5]);
             d.clone().min_dim(2).mean() + d.min_dim(1).mean()
         };
         let fast = chamfer(x.clone(), y.clone());
@@ -237,7 +296,10 @@ mod tests {
         assert!((a - b).abs() < 1e-6, "{a} vs {b}");
         let (gf, gc) = (full.backward(), fast.backward());
         for t in [&x, &y] {
-            let (u, v): (Vec<f32>, Vec<f32>) = (t.grad(&gf).unwrap().into_data().try_to_vec().unwrap(), t.grad(&gc).unwrap().into_data().try_to_vec().unwrap());
+            let (u, v): (Vec<f32>, Vec<f32>) = (
+                t.grad(&gf).unwrap().into_data().try_to_vec().unwrap(),
+                t.grad(&gc).unwrap().into_data().try_to_vec().unwrap(),
+            );
             assert!(u.iter().zip(&v).all(|(p, q)| (p - q).abs() < 1e-5), "{u:?} vs {v:?}");
         }
     }
@@ -266,9 +328,26 @@ mod tests {
             })
             .collect();
         let tmp = tempfile::tempdir().unwrap();
-        let opts = AeTrainOptions { epochs: 60, batch: 4, lr: 0.05, seed: 0, poses_per_object: 1 };
+        let opts = AeTrainOptions {
+            epochs: 60,
+            batch: 4,
+            lr: 0.05,
+            seed: 0,
+            poses_per_object: 1,
+        };
         let parts = burn::data::dataset::InMemDataset::new(parts);
-        let logs = train_ae(&parts, &config, &AeTrainOptions { epochs: 30, ..opts.clone() }, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let logs = train_ae(
+            &parts,
+            &config,
+            &AeTrainOptions {
+                epochs: 30,
+                ..opts.clone()
+            },
+            tmp.path(),
+            &Device::flex(),
+            |_, _, _| {},
+        )
+        .unwrap();
         assert_eq!(logs.len(), 30);
         let resumed = train_ae(&parts, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
         assert_eq!(resumed.first().unwrap().epoch, 30, "resumes after the saved epoch");

@@ -54,7 +54,11 @@ mod tests {
     fn flex_is_always_there_and_missing_backends_say_how_to_build_them() {
         assert!(Backend::Flex.device().is_ok());
         #[cfg(not(feature = "gpu-cuda"))]
-        assert!(Backend::Cuda.device().unwrap_err().to_string().contains("--features gpu-cuda"));
+        assert!(Backend::Cuda
+            .device()
+            .unwrap_err()
+            .to_string()
+            .contains("--features gpu-cuda"));
     }
 }
 

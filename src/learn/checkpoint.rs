@@ -19,11 +19,22 @@ struct State<C> {
 
 /// Epochs done in the stage folder `dir` (`None` when it has no `state.json`); an error when
 /// they were trained with another configuration than `config`.
-fn matching_state<C: DeserializeOwned + PartialEq + std::fmt::Debug>(dir: &Path, config: &C) -> anyhow::Result<Option<usize>> {
+fn matching_state<C: DeserializeOwned + PartialEq + std::fmt::Debug>(
+    dir: &Path,
+    config: &C,
+) -> anyhow::Result<Option<usize>> {
     let state_path = dir.join("state.json");
-    let Ok(text) = std::fs::read_to_string(&state_path) else { return Ok(None) };
+    let Ok(text) = std::fs::read_to_string(&state_path) else {
+        return Ok(None);
+    };
     let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
-    anyhow::ensure!(state.config == *config, "{} was trained with {:?}; this run asks for {:?} (use another --out)", dir.display(), state.config, config);
+    anyhow::ensure!(
+        state.config == *config,
+        "{} was trained with {:?}; this run asks for {:?} (use another --out)",
+        dir.display(),
+        state.config,
+        config
+    );
     Ok(Some(state.epochs_done))
 }
 
@@ -45,20 +56,42 @@ impl Checkpoint {
 
     /// Whether `run_dir/stage/` already holds `epochs` epochs trained with `config` (so that a
     /// finished stage skips preparing its data); an error if it was trained with another one.
-    pub fn completed<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(run_dir: &Path, stage: &str, config: &C, epochs: usize) -> anyhow::Result<bool> {
+    pub fn completed<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(
+        run_dir: &Path,
+        stage: &str,
+        config: &C,
+        epochs: usize,
+    ) -> anyhow::Result<bool> {
         Ok(matching_state(&run_dir.join(stage), config)?.is_some_and(|done| done >= epochs))
     }
 
     /// Loads model and optimizer state if this stage was trained before (with the same
     /// configuration); returns the number of epochs already done (0 for a fresh stage).
-    pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(&self, model: M, optim: ModuleOptimizer, config: &C) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
-        let Some(epochs_done) = matching_state(&self.dir, config)? else { return Ok((model, optim, 0)) };
-        let model = model.try_load_file(self.dir.join("model.bpk")).with_context(|| format!("cannot load {}", self.dir.join("model.bpk").display()))?;
-        let optim = optim.load(self.dir.join("optim.bin")).with_context(|| format!("cannot load {}", self.dir.join("optim.bin").display()))?;
+    pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(
+        &self,
+        model: M,
+        optim: ModuleOptimizer,
+        config: &C,
+    ) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
+        let Some(epochs_done) = matching_state(&self.dir, config)? else {
+            return Ok((model, optim, 0));
+        };
+        let model = model
+            .try_load_file(self.dir.join("model.bpk"))
+            .with_context(|| format!("cannot load {}", self.dir.join("model.bpk").display()))?;
+        let optim = optim
+            .load(self.dir.join("optim.bin"))
+            .with_context(|| format!("cannot load {}", self.dir.join("optim.bin").display()))?;
         Ok((model, optim, epochs_done))
     }
 
-    pub fn save<M: Module, C: Serialize>(&self, model: &M, optim: &ModuleOptimizer, config: &C, epochs_done: usize) -> anyhow::Result<()> {
+    pub fn save<M: Module, C: Serialize>(
+        &self,
+        model: &M,
+        optim: &ModuleOptimizer,
+        config: &C,
+        epochs_done: usize,
+    ) -> anyhow::Result<()> {
         let renamed = |name: &str, write: &dyn Fn(&Path) -> anyhow::Result<()>| -> anyhow::Result<()> {
             let tmp = self.dir.join(format!("{name}.tmp"));
             write(&tmp).with_context(|| format!("cannot save {}", tmp.display()))?;
@@ -66,17 +99,33 @@ impl Checkpoint {
         };
         renamed("model.bpk", &|p| Ok(model.clone().save_file(p)?))?;
         renamed("optim.bin", &|p| Ok(optim.save(p)?))?;
-        crate::shard::write_atomic(&self.dir.join("state.json"), serde_json::to_string(&State { epochs_done, config })?.as_bytes())?;
+        crate::shard::write_atomic(
+            &self.dir.join("state.json"),
+            serde_json::to_string(&State { epochs_done, config })?.as_bytes(),
+        )?;
         Ok(())
     }
 
     /// For inference: the trained model of `run_dir/stage/` and its configuration.
-    pub fn load_trained<M: Module, C: DeserializeOwned>(run_dir: &Path, stage: &str, build: impl FnOnce(&C) -> M) -> anyhow::Result<(M, C, usize)> {
+    pub fn load_trained<M: Module, C: DeserializeOwned>(
+        run_dir: &Path,
+        stage: &str,
+        build: impl FnOnce(&C) -> M,
+    ) -> anyhow::Result<(M, C, usize)> {
         let dir = run_dir.join(stage);
         let state_path = dir.join("state.json");
-        let text = std::fs::read_to_string(&state_path).with_context(|| format!("{} has no trained `{stage}` stage (missing {}); run `khfarm train --stage {stage}` first", run_dir.display(), state_path.display()))?;
-        let state: State<C> = serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
-        let model = build(&state.config).try_load_file(dir.join("model.bpk")).with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
+        let text = std::fs::read_to_string(&state_path).with_context(|| {
+            format!(
+                "{} has no trained `{stage}` stage (missing {}); run `khfarm train --stage {stage}` first",
+                run_dir.display(),
+                state_path.display()
+            )
+        })?;
+        let state: State<C> =
+            serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        let model = build(&state.config)
+            .try_load_file(dir.join("model.bpk"))
+            .with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
         Ok((model, state.config, state.epochs_done))
     }
 }
@@ -84,7 +133,11 @@ impl Checkpoint {
 /// Appends one line to `path` (the run's `metrics.jsonl`) and syncs it.
 pub fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
     use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
     writeln!(f, "{line}")?;
     f.sync_all()?;
     Ok(())

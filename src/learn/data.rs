@@ -40,7 +40,11 @@ impl Dataset<StoredSample, ReadError> for ShardDataset {
 }
 
 /// Visits every sample of `split` of each dataset in `data_dirs` in order, one at a time.
-pub fn for_each_sample(data_dirs: &[PathBuf], split: Split, mut visit: impl FnMut(StoredSample) -> anyhow::Result<()>) -> anyhow::Result<()> {
+pub fn for_each_sample(
+    data_dirs: &[PathBuf],
+    split: Split,
+    mut visit: impl FnMut(StoredSample) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     for dir in data_dirs {
         let data = ShardDataset::open(dir, split)?;
         for i in 0..data.len() {
@@ -79,15 +83,35 @@ pub struct DiskWriter<T> {
 
 impl<T: serde::Serialize> DiskWriter<T> {
     pub fn create(path: &Path) -> Result<Self, DiskError> {
-        let file = File::options().read(true).write(true).create(true).truncate(true).open(path).map_err(|source| DiskError::Io { path: path.into(), source })?;
-        Ok(Self { open: Some((path.into(), std::io::BufWriter::new(file))), offsets: vec![0], _item: Default::default() })
+        let file = File::options()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(path)
+            .map_err(|source| DiskError::Io {
+                path: path.into(),
+                source,
+            })?;
+        Ok(Self {
+            open: Some((path.into(), std::io::BufWriter::new(file))),
+            offsets: vec![0],
+            _item: Default::default(),
+        })
     }
 
     pub fn push(&mut self, item: &T) -> Result<(), DiskError> {
         let index = self.len();
         let (path, out) = self.open.as_mut().expect("open until finish");
-        let bytes = rmp_serde::to_vec(item).map_err(|e| DiskError::Decode { path: path.clone(), index, msg: e.to_string() })?;
-        out.write_all(&bytes).map_err(|source| DiskError::Io { path: path.clone(), source })?;
+        let bytes = rmp_serde::to_vec(item).map_err(|e| DiskError::Decode {
+            path: path.clone(),
+            index,
+            msg: e.to_string(),
+        })?;
+        out.write_all(&bytes).map_err(|source| DiskError::Io {
+            path: path.clone(),
+            source,
+        })?;
         self.offsets.push(self.offsets.last().unwrap() + bytes.len() as u64);
         Ok(())
     }
@@ -106,10 +130,18 @@ impl<T: serde::Serialize> DiskWriter<T> {
             Ok(file) => file,
             Err(e) => {
                 let _ = std::fs::remove_file(&path);
-                return Err(DiskError::Io { path, source: e.into_error() });
+                return Err(DiskError::Io {
+                    path,
+                    source: e.into_error(),
+                });
             }
         };
-        Ok(DiskDataset { path, file, offsets: std::mem::take(&mut self.offsets), _item: Default::default() })
+        Ok(DiskDataset {
+            path,
+            file,
+            offsets: std::mem::take(&mut self.offsets),
+            _item: Default::default(),
+        })
     }
 }
 
@@ -130,11 +162,24 @@ impl<T> Drop for DiskDataset<T> {
 impl<T: serde::de::DeserializeOwned + Send + Sync> Dataset<T, DiskError> for DiskDataset<T> {
     fn get(&self, index: usize) -> Result<T, DiskError> {
         let (Some(&start), Some(&end)) = (self.offsets.get(index), self.offsets.get(index + 1)) else {
-            return Err(DiskError::Decode { path: self.path.clone(), index, msg: format!("out of range ({} items)", self.len()) });
+            return Err(DiskError::Decode {
+                path: self.path.clone(),
+                index,
+                msg: format!("out of range ({} items)", self.len()),
+            });
         };
         let mut bytes = vec![0u8; (end - start) as usize];
-        self.file.read_exact_at(&mut bytes, start).map_err(|source| DiskError::Io { path: self.path.clone(), source })?;
-        rmp_serde::from_slice(&bytes).map_err(|e| DiskError::Decode { path: self.path.clone(), index, msg: e.to_string() })
+        self.file
+            .read_exact_at(&mut bytes, start)
+            .map_err(|source| DiskError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        rmp_serde::from_slice(&bytes).map_err(|e| DiskError::Decode {
+            path: self.path.clone(),
+            index,
+            msg: e.to_string(),
+        })
     }
 
     fn len(&self) -> usize {
@@ -163,7 +208,9 @@ mod tests {
     fn disk_dataset_round_trip() {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("items.tmp");
-        let items: Vec<Vec<[f32; 3]>> = (0..4).map(|k| (0..k + 1).map(|i| [i as f32, k as f32, 0.5]).collect()).collect();
+        let items: Vec<Vec<[f32; 3]>> = (0..4)
+            .map(|k| (0..k + 1).map(|i| [i as f32, k as f32, 0.5]).collect())
+            .collect();
         let mut writer = DiskWriter::create(&path).unwrap();
         for item in &items {
             writer.push(item).unwrap();

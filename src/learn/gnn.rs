@@ -28,7 +28,11 @@ pub struct GnnConfig {
 
 impl Default for GnnConfig {
     fn default() -> Self {
-        Self { latent: 128, hidden: 64, levels: 3 }
+        Self {
+            latent: 128,
+            hidden: 64,
+            levels: 3,
+        }
     }
 }
 
@@ -86,7 +90,10 @@ pub struct SageConv {
 
 impl SageConv {
     pub fn new(input: usize, output: usize, device: &Device) -> Self {
-        Self { own: LinearConfig::new(input, output).init(device), neighbours: LinearConfig::new(input, output).with_bias(false).init(device) }
+        Self {
+            own: LinearConfig::new(input, output).init(device),
+            neighbours: LinearConfig::new(input, output).with_bias(false).init(device),
+        }
     }
 
     pub fn forward(&self, h: Tensor<2>, mean_adj: Tensor<2>) -> Tensor<2> {
@@ -116,13 +123,17 @@ pub struct Pooled {
 
 impl EdgePool {
     pub fn new(features: usize, device: &Device) -> Self {
-        Self { score: LinearConfig::new(2 * features, 1).init(device) }
+        Self {
+            score: LinearConfig::new(2 * features, 1).init(device),
+        }
     }
 
     /// Edge scores in (0.5, 1.5), [edges, 1].
     pub fn edge_scores(&self, h: Tensor<2>, edges: &[(usize, usize)]) -> Tensor<2> {
         let device = h.device();
-        let a = h.clone().select(0, index1(edges.iter().map(|e| e.0 as i64).collect(), &device));
+        let a = h
+            .clone()
+            .select(0, index1(edges.iter().map(|e| e.0 as i64).collect(), &device));
         let b = h.select(0, index1(edges.iter().map(|e| e.1 as i64).collect(), &device));
         let ab = self.score.forward(Tensor::cat(vec![a.clone(), b.clone()], 1));
         let ba = self.score.forward(Tensor::cat(vec![b, a], 1));
@@ -131,7 +142,11 @@ impl EdgePool {
 
     pub fn forward(&self, h: Tensor<2>, nodes: usize, edges: &[(usize, usize)]) -> Pooled {
         let device = h.device();
-        let scores = if edges.is_empty() { None } else { Some(self.edge_scores(h.clone(), edges)) };
+        let scores = if edges.is_empty() {
+            None
+        } else {
+            Some(self.edge_scores(h.clone(), edges))
+        };
         let values: Vec<f32> = match &scores {
             Some(s) => s.clone().into_data().try_to_vec::<f32>().expect("f32 scores"),
             None => Vec::new(),
@@ -142,17 +157,41 @@ impl EdgePool {
             Some(s) => Tensor::cat(vec![s, Tensor::<2>::ones([1, 1], &device)], 0),
             None => Tensor::<2>::ones([1, 1], &device),
         };
-        let score = with_one.select(0, index1(plan.score_of.iter().map(|&e| e.map_or(edges.len(), |e| e) as i64).collect(), &device));
+        let score = with_one.select(
+            0,
+            index1(
+                plan.score_of
+                    .iter()
+                    .map(|&e| e.map_or(edges.len(), |e| e) as i64)
+                    .collect(),
+                &device,
+            ),
+        );
         let coarse = plan.score_of.len();
         let mut assign = vec![0f32; coarse * nodes];
         for (fine, &c) in plan.cluster.iter().enumerate() {
             assign[c * nodes + fine] = 1.0;
         }
         let summed = float2(assign, [coarse, nodes], &device).matmul(h);
-        let mut coarse_edges: Vec<(usize, usize)> = edges.iter().map(|&(a, b)| (plan.cluster[a].min(plan.cluster[b]), plan.cluster[a].max(plan.cluster[b]))).filter(|(a, b)| a != b).collect();
+        let mut coarse_edges: Vec<(usize, usize)> = edges
+            .iter()
+            .map(|&(a, b)| {
+                (
+                    plan.cluster[a].min(plan.cluster[b]),
+                    plan.cluster[a].max(plan.cluster[b]),
+                )
+            })
+            .filter(|(a, b)| a != b)
+            .collect();
         coarse_edges.sort_unstable();
         coarse_edges.dedup();
-        Pooled { h: summed * score.clone(), nodes: coarse, edges: coarse_edges, cluster: plan.cluster, score }
+        Pooled {
+            h: summed * score.clone(),
+            nodes: coarse,
+            edges: coarse_edges,
+            cluster: plan.cluster,
+            score,
+        }
     }
 }
 
@@ -203,7 +242,10 @@ pub struct Head {
 
 impl Head {
     pub fn new(input: usize, hidden: usize, output: usize, device: &Device) -> Self {
-        Self { hidden: LinearConfig::new(input, hidden).init(device), out: LinearConfig::new(hidden, output).init(device) }
+        Self {
+            hidden: LinearConfig::new(input, hidden).init(device),
+            out: LinearConfig::new(hidden, output).init(device),
+        }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -251,11 +293,17 @@ impl KinematicGnn {
     /// The multi-scale node features [n, 2 x levels x hidden].
     pub fn node_features(&self, latents: Tensor<2>, geometry: Tensor<2>, batch: &GraphBatch) -> Tensor<2> {
         let device = latents.device();
-        let mut h = self.relu.forward(self.input.forward(Tensor::cat(vec![latents, geometry], 1)));
+        let mut h = self
+            .relu
+            .forward(self.input.forward(Tensor::cat(vec![latents, geometry], 1)));
         let (mut nodes, mut edges) = (batch.nodes, batch.edges.clone());
         // Unpooling chain back to the original nodes, applied innermost first.
         let mut levels: Vec<Pooled> = Vec::new();
-        let to_original = |x: Tensor<2>, levels: &[Pooled]| levels.iter().rev().fold(x, |x, p| x.select(0, index1(p.cluster.iter().map(|&c| c as i64).collect(), &device)));
+        let to_original = |x: Tensor<2>, levels: &[Pooled]| {
+            levels.iter().rev().fold(x, |x, p| {
+                x.select(0, index1(p.cluster.iter().map(|&c| c as i64).collect(), &device))
+            })
+        };
         let mut scales = Vec::new();
         for (conv, pool) in self.convs.iter().zip(&self.pools) {
             h = conv.forward(h, mean_adjacency(nodes, &edges, &device));
@@ -277,15 +325,27 @@ impl KinematicGnn {
         let root = self.root.forward(f.clone());
         if batch.edges.is_empty() {
             let empty = Tensor::<2>::zeros([0, 1], &device);
-            return GnnOutput { motion, root, exist: empty.clone(), direction: empty };
+            return GnnOutput {
+                motion,
+                root,
+                exist: empty.clone(),
+                direction: empty,
+            };
         }
-        let a = f.clone().select(0, index1(batch.edges.iter().map(|e| e.0 as i64).collect(), &device));
+        let a = f
+            .clone()
+            .select(0, index1(batch.edges.iter().map(|e| e.0 as i64).collect(), &device));
         let b = f.select(0, index1(batch.edges.iter().map(|e| e.1 as i64).collect(), &device));
         let ab = Tensor::cat(vec![a.clone(), b.clone()], 1);
         let ba = Tensor::cat(vec![b, a], 1);
         let exist = (self.exist.forward(ab.clone()) + self.exist.forward(ba.clone())).mul_scalar(0.5);
         let direction = self.direction.forward(ab) - self.direction.forward(ba);
-        GnnOutput { motion, root, exist, direction }
+        GnnOutput {
+            motion,
+            root,
+            exist,
+            direction,
+        }
     }
 }
 
@@ -300,7 +360,10 @@ pub fn bce_with_logits(x: Tensor<2>, target: Tensor<2>, mask: Tensor<2>) -> Tens
 /// Cross-entropy of logits [n, c] against one-hot targets [n, c], mean over rows.
 pub fn cross_entropy(logits: Tensor<2>, one_hot: Tensor<2>) -> Tensor<1> {
     let [n, _] = logits.dims();
-    (log_softmax(logits, 1) * one_hot).sum().neg().div_scalar(n.max(1) as f32)
+    (log_softmax(logits, 1) * one_hot)
+        .sum()
+        .neg()
+        .div_scalar(n.max(1) as f32)
 }
 
 /// Root loss: softmax over each graph's nodes. root_logits [n, 1]; `membership` [g, n] (1
@@ -309,7 +372,10 @@ pub fn root_loss(root_logits: Tensor<2>, membership: Tensor<2>, root_one_hot: Te
     let [g, n] = membership.dims();
     let row = root_logits.reshape([1, n]).expand([g, n]);
     let masked = row + (membership - 1.0).mul_scalar(1e9);
-    (log_softmax(masked, 1) * root_one_hot).sum().neg().div_scalar(g.max(1) as f32)
+    (log_softmax(masked, 1) * root_one_hot)
+        .sum()
+        .neg()
+        .div_scalar(g.max(1) as f32)
 }
 
 /// Per-graph softmax of root logits, on the host: probabilities per node.
@@ -318,7 +384,12 @@ pub fn root_probabilities(root_logits: &[f32], batch: &GraphBatch) -> Vec<f32> {
     for (i, &g) in batch.graph_of.iter().enumerate() {
         max[g] = max[g].max(root_logits[i]);
     }
-    let e: Vec<f32> = batch.graph_of.iter().enumerate().map(|(i, &g)| (root_logits[i] - max[g]).exp()).collect();
+    let e: Vec<f32> = batch
+        .graph_of
+        .iter()
+        .enumerate()
+        .map(|(i, &g)| (root_logits[i] - max[g]).exp())
+        .collect();
     let mut sum = vec![0f32; batch.graphs];
     for (i, &g) in batch.graph_of.iter().enumerate() {
         sum[g] += e[i];
@@ -376,7 +447,10 @@ mod tests {
         let up: Vec<f32> = unpool(pooled.h.clone(), &pooled).into_data().try_to_vec().unwrap();
         for f in 0..4 {
             for k in 0..2 {
-                let sum: f32 = (0..4).filter(|&g| plan.cluster[g] == plan.cluster[f]).map(|g| rows[g * 2 + k]).sum();
+                let sum: f32 = (0..4)
+                    .filter(|&g| plan.cluster[g] == plan.cluster[f])
+                    .map(|g| rows[g * 2 + k])
+                    .sum();
                 assert!((up[f * 2 + k] - sum).abs() < 1e-4);
             }
         }
@@ -400,17 +474,32 @@ mod tests {
     #[test]
     fn network_output_shapes() {
         let device = Device::flex();
-        let config = GnnConfig { latent: 8, hidden: 16, levels: 3 };
+        let config = GnnConfig {
+            latent: 8,
+            hidden: 16,
+            levels: 3,
+        };
         let net = KinematicGnn::new(&config, &device);
         // Two graphs: a triangle (0, 1, 2) and a pair (3, 4); a lone node 5 (graph 2).
-        let batch = GraphBatch { nodes: 6, edges: vec![(0, 1), (1, 2), (0, 2), (3, 4)], graph_of: vec![0, 0, 0, 1, 1, 2], graphs: 3 };
-        let out = net.forward(Tensor::<2>::ones([6, 8], &device), Tensor::<2>::zeros([6, GEOMETRY], &device), &batch);
+        let batch = GraphBatch {
+            nodes: 6,
+            edges: vec![(0, 1), (1, 2), (0, 2), (3, 4)],
+            graph_of: vec![0, 0, 0, 1, 1, 2],
+            graphs: 3,
+        };
+        let out = net.forward(
+            Tensor::<2>::ones([6, 8], &device),
+            Tensor::<2>::zeros([6, GEOMETRY], &device),
+            &batch,
+        );
         assert_eq!(out.motion.dims(), [6, 4]);
         assert_eq!(out.root.dims(), [6, 1]);
         assert_eq!(out.exist.dims(), [4, 1]);
         assert_eq!(out.direction.dims(), [4, 1]);
         let p = root_probabilities(&out.root.into_data().try_to_vec::<f32>().unwrap(), &batch);
-        assert!((p[0] + p[1] + p[2] - 1.0).abs() < 1e-5 && (p[3] + p[4] - 1.0).abs() < 1e-5 && (p[5] - 1.0).abs() < 1e-6);
+        assert!(
+            (p[0] + p[1] + p[2] - 1.0).abs() < 1e-5 && (p[3] + p[4] - 1.0).abs() < 1e-5 && (p[5] - 1.0).abs() < 1e-6
+        );
     }
 
     #[test]

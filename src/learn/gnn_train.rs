@@ -8,16 +8,19 @@
 //! over all candidate edges + edge-direction BCE over the tree edges. Optional augmentation
 //! rotates the layout about the object's z (up) axis and jitters its scale per axis.
 
+use burn::data::dataset::Dataset;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
-use burn::data::dataset::Dataset;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::ae::PointNetEncoder;
 use super::checkpoint::{append_line, seeded, Checkpoint};
 use super::data::epoch_order;
-use super::gnn::{bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY, MOTION_CLASSES};
+use super::gnn::{
+    bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY,
+    MOTION_CLASSES,
+};
 use super::graph_data::{GraphExample, NodeInput};
 use super::hierarchy::{mst_hierarchy, Tree};
 use super::metrics::GraphPrediction;
@@ -53,11 +56,28 @@ pub fn normalised_geometry(nodes: &[NodeInput]) -> Vec<[f32; GEOMETRY]> {
     }
     let centre: [f32; 3] = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
     let scale = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt().max(1e-9) * 0.5;
-    nodes.iter().map(|n| [(n.centroid[0] - centre[0]) / scale, (n.centroid[1] - centre[1]) / scale, (n.centroid[2] - centre[2]) / scale, n.extent[0] / scale, n.extent[1] / scale, n.extent[2] / scale]).collect()
+    nodes
+        .iter()
+        .map(|n| {
+            [
+                (n.centroid[0] - centre[0]) / scale,
+                (n.centroid[1] - centre[1]) / scale,
+                (n.centroid[2] - centre[2]) / scale,
+                n.extent[0] / scale,
+                n.extent[1] / scale,
+                n.extent[2] / scale,
+            ]
+        })
+        .collect()
 }
 
 /// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time.
-pub fn encode(encoder: &PointNetEncoder, examples: Vec<GraphExample>, latent: usize, device: &Device) -> Vec<GnnExample> {
+pub fn encode(
+    encoder: &PointNetEncoder,
+    examples: Vec<GraphExample>,
+    latent: usize,
+    device: &Device,
+) -> Vec<GnnExample> {
     // 128 parts of 256 points: the widest activation (256 features) is 32 MiB.
     const CHUNK: usize = 128;
     let parts: Vec<&NodeInput> = examples.iter().flat_map(|e| &e.nodes).collect();
@@ -73,7 +93,16 @@ pub fn encode(encoder: &PointNetEncoder, examples: Vec<GraphExample>, latent: us
         .into_iter()
         .map(|e| {
             let n = e.nodes.len();
-            let out = GnnExample { category: e.category, latents: latents[offset * latent..(offset + n) * latent].to_vec(), geometry: normalised_geometry(&e.nodes), edges: e.edges, edge_in_tree: e.edge_in_tree, edge_first_is_parent: e.edge_first_is_parent, motion: e.motion, tree: e.tree };
+            let out = GnnExample {
+                category: e.category,
+                latents: latents[offset * latent..(offset + n) * latent].to_vec(),
+                geometry: normalised_geometry(&e.nodes),
+                edges: e.edges,
+                edge_in_tree: e.edge_in_tree,
+                edge_first_is_parent: e.edge_first_is_parent,
+                motion: e.motion,
+                tree: e.tree,
+            };
             offset += n;
             out
         })
@@ -83,7 +112,11 @@ pub fn encode(encoder: &PointNetEncoder, examples: Vec<GraphExample>, latent: us
 /// Rotation about z by a uniform angle and per-axis scale in [0.9, 1.1] of a layout.
 fn augment(geometry: &[[f32; GEOMETRY]], rng: &mut ChaCha8Rng) -> Vec<[f32; GEOMETRY]> {
     let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
-    let s: [f32; 3] = [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)];
+    let s: [f32; 3] = [
+        rng.random_range(0.9..1.1),
+        rng.random_range(0.9..1.1),
+        rng.random_range(0.9..1.1),
+    ];
     let (sin, cos) = angle.sin_cos();
     geometry
         .iter()
@@ -132,7 +165,11 @@ impl burn::data::dataloader::batcher::Batcher<GnnExample, Batch> for GnnBatcher 
 pub fn make_batch(examples: &[&GnnExample], latent: usize, device: &Device) -> Batch {
     let nodes: usize = examples.iter().map(|e| e.nodes()).sum();
     let graphs = examples.len();
-    let (mut latents, mut geometry, mut motion) = (Vec::with_capacity(nodes * latent), Vec::with_capacity(nodes * GEOMETRY), vec![0f32; nodes * MOTION_CLASSES]);
+    let (mut latents, mut geometry, mut motion) = (
+        Vec::with_capacity(nodes * latent),
+        Vec::with_capacity(nodes * GEOMETRY),
+        vec![0f32; nodes * MOTION_CLASSES],
+    );
     let (mut membership, mut root) = (vec![0f32; graphs * nodes], vec![0f32; graphs * nodes]);
     let (mut edges, mut graph_of) = (Vec::new(), Vec::with_capacity(nodes));
     let (mut exists, mut first_parent) = (Vec::new(), Vec::new());
@@ -156,7 +193,12 @@ pub fn make_batch(examples: &[&GnnExample], latent: usize, device: &Device) -> B
     let f2 = |v: Vec<f32>, shape: [usize; 2]| Tensor::<2>::from_data(TensorData::new(v, shape), device);
     let e = edges.len();
     Batch {
-        graph: GraphBatch { nodes, edges, graph_of, graphs },
+        graph: GraphBatch {
+            nodes,
+            edges,
+            graph_of,
+            graphs,
+        },
         latents: f2(latents, [nodes, latent]),
         geometry: f2(geometry, [nodes, GEOMETRY]),
         motion_one_hot: f2(motion, [nodes, MOTION_CLASSES]),
@@ -177,7 +219,11 @@ pub fn batch_loss(net: &KinematicGnn, batch: &Batch) -> (Tensor<1>, [f32; 4]) {
     let mut parts = [motion.into_scalar::<f32>(), root.into_scalar::<f32>(), 0.0, 0.0];
     if !batch.graph.edges.is_empty() {
         let exist = bce_with_logits(out.exist, batch.edge_in_tree.clone(), batch.all_edges.clone());
-        let dir = bce_with_logits(out.direction, batch.edge_first_parent.clone(), batch.edge_in_tree.clone());
+        let dir = bce_with_logits(
+            out.direction,
+            batch.edge_first_parent.clone(),
+            batch.edge_in_tree.clone(),
+        );
         parts[2] = exist.clone().into_scalar();
         parts[3] = dir.clone().into_scalar();
         total = total + exist + dir;
@@ -201,7 +247,13 @@ pub struct GnnTrainOptions {
 
 impl Default for GnnTrainOptions {
     fn default() -> Self {
-        Self { epochs: 30, batch: 16, lr: 1e-3, augment: false, seed: 0 }
+        Self {
+            epochs: 30,
+            batch: 16,
+            lr: 1e-3,
+            augment: false,
+            seed: 0,
+        }
     }
 }
 
@@ -219,12 +271,24 @@ pub struct GnnEpochLog {
 /// Trains (or resumes) the graph network in `run_dir/gnn/` on `examples` (any burn
 /// `Dataset`, e.g. a `DiskDataset` streamed from disk); one `GnnEpochLog` per epoch to
 /// `run_dir/metrics.jsonl`.
-pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(examples: &impl Dataset<GnnExample, E>, config: &GnnConfig, opts: &GnnTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<GnnEpochLog>> {
+pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
+    examples: &impl Dataset<GnnExample, E>,
+    config: &GnnConfig,
+    opts: &GnnTrainOptions,
+    run_dir: &std::path::Path,
+    device: &Device,
+    mut on_step: impl FnMut(usize, usize, f64),
+) -> anyhow::Result<Vec<GnnEpochLog>> {
     use burn::data::dataloader::batcher::Batcher;
-    anyhow::ensure!(!examples.is_empty(), "no training graphs: the dataset's train split has no sample with parts");
+    anyhow::ensure!(
+        !examples.is_empty(),
+        "no training graphs: the dataset's train split has no sample with parts"
+    );
     let checkpoint = Checkpoint::create(run_dir, "gnn")?;
     let device = device.clone().autodiff();
-    let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || KinematicGnn::new(config, &device));
+    let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || {
+        KinematicGnn::new(config, &device)
+    });
     let optim = burn::optim::AdamConfig::new().init();
     let (mut net, mut optim, start) = checkpoint.resume(net, optim, config)?;
     let batcher = GnnBatcher { latent: config.latent };
@@ -236,7 +300,11 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(examples: &impl D
             let mut items = Vec::with_capacity(chunk.len());
             for &i in chunk {
                 let example = examples.get(i)?;
-                items.push(if opts.augment { augmented(example, derive_seed(opts.seed, &[0x676e6e, epoch as u64, i as u64])) } else { example });
+                items.push(if opts.augment {
+                    augmented(example, derive_seed(opts.seed, &[0x676e6e, epoch as u64, i as u64]))
+                } else {
+                    example
+                });
             }
             let batch = batcher.batch(items, &device);
             let (loss, parts) = batch_loss(&net, &batch);
@@ -252,7 +320,14 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(examples: &impl D
         }
         let secs = clock.elapsed().as_secs_f64();
         let n = steps.max(1) as f64;
-        let log = GnnEpochLog { stage: "gnn".into(), epoch, loss: sum / n, parts: part_sums.map(|s| s / n), steps, graphs_per_s: examples.len() as f64 / secs.max(1e-9) };
+        let log = GnnEpochLog {
+            stage: "gnn".into(),
+            epoch,
+            loss: sum / n,
+            parts: part_sums.map(|s| s / n),
+            steps,
+            graphs_per_s: examples.len() as f64 / secs.max(1e-9),
+        };
         checkpoint.save(&net, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
         logs.push(log);
@@ -262,7 +337,13 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(examples: &impl D
 
 /// Predictions for `examples` (any device; `net` without autodiff for speed), `batch` graphs
 /// at a time: argmax motion, argmax root, sigmoid edge probabilities, MST tree from the root.
-pub fn predict(net: &KinematicGnn, examples: &[GnnExample], latent: usize, batch: usize, device: &Device) -> Vec<GraphPrediction> {
+pub fn predict(
+    net: &KinematicGnn,
+    examples: &[GnnExample],
+    latent: usize,
+    batch: usize,
+    device: &Device,
+) -> Vec<GraphPrediction> {
     let mut out = Vec::with_capacity(examples.len());
     for chunk in examples.chunks(batch.max(1)) {
         let picked: Vec<&GnnExample> = chunk.iter().collect();
@@ -270,18 +351,34 @@ pub fn predict(net: &KinematicGnn, examples: &[GnnExample], latent: usize, batch
         let o = net.forward(b.latents.clone(), b.geometry.clone(), &b.graph);
         let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
         let root: Vec<f32> = o.root.into_data().try_to_vec().expect("f32");
-        let (exist, dir): (Vec<f32>, Vec<f32>) = if b.graph.edges.is_empty() { (Vec::new(), Vec::new()) } else { (sigmoid(o.exist).into_data().try_to_vec().expect("f32"), sigmoid(o.direction).into_data().try_to_vec().expect("f32")) };
+        let (exist, dir): (Vec<f32>, Vec<f32>) = if b.graph.edges.is_empty() {
+            (Vec::new(), Vec::new())
+        } else {
+            (
+                sigmoid(o.exist).into_data().try_to_vec().expect("f32"),
+                sigmoid(o.direction).into_data().try_to_vec().expect("f32"),
+            )
+        };
         let p_root = root_probabilities(&root, &b.graph);
         let (mut node0, mut edge0) = (0, 0);
         for e in chunk {
             let n = e.nodes();
-            let motion_n: Vec<u8> = (0..n).map(|i| argmax(&motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES]) as u8).collect();
+            let motion_n: Vec<u8> = (0..n)
+                .map(|i| argmax(&motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES]) as u8)
+                .collect();
             let root_n = argmax(&p_root[node0..node0 + n]);
             let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
             let p_a_parent: Vec<f64> = dir[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
-            let weighted: Vec<(usize, usize, f64)> = e.edges.iter().zip(&p_exist).map(|(&(a, b), &p)| (a, b, p)).collect();
+            let weighted: Vec<(usize, usize, f64)> =
+                e.edges.iter().zip(&p_exist).map(|(&(a, b), &p)| (a, b, p)).collect();
             let tree = mst_hierarchy(n, root_n, &weighted);
-            out.push(GraphPrediction { motion: motion_n, root: root_n, p_exist, p_a_parent, tree });
+            out.push(GraphPrediction {
+                motion: motion_n,
+                root: root_n,
+                p_exist,
+                p_a_parent,
+                tree,
+            });
             node0 += n;
             edge0 += e.edges.len();
         }
@@ -291,7 +388,14 @@ pub fn predict(net: &KinematicGnn, examples: &[GnnExample], latent: usize, batch
 
 /// Index of the largest value (the first of equals).
 pub fn argmax(values: &[f32]) -> usize {
-    values.iter().enumerate().fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) }).0
+    values
+        .iter()
+        .enumerate()
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) },
+        )
+        .0
 }
 
 /// Loads the trained graph network of `run_dir` on the plain CPU device.
@@ -326,12 +430,17 @@ mod tests {
                 edges.push((a, b));
             }
         }
-        let edge_in_tree = edges.iter().map(|&(a, b)| tree.parent[b] == Some(a) || tree.parent[a] == Some(b)).collect();
+        let edge_in_tree = edges
+            .iter()
+            .map(|&(a, b)| tree.parent[b] == Some(a) || tree.parent[a] == Some(b))
+            .collect();
         let edge_first_is_parent = edges.iter().map(|&(a, b)| tree.parent[b] == Some(a)).collect();
         GnnExample {
             category: "Test".into(),
             latents: (0..nodes * latent).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            geometry: (0..nodes).map(|_| [0; GEOMETRY].map(|_| rng.random_range(-1.0..1.0))).collect(),
+            geometry: (0..nodes)
+                .map(|_| [0; GEOMETRY].map(|_| rng.random_range(-1.0..1.0)))
+                .collect(),
             edges,
             edge_in_tree,
             edge_first_is_parent,
@@ -345,18 +454,42 @@ mod tests {
     #[test]
     fn overfits_a_handful_of_graphs_to_tree_f1_one() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let config = GnnConfig { latent: 16, hidden: 32, levels: 3 };
+        let config = GnnConfig {
+            latent: 16,
+            hidden: 32,
+            levels: 3,
+        };
         let examples: Vec<GnnExample> = (0..4).map(|k| random_example(&mut rng, 4 + k, config.latent)).collect();
         let tmp = tempfile::tempdir().unwrap();
-        let opts = GnnTrainOptions { epochs: 300, batch: 4, lr: 3e-3, augment: false, seed: 1 };
-        let logs = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let opts = GnnTrainOptions {
+            epochs: 300,
+            batch: 4,
+            lr: 3e-3,
+            augment: false,
+            seed: 1,
+        };
+        let logs = train_gnn(
+            &InMemDataset::new(examples.clone()),
+            &config,
+            &opts,
+            tmp.path(),
+            &Device::flex(),
+            |_, _, _| {},
+        )
+        .unwrap();
         let (first, last) = (logs[0].loss, logs.last().unwrap().loss);
         assert!(last < 0.1 * first, "loss {first} -> {last}");
         let (net, _) = load_gnn(tmp.path(), &Device::flex()).unwrap();
         let predictions = predict(&net, &examples, config.latent, 4, &Device::flex());
         for (e, p) in examples.iter().zip(&predictions) {
             let identity: Vec<Option<usize>> = (0..e.nodes()).map(Some).collect();
-            assert_eq!(tree_f1(&p.tree, &e.tree, &identity), 1.0, "{:?} vs {:?}", p.tree, e.tree);
+            assert_eq!(
+                tree_f1(&p.tree, &e.tree, &identity),
+                1.0,
+                "{:?} vs {:?}",
+                p.tree,
+                e.tree
+            );
             assert_eq!(p.motion, e.motion);
         }
     }
@@ -366,17 +499,59 @@ mod tests {
     #[test]
     fn training_is_reproducible_from_the_seed() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let config = GnnConfig { latent: 8, hidden: 16, levels: 3 };
-        let examples: Vec<GnnExample> = (0..6).map(|k| random_example(&mut rng, 3 + k % 3, config.latent)).collect();
-        let opts = GnnTrainOptions { epochs: 3, batch: 2, lr: 1e-3, augment: true, seed: 9 };
+        let config = GnnConfig {
+            latent: 8,
+            hidden: 16,
+            levels: 3,
+        };
+        let examples: Vec<GnnExample> = (0..6)
+            .map(|k| random_example(&mut rng, 3 + k % 3, config.latent))
+            .collect();
+        let opts = GnnTrainOptions {
+            epochs: 3,
+            batch: 2,
+            lr: 1e-3,
+            augment: true,
+            seed: 9,
+        };
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let la = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, a.path(), &Device::flex(), |_, _, _| {}).unwrap();
-        let lb = train_gnn(&InMemDataset::new(examples.clone()), &config, &opts, b.path(), &Device::flex(), |_, _, _| {}).unwrap();
-        assert_eq!(la.iter().map(|l| l.loss).collect::<Vec<_>>(), lb.iter().map(|l| l.loss).collect::<Vec<_>>());
+        let la = train_gnn(
+            &InMemDataset::new(examples.clone()),
+            &config,
+            &opts,
+            a.path(),
+            &Device::flex(),
+            |_, _, _| {},
+        )
+        .unwrap();
+        let lb = train_gnn(
+            &InMemDataset::new(examples.clone()),
+            &config,
+            &opts,
+            b.path(),
+            &Device::flex(),
+            |_, _, _| {},
+        )
+        .unwrap();
+        assert_eq!(
+            la.iter().map(|l| l.loss).collect::<Vec<_>>(),
+            lb.iter().map(|l| l.loss).collect::<Vec<_>>()
+        );
         // The burnpack files carry random parameter ids; the weights themselves agree.
         let device = Device::flex();
-        let (na, nb) = (load_gnn(a.path(), &device).unwrap().0, load_gnn(b.path(), &device).unwrap().0);
-        let (pa, pb) = (predict(&na, &examples, config.latent, 3, &device), predict(&nb, &examples, config.latent, 3, &device));
-        assert!(pa.iter().zip(&pb).all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree), "predictions differ");
+        let (na, nb) = (
+            load_gnn(a.path(), &device).unwrap().0,
+            load_gnn(b.path(), &device).unwrap().0,
+        );
+        let (pa, pb) = (
+            predict(&na, &examples, config.latent, 3, &device),
+            predict(&nb, &examples, config.latent, 3, &device),
+        );
+        assert!(
+            pa.iter()
+                .zip(&pb)
+                .all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree),
+            "predictions differ"
+        );
     }
 }

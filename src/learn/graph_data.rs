@@ -45,7 +45,13 @@ pub struct GraphExample {
 /// One node per label that has points (in label order): its points drawn with replacement
 /// (seeded), centred and scaled into the unit ball, with centroid and extent. Also returns the
 /// node of each label (`None` for labels without points).
-pub fn nodes_from_cloud(points: &[[f32; 3]], labels: &[u16], parts: usize, points_per_part: usize, seed: u64) -> (Vec<NodeInput>, Vec<Option<usize>>) {
+pub fn nodes_from_cloud(
+    points: &[[f32; 3]],
+    labels: &[u16],
+    parts: usize,
+    points_per_part: usize,
+    seed: u64,
+) -> (Vec<NodeInput>, Vec<Option<usize>>) {
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); parts];
     for (i, &p) in labels.iter().enumerate() {
         if (p as usize) < parts {
@@ -54,7 +60,17 @@ pub fn nodes_from_cloud(points: &[[f32; 3]], labels: &[u16], parts: usize, point
     }
     let node_of: Vec<Option<usize>> = {
         let mut next = 0;
-        members.iter().map(|m| if m.is_empty() { None } else { next += 1; Some(next - 1) }).collect()
+        members
+            .iter()
+            .map(|m| {
+                if m.is_empty() {
+                    None
+                } else {
+                    next += 1;
+                    Some(next - 1)
+                }
+            })
+            .collect()
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut nodes = Vec::new();
@@ -72,14 +88,29 @@ pub fn nodes_from_cloud(points: &[[f32; 3]], labels: &[u16], parts: usize, point
             }
         }
         let centroid = sum.map(|s| (s / pts.len() as f64) as f32);
-        let radius = pts.iter().map(|q| ((q[0] - centroid[0]).powi(2) + (q[1] - centroid[1]).powi(2) + (q[2] - centroid[2]).powi(2)).sqrt()).fold(0f32, f32::max).max(1e-9);
+        let radius = pts
+            .iter()
+            .map(|q| {
+                ((q[0] - centroid[0]).powi(2) + (q[1] - centroid[1]).powi(2) + (q[2] - centroid[2]).powi(2)).sqrt()
+            })
+            .fold(0f32, f32::max)
+            .max(1e-9);
         let points = (0..points_per_part)
             .map(|_| {
                 let q = pts[rng.random_range(0..pts.len())];
-                [(q[0] - centroid[0]) / radius, (q[1] - centroid[1]) / radius, (q[2] - centroid[2]) / radius]
+                [
+                    (q[0] - centroid[0]) / radius,
+                    (q[1] - centroid[1]) / radius,
+                    (q[2] - centroid[2]) / radius,
+                ]
             })
             .collect();
-        nodes.push(NodeInput { part: p as u16, points, centroid, extent: [0, 1, 2].map(|k| hi[k] - lo[k]) });
+        nodes.push(NodeInput {
+            part: p as u16,
+            points,
+            centroid,
+            extent: [0, 1, 2].map(|k| hi[k] - lo[k]),
+        });
     }
     (nodes, node_of)
 }
@@ -120,13 +151,26 @@ pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -
     let mut edge_in_tree = Vec::new();
     let mut edge_first_is_parent = Vec::new();
     for e in &record.graph_edges {
-        let (Some(a), Some(b)) = (node_of[e.a as usize], node_of[e.b as usize]) else { continue };
+        let (Some(a), Some(b)) = (node_of[e.a as usize], node_of[e.b as usize]) else {
+            continue;
+        };
         edges.push((a, b));
         let in_tree = tree.parent[b] == Some(a) || tree.parent[a] == Some(b);
         edge_in_tree.push(in_tree);
         edge_first_is_parent.push(tree.parent[b] == Some(a));
     }
-    GraphExample { object_id: record.object_id.clone(), pose_index: record.pose_index, category: record.category.clone(), data_type: record.data_type.clone(), nodes, edges, edge_in_tree, edge_first_is_parent, motion, tree }
+    GraphExample {
+        object_id: record.object_id.clone(),
+        pose_index: record.pose_index,
+        category: record.category.clone(),
+        data_type: record.data_type.clone(),
+        nodes,
+        edges,
+        edge_in_tree,
+        edge_first_is_parent,
+        motion,
+        tree,
+    }
 }
 
 /// The seed of a sample's per-part point draws: from `seed`, the object and the pose.
@@ -169,7 +213,12 @@ mod tests {
                 cloud.motion.push(p as u8);
             }
         }
-        let edge = |a: u16, b: u16, parent: Option<u16>| GraphEdge { a, b, in_tree: parent.is_some(), parent };
+        let edge = |a: u16, b: u16, parent: Option<u16>| GraphEdge {
+            a,
+            b,
+            in_tree: parent.is_some(),
+            parent,
+        };
         let record = KinematicsRecord {
             object_id: "o".into(),
             category: "Lamp".into(),
@@ -179,17 +228,33 @@ mod tests {
             data_type: "noisy".into(),
             scale_m: 1.0,
             joint_values: Default::default(),
-            parts: vec![part(0, None, 0), part(1, Some(0), 1), part(2, Some(1), 2), part(3, Some(0), 1)],
+            parts: vec![
+                part(0, None, 0),
+                part(1, Some(0), 1),
+                part(2, Some(1), 2),
+                part(3, Some(0), 1),
+            ],
             tree_edges: vec![[0, 1], [1, 2], [0, 3]],
             root: 0,
-            graph_edges: vec![edge(0, 1, Some(0)), edge(1, 2, Some(1)), edge(0, 2, None), edge(2, 3, None), edge(0, 3, Some(0))],
+            graph_edges: vec![
+                edge(0, 1, Some(0)),
+                edge(1, 2, Some(1)),
+                edge(0, 2, None),
+                edge(2, 3, None),
+                edge(0, 3, Some(0)),
+            ],
             graph_threshold_m: 0.1,
             graph_violations: 0,
             rejected_draws: 0,
             min_part_points: 0,
             noisy: None,
         };
-        StoredSample { log_time: 0, record, cloud, frames: Vec::new() }
+        StoredSample {
+            log_time: 0,
+            record,
+            cloud,
+            frames: Vec::new(),
+        }
     }
 
     #[test]
@@ -198,7 +263,13 @@ mod tests {
         assert_eq!(ex.nodes.iter().map(|n| n.part).collect::<Vec<_>>(), vec![0, 2, 3]);
         assert_eq!(ex.motion, vec![0, 2, 1]);
         // Part 2's parent (1) has no points: node 1 (part 2) hangs from node 0 (part 0).
-        assert_eq!(ex.tree, Tree { root: 0, parent: vec![None, Some(0), Some(0)] });
+        assert_eq!(
+            ex.tree,
+            Tree {
+                root: 0,
+                parent: vec![None, Some(0), Some(0)]
+            }
+        );
         // Edges touching part 1 are gone; (0, 2) becomes a tree edge through the contraction.
         assert_eq!(ex.edges, vec![(0, 1), (1, 2), (0, 2)]);
         assert_eq!(ex.edge_in_tree, vec![true, false, true]);
@@ -210,10 +281,17 @@ mod tests {
         let ex = graph_example(&sample(), 64, 2);
         for n in &ex.nodes {
             assert_eq!(n.points.len(), 64);
-            assert!(n.points.iter().all(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() <= 1.0 + 1e-5));
+            assert!(n
+                .points
+                .iter()
+                .all(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() <= 1.0 + 1e-5));
             assert!((n.extent[0] - 0.09).abs() < 1e-6 && (n.extent[1] - 0.09).abs() < 1e-6 && n.extent[2] == 0.0);
         }
-        assert!((ex.nodes[1].centroid[0] - 1.045).abs() < 1e-6, "{:?}", ex.nodes[1].centroid);
+        assert!(
+            (ex.nodes[1].centroid[0] - 1.045).abs() < 1e-6,
+            "{:?}",
+            ex.nodes[1].centroid
+        );
         assert_eq!(graph_example(&sample(), 64, 2), ex, "seeded");
     }
 }

@@ -13,11 +13,19 @@ pub struct Tree {
 impl Tree {
     /// (parent, child) edges, sorted by child.
     pub fn edges(&self) -> Vec<(usize, usize)> {
-        self.parent.iter().enumerate().filter_map(|(c, p)| p.map(|p| (p, c))).collect()
+        self.parent
+            .iter()
+            .enumerate()
+            .filter_map(|(c, p)| p.map(|p| (p, c)))
+            .collect()
     }
 
     pub fn children(&self, node: usize) -> impl Iterator<Item = usize> + '_ {
-        self.parent.iter().enumerate().filter(move |(_, p)| **p == Some(node)).map(|(c, _)| c)
+        self.parent
+            .iter()
+            .enumerate()
+            .filter(move |(_, p)| **p == Some(node))
+            .map(|(c, _)| c)
     }
 
     /// True when every node reaches the root by parent links without a cycle.
@@ -159,6 +167,12 @@ mod tests {
         assert!(edges.contains(&(3, 4)) || edges.contains(&(4, 3)), "{edges:?}");
         assert_eq!(edges.len(), 4);
         // A single node is a tree on its own.
-        assert_eq!(mst_hierarchy(1, 0, &[]), Tree { root: 0, parent: vec![None] });
+        assert_eq!(
+            mst_hierarchy(1, 0, &[]),
+            Tree {
+                root: 0,
+                parent: vec![None]
+            }
+        );
     }
 }

@@ -14,7 +14,12 @@ pub fn max_weight_assignment(weights: &[Vec<f64>]) -> Vec<Option<usize>> {
     }
     let n = rows.max(cols);
     // Minimise cost = max - weight on an n x n matrix padded with zeros weight.
-    let max = weights.iter().flatten().copied().filter(|w| w.is_finite()).fold(0.0f64, f64::max);
+    let max = weights
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|w| w.is_finite())
+        .fold(0.0f64, f64::max);
     let cost = |r: usize, c: usize| -> f64 {
         if r < rows && c < cols {
             let w = weights[r][c];
@@ -130,7 +135,9 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         for (rows, cols) in [(5, 5), (4, 6), (6, 3)] {
             for _ in 0..30 {
-                let w: Vec<Vec<f64>> = (0..rows).map(|_| (0..cols).map(|_| rng.random::<f64>()).collect()).collect();
+                let w: Vec<Vec<f64>> = (0..rows)
+                    .map(|_| (0..cols).map(|_| rng.random::<f64>()).collect())
+                    .collect();
                 let a = max_weight_assignment(&w);
                 let mut seen = std::collections::HashSet::new();
                 assert!(a.iter().flatten().all(|c| seen.insert(*c)), "a column used twice");

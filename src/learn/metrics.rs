@@ -65,7 +65,12 @@ impl SegmentationAp {
         let mut matched = vec![false; sample.truth.len()];
         for p in order {
             let (confidence, mask) = &sample.predicted[p];
-            let best = sample.truth.iter().enumerate().map(|(t, m)| (iou(mask, m), t)).max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
+            let best = sample
+                .truth
+                .iter()
+                .enumerate()
+                .map(|(t, m)| (iou(mask, m), t))
+                .max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
             let hit = match best {
                 Some((v, t)) if v > threshold && !matched[t] => {
                     matched[t] = true;
@@ -110,7 +115,9 @@ pub fn average_precision(ranked_hits: &[bool], n_truth: usize) -> f64 {
     for i in (0..precision.len() - 1).rev() {
         precision[i] = precision[i].max(precision[i + 1]);
     }
-    (1..recall.len()).map(|i| (recall[i] - recall[i - 1]) * precision[i]).sum()
+    (1..recall.len())
+        .map(|i| (recall[i] - recall[i - 1]) * precision[i])
+        .sum()
 }
 
 /// Ground truth of one object's graph (nodes are parts).
@@ -157,7 +164,13 @@ impl StructureErrors {
     /// ends are matched (a tree edge when their counterparts are parent and child); E_dir those
     /// of them that are tree edges; E_root is wrong unless the predicted root is matched to the
     /// ground-truth root; Tree F1 traverses through the matching.
-    pub fn add_matched(&mut self, truth: &GraphTruth, pred: &GraphPrediction, pred_edges: &[(usize, usize)], pred_to_truth: &[Option<usize>]) {
+    pub fn add_matched(
+        &mut self,
+        truth: &GraphTruth,
+        pred: &GraphPrediction,
+        pred_edges: &[(usize, usize)],
+        pred_to_truth: &[Option<usize>],
+    ) {
         for (i, t) in pred_to_truth.iter().enumerate() {
             if let Some(t) = *t {
                 self.nodes += 1;
@@ -165,7 +178,9 @@ impl StructureErrors {
             }
         }
         for (k, &(a, b)) in pred_edges.iter().enumerate() {
-            let (Some(ta), Some(tb)) = (pred_to_truth[a], pred_to_truth[b]) else { continue };
+            let (Some(ta), Some(tb)) = (pred_to_truth[a], pred_to_truth[b]) else {
+                continue;
+            };
             let parent = if truth.tree.parent[tb] == Some(ta) {
                 Some(a)
             } else if truth.tree.parent[ta] == Some(tb) {
@@ -189,7 +204,17 @@ impl StructureErrors {
     /// (E_type, E_exist, E_dir, E_root, Tree F1), all in percent.
     pub fn percent(&self) -> [f64; 5] {
         let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
-        [pct(self.type_wrong, self.nodes), pct(self.exist_wrong, self.candidates), pct(self.dir_wrong, self.tree_edges), pct(self.root_wrong, self.objects), if self.objects == 0 { 0.0 } else { 100.0 * self.tree_f1_sum / self.objects as f64 }]
+        [
+            pct(self.type_wrong, self.nodes),
+            pct(self.exist_wrong, self.candidates),
+            pct(self.dir_wrong, self.tree_edges),
+            pct(self.root_wrong, self.objects),
+            if self.objects == 0 {
+                0.0
+            } else {
+                100.0 * self.tree_f1_sum / self.objects as f64
+            },
+        ]
     }
 }
 
@@ -240,7 +265,10 @@ mod tests {
     use super::*;
 
     fn tree(root: usize, parent: &[Option<usize>]) -> Tree {
-        Tree { root, parent: parent.to_vec() }
+        Tree {
+            root,
+            parent: parent.to_vec(),
+        }
     }
 
     // Hand-computed AP: ranked hits T F T against 3 positives. Precision after each: 1, 1/2,
@@ -262,8 +290,14 @@ mod tests {
     fn segmentation_ap_by_hand() {
         let m = |bits: &[u8]| bits.iter().map(|&b| b == 1).collect::<Vec<bool>>();
         let samples = vec![
-            SegmentationSample { truth: vec![m(&[1, 1, 0, 0])], predicted: vec![(0.9, m(&[1, 1, 0, 0])), (0.7, m(&[1, 1, 0, 0]))] },
-            SegmentationSample { truth: vec![m(&[1, 1, 1, 0, 0, 0]), m(&[0, 0, 0, 1, 1, 0])], predicted: vec![(0.8, m(&[1, 1, 0, 0, 0, 0])), (0.6, m(&[0, 0, 0, 1, 0, 0]))] },
+            SegmentationSample {
+                truth: vec![m(&[1, 1, 0, 0])],
+                predicted: vec![(0.9, m(&[1, 1, 0, 0])), (0.7, m(&[1, 1, 0, 0]))],
+            },
+            SegmentationSample {
+                truth: vec![m(&[1, 1, 1, 0, 0, 0]), m(&[0, 0, 0, 1, 1, 0])],
+                predicted: vec![(0.8, m(&[1, 1, 0, 0, 0, 0])), (0.6, m(&[0, 0, 0, 1, 0, 0]))],
+            },
         ];
         assert!((iou(&m(&[1, 1, 0, 0, 0, 0]), &m(&[1, 1, 1, 0, 0, 0])) - 2.0 / 3.0).abs() < 1e-12);
         assert!((segmentation_ap(&samples, 0.5) - 2.0 / 3.0).abs() < 1e-12);
@@ -293,11 +327,15 @@ mod tests {
     // E_type, E_exist, E_dir, E_root by hand on one object with 3 nodes and 3 candidate edges.
     #[test]
     fn structure_errors_by_hand() {
-        let truth = GraphTruth { motion: vec![0, 1, 2], tree: tree(0, &[None, Some(0), Some(1)]), candidates: vec![(0, 1), (1, 2), (0, 2)] };
+        let truth = GraphTruth {
+            motion: vec![0, 1, 2],
+            tree: tree(0, &[None, Some(0), Some(1)]),
+            candidates: vec![(0, 1), (1, 2), (0, 2)],
+        };
         let pred = GraphPrediction {
-            motion: vec![0, 1, 1],          // node 2 wrong: 1 of 3
-            root: 0,                        // right
-            p_exist: vec![0.9, 0.4, 0.6],   // (1,2) missed, (0,2) invented: 2 of 3
+            motion: vec![0, 1, 1],           // node 2 wrong: 1 of 3
+            root: 0,                         // right
+            p_exist: vec![0.9, 0.4, 0.6],    // (1,2) missed, (0,2) invented: 2 of 3
             p_a_parent: vec![0.8, 0.3, 0.5], // (0,1): 0 parent, right; (1,2): 2 parent, wrong
             tree: tree(0, &[None, Some(0), Some(0)]),
         };
@@ -317,7 +355,11 @@ mod tests {
     // and (y, z) (z unmatched: not counted).
     #[test]
     fn structure_errors_with_a_matching_by_hand() {
-        let truth = GraphTruth { motion: vec![0, 1, 2], tree: tree(0, &[None, Some(0), Some(1)]), candidates: vec![] };
+        let truth = GraphTruth {
+            motion: vec![0, 1, 2],
+            tree: tree(0, &[None, Some(0), Some(1)]),
+            candidates: vec![],
+        };
         let pred = GraphPrediction {
             motion: vec![1, 3, 0], // x -> truth 1 (motion 1): right; y -> truth 0 (0): wrong
             root: 1,               // y, matched to the truth root
@@ -327,7 +369,18 @@ mod tests {
         };
         let mut e = StructureErrors::default();
         e.add_matched(&truth, &pred, &[(0, 1), (1, 2)], &[Some(1), Some(0), None]);
-        assert_eq!((e.nodes, e.type_wrong, e.candidates, e.exist_wrong, e.tree_edges, e.dir_wrong, e.root_wrong), (2, 1, 1, 0, 1, 1, 0));
+        assert_eq!(
+            (
+                e.nodes,
+                e.type_wrong,
+                e.candidates,
+                e.exist_wrong,
+                e.tree_edges,
+                e.dir_wrong,
+                e.root_wrong
+            ),
+            (2, 1, 1, 0, 1, 1, 0)
+        );
         // Tree F1: predicted y -> x -> z maps to 0 -> 1 -> (unmatched): precision 3 of 5;
         // recall: truth 0 -> 1 matched (3 items), 2 has no counterpart: 3 of 5. F1 = 0.6.
         let [.., f1] = e.percent();

@@ -2,7 +2,11 @@
 //! hierarchies for novel object instances"), printed beside khfarm's for reference.
 
 /// Table I: segmentation mAP at IoU 0.5, (category, clean, noisy).
-pub const SEGMENTATION_MAP: [(&str, f64, f64); 3] = [("StorageFurniture", 0.922, 0.907), ("Lamp", 0.695, 0.593), ("Chair", 0.824, 0.811)];
+pub const SEGMENTATION_MAP: [(&str, f64, f64); 3] = [
+    ("StorageFurniture", 0.922, 0.907),
+    ("Lamp", 0.695, 0.593),
+    ("Chair", 0.824, 0.811),
+];
 
 /// Table II: graph network with ground-truth segmentation, (category, data, [E_type, E_exist,
 /// E_dir, E_root, Tree F1]) in percent.
@@ -16,9 +20,15 @@ pub const STRUCTURE: [(&str, &str, [f64; 5]); 6] = [
 ];
 
 pub fn structure(category: &str, data_type: &str) -> Option<[f64; 5]> {
-    STRUCTURE.iter().find(|(c, d, _)| *c == category && *d == data_type).map(|r| r.2)
+    STRUCTURE
+        .iter()
+        .find(|(c, d, _)| *c == category && *d == data_type)
+        .map(|r| r.2)
 }
 
 pub fn segmentation_map(category: &str, data_type: &str) -> Option<f64> {
-    SEGMENTATION_MAP.iter().find(|(c, _, _)| *c == category).map(|r| if data_type == "noisy" { r.2 } else { r.1 })
+    SEGMENTATION_MAP
+        .iter()
+        .find(|(c, _, _)| *c == category)
+        .map(|r| if data_type == "noisy" { r.2 } else { r.1 })
 }

@@ -40,9 +40,17 @@ pub fn ball_query(points: &[[f32; 3]], centres: &[[f32; 3]], radius: f32, k: usi
         .iter()
         .map(|c| {
             let d2 = |p: &[f32; 3]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
-            let mut found: Vec<usize> = points.iter().enumerate().filter(|(_, p)| d2(p) <= r2).map(|(i, _)| i).take(k).collect();
+            let mut found: Vec<usize> = points
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| d2(p) <= r2)
+                .map(|(i, _)| i)
+                .take(k)
+                .collect();
             if found.is_empty() {
-                let nearest = (0..points.len()).min_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b]))).into_iter();
+                let nearest = (0..points.len())
+                    .min_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b])))
+                    .into_iter();
                 found.extend(nearest);
             }
             if let Some(&first) = found.first() {
@@ -72,7 +80,10 @@ pub fn k_nearest(points: &[[f32; 3]], k: usize) -> Vec<usize> {
         }
     }
     let extent = [0, 1, 2].map(|c| (hi[c] - lo[c]).max(0.0));
-    let cell = (extent.iter().map(|e| e.max(1e-6)).product::<f32>() / n as f32).cbrt().max(extent.iter().fold(0f32, |m, e| m.max(*e)) / 64.0).max(1e-6);
+    let cell = (extent.iter().map(|e| e.max(1e-6)).product::<f32>() / n as f32)
+        .cbrt()
+        .max(extent.iter().fold(0f32, |m, e| m.max(*e)) / 64.0)
+        .max(1e-6);
     let dims = extent.map(|e| ((e / cell) as usize + 1).min(64));
     let cell_of = |p: &[f32; 3]| [0, 1, 2].map(|c| (((p[c] - lo[c]) / cell) as usize).min(dims[c] - 1));
     let flat = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
@@ -103,7 +114,14 @@ pub fn k_nearest(points: &[[f32; 3]], k: usize) -> Vec<usize> {
                 for y in c[1] - r..=c[1] + r {
                     for x in c[0] - r..=c[0] + r {
                         let on_shell = (x - c[0]).abs() == r || (y - c[1]).abs() == r || (z - c[2]).abs() == r;
-                        if !on_shell || x < 0 || y < 0 || z < 0 || x >= dims[0] as isize || y >= dims[1] as isize || z >= dims[2] as isize {
+                        if !on_shell
+                            || x < 0
+                            || y < 0
+                            || z < 0
+                            || x >= dims[0] as isize
+                            || y >= dims[1] as isize
+                            || z >= dims[2] as isize
+                        {
                             continue;
                         }
                         let j = flat([x as usize, y as usize, z as usize]);
@@ -141,7 +159,11 @@ mod tests {
         points
             .iter()
             .flat_map(|q| {
-                let mut d: Vec<(f32, usize)> = points.iter().enumerate().map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i)).collect();
+                let mut d: Vec<(f32, usize)> = points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i))
+                    .collect();
                 d.sort_by(cmp);
                 d.into_iter().take(k).map(|(_, i)| i).collect::<Vec<_>>()
             })
@@ -154,15 +176,50 @@ mod tests {
     fn k_nearest_matches_sorting_all_distances() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let slab: Vec<[f32; 3]> = (0..700).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-0.01..0.01), rng.random_range(-0.5..0.5)]).collect();
-        let blob: Vec<[f32; 3]> = (0..300).map(|_| [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1)]).collect();
+        let slab: Vec<[f32; 3]> = (0..700)
+            .map(|_| {
+                [
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-0.01..0.01),
+                    rng.random_range(-0.5..0.5),
+                ]
+            })
+            .collect();
+        let blob: Vec<[f32; 3]> = (0..300)
+            .map(|_| {
+                [
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                ]
+            })
+            .collect();
         let mut mixed = slab.clone();
         mixed.extend(blob.iter().map(|p| [p[0] + 3.0, p[1], p[2]]));
         mixed.extend_from_slice(&slab[..50]);
-        let grid: Vec<[f32; 3]> = (0..512).map(|i| [(i % 8) as f32 * 0.25, ((i / 8) % 8) as f32 * 0.25, (i / 64) as f32 * 0.25]).collect();
-        for cloud in [&mixed, &grid, &blob, &vec![[0.5f32, 0.5, 0.5]; 5], &vec![[1.0f32, 2.0, 3.0]]] {
+        let grid: Vec<[f32; 3]> = (0..512)
+            .map(|i| {
+                [
+                    (i % 8) as f32 * 0.25,
+                    ((i / 8) % 8) as f32 * 0.25,
+                    (i / 64) as f32 * 0.25,
+                ]
+            })
+            .collect();
+        for cloud in [
+            &mixed,
+            &grid,
+            &blob,
+            &vec![[0.5f32, 0.5, 0.5]; 5],
+            &vec![[1.0f32, 2.0, 3.0]],
+        ] {
             for k in [1, 4, 16, 40] {
-                assert_eq!(k_nearest(cloud, k), k_nearest_by_sorting(cloud, k), "{} points, k {k}", cloud.len());
+                assert_eq!(
+                    k_nearest(cloud, k),
+                    k_nearest_by_sorting(cloud, k),
+                    "{} points, k {k}",
+                    cloud.len()
+                );
             }
         }
         assert!(k_nearest(&[], 3).is_empty());
@@ -201,7 +258,12 @@ mod tests {
         unique.dedup();
         assert_eq!(unique.len(), 64);
         let first: Vec<usize> = (0..64).collect();
-        assert!(min_pair(&fps) > 2.0 * min_pair(&first), "{} vs {}", min_pair(&fps), min_pair(&first));
+        assert!(
+            min_pair(&fps) > 2.0 * min_pair(&first),
+            "{} vs {}",
+            min_pair(&fps),
+            min_pair(&first)
+        );
     }
 
     #[test]

@@ -87,13 +87,26 @@ pub struct SegConfig {
 impl SegConfig {
     /// Shape features per point the network takes: `SHAPE_FEATURES`, or 0 when they are off.
     fn shape_width(&self) -> usize {
-        if self.shape_neighbours > 0 { SHAPE_FEATURES } else { 0 }
+        if self.shape_neighbours > 0 {
+            SHAPE_FEATURES
+        } else {
+            0
+        }
     }
 }
 
 impl Default for SegConfig {
     fn default() -> Self {
-        Self { points: 1024, masks: 24, centres: [256, 64], neighbours: 32, radii: [0.2, 0.4], local_neighbours: 0, shape_neighbours: 16, pooled_confidence: true }
+        Self {
+            points: 1024,
+            masks: 24,
+            centres: [256, 64],
+            neighbours: 32,
+            radii: [0.2, 0.4],
+            local_neighbours: 0,
+            shape_neighbours: 16,
+            pooled_confidence: true,
+        }
     }
 }
 
@@ -222,7 +235,11 @@ fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
     let xyz1: Vec<[f32; 3]> = c1.iter().map(|&i| points[i]).collect();
     let c2 = farthest_point_sampling(&xyz1, config.centres[1], 0);
     let xyz2: Vec<[f32; 3]> = c2.iter().map(|&i| xyz1[i]).collect();
-    let shape = if config.shape_neighbours > 0 { shape_features(points, config.shape_neighbours) } else { Vec::new() };
+    let shape = if config.shape_neighbours > 0 {
+        shape_features(points, config.shape_neighbours)
+    } else {
+        Vec::new()
+    };
     // Per neighbour: its coordinates relative to the centre over the radius, then `extra`
     // features per input point (`width` of them).
     let group = |input: &[[f32; 3]], centres: &[[f32; 3]], radius: f32, extra: &[f32], width: usize| {
@@ -239,8 +256,19 @@ fn levels(points: &[[f32; 3]], config: &SegConfig) -> Levels {
     let width = config.shape_width();
     let (g1, r1) = group(points, &xyz1, config.radii[0], &shape, width);
     let (g2, r2) = group(&xyz1, &xyz2, config.radii[1], &[], 0);
-    let local = if config.local_neighbours > 0 { local_neighbourhoods(points, config.local_neighbours) } else { Vec::new() };
-    Levels { groups: [g1, g2], relative: [r1, r2], sa2_xyz: xyz2.iter().flatten().copied().collect(), interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)], local, shape }
+    let local = if config.local_neighbours > 0 {
+        local_neighbourhoods(points, config.local_neighbours)
+    } else {
+        Vec::new()
+    };
+    Levels {
+        groups: [g1, g2],
+        relative: [r1, r2],
+        sa2_xyz: xyz2.iter().flatten().copied().collect(),
+        interp: [three_nn(&xyz2, &xyz1), three_nn(&xyz1, points)],
+        local,
+        shape,
+    }
 }
 
 #[derive(Module, Debug)]
@@ -250,7 +278,12 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn new(sizes: &[usize], device: &Device) -> Self {
-        Self { layers: sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect() }
+        Self {
+            layers: sizes
+                .windows(2)
+                .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+                .collect(),
+        }
     }
 
     /// ReLU after every layer.
@@ -299,7 +332,14 @@ fn index(values: Vec<i64>, device: &Device) -> Tensor<1, Int> {
 /// Gather indices for rows of a [b * rows_per_sample, c] feature matrix from per-sample
 /// indices (each sample's rows offset by `rows_per_sample`).
 fn gather_index(per_sample: &[&Vec<usize>], rows_per_sample: usize, device: &Device) -> Tensor<1, Int> {
-    index(per_sample.iter().enumerate().flat_map(|(s, v)| v.iter().map(move |&i| (s * rows_per_sample + i) as i64)).collect(), device)
+    index(
+        per_sample
+            .iter()
+            .enumerate()
+            .flat_map(|(s, v)| v.iter().map(move |&i| (s * rows_per_sample + i) as i64))
+            .collect(),
+        device,
+    )
 }
 
 /// Gathers rows of `features` [b * m, c] by `idx`, `k` per group: [groups, k, c].
@@ -335,22 +375,62 @@ impl SegInputs {
         use rayon::prelude::*;
         let b = clouds.len();
         let (n, [m1, m2], k) = (config.points, config.centres, config.neighbours);
-        assert!(clouds.iter().all(|c| c.len() == n), "clouds of a batch have {n} points each");
+        assert!(
+            clouds.iter().all(|c| c.len() == n),
+            "clouds of a batch have {n} points each"
+        );
         let lv: Vec<Levels> = clouds.par_iter().map(|c| levels(c, config)).collect();
         let shape = config.shape_width();
         let f3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), device);
         let interp = |level: usize, rows: usize, fine: usize| {
-            (gather_index(&lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, device), f3(lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(), [b * fine, 3, 1]))
+            (
+                gather_index(&lv.iter().map(|l| &l.interp[level].0).collect::<Vec<_>>(), rows, device),
+                f3(
+                    lv.iter().flat_map(|l| l.interp[level].1.iter().copied()).collect(),
+                    [b * fine, 3, 1],
+                ),
+            )
         };
         Self {
             clouds: b,
-            relative: [f3(lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(), [b * m1, k, 3 + shape]), f3(lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(), [b * m2, k, 3])],
+            relative: [
+                f3(
+                    lv.iter().flat_map(|l| l.relative[0].iter().copied()).collect(),
+                    [b * m1, k, 3 + shape],
+                ),
+                f3(
+                    lv.iter().flat_map(|l| l.relative[1].iter().copied()).collect(),
+                    [b * m2, k, 3],
+                ),
+            ],
             sa2_groups: gather_index(&lv.iter().map(|l| &l.groups[1]).collect::<Vec<_>>(), m1, device),
             sa2_xyz: f3(lv.iter().flat_map(|l| l.sa2_xyz.iter().copied()).collect(), [b, m2, 3]),
             interp: [interp(0, m2, m1), interp(1, m1, n)],
-            xyz: Tensor::<2>::from_data(TensorData::new(clouds.iter().flat_map(|c| c.iter().flatten().copied()).collect::<Vec<f32>>(), [b * n, 3]), device),
-            local: (config.local_neighbours > 0).then(|| f3(lv.iter().flat_map(|l| l.local.iter().copied()).collect(), [b * n, config.local_neighbours, 3])),
-            shape: (shape > 0).then(|| Tensor::<2>::from_data(TensorData::new(lv.iter().flat_map(|l| l.shape.iter().copied()).collect::<Vec<f32>>(), [b * n, shape]), device)),
+            xyz: Tensor::<2>::from_data(
+                TensorData::new(
+                    clouds
+                        .iter()
+                        .flat_map(|c| c.iter().flatten().copied())
+                        .collect::<Vec<f32>>(),
+                    [b * n, 3],
+                ),
+                device,
+            ),
+            local: (config.local_neighbours > 0).then(|| {
+                f3(
+                    lv.iter().flat_map(|l| l.local.iter().copied()).collect(),
+                    [b * n, config.local_neighbours, 3],
+                )
+            }),
+            shape: (shape > 0).then(|| {
+                Tensor::<2>::from_data(
+                    TensorData::new(
+                        lv.iter().flat_map(|l| l.shape.iter().copied()).collect::<Vec<f32>>(),
+                        [b * n, shape],
+                    ),
+                    device,
+                )
+            }),
         }
     }
 }
@@ -369,7 +449,11 @@ pub struct SegBatcher {
 
 impl burn::data::dataloader::batcher::Batcher<SegSample, SegBatch> for SegBatcher {
     fn batch(&self, items: Vec<SegSample>, device: &Device) -> SegBatch {
-        let inputs = SegInputs::new(&items.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &self.config, device);
+        let inputs = SegInputs::new(
+            &items.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(),
+            &self.config,
+            device,
+        );
         SegBatch { inputs, samples: items }
     }
 }
@@ -390,8 +474,14 @@ impl SegNet {
             motion_out: LinearConfig::new(64, 4).init(device),
             mask_hidden: LinearConfig::new(128, 64).init(device),
             mask_out: LinearConfig::new(64, config.masks).init(device),
-            confidence_hidden: config.pooled_confidence.then(|| LinearConfig::new(POOLED_CONFIDENCE_INPUT, 64).init(device)),
-            confidence: if config.pooled_confidence { LinearConfig::new(64, 1).init(device) } else { LinearConfig::new(256 + 128, config.masks).init(device) },
+            confidence_hidden: config
+                .pooled_confidence
+                .then(|| LinearConfig::new(POOLED_CONFIDENCE_INPUT, 64).init(device)),
+            confidence: if config.pooled_confidence {
+                LinearConfig::new(64, 1).init(device)
+            } else {
+                LinearConfig::new(256 + 128, config.masks).init(device)
+            },
             masks: config.masks,
         }
     }
@@ -405,16 +495,33 @@ impl SegNet {
         let sa1: Tensor<2> = self.sa1.forward(x.relative[0].clone()).max_dim(1).reshape([b * m1, 64]);
         // SA2 on relative coordinates and SA1 features.
         let grouped = gather(sa1.clone(), x.sa2_groups.clone(), k);
-        let sa2: Tensor<2> = self.sa2.forward(Tensor::cat(vec![x.relative[1].clone(), grouped], 2)).max_dim(1).reshape([b * m2, 128]);
+        let sa2: Tensor<2> = self
+            .sa2
+            .forward(Tensor::cat(vec![x.relative[1].clone(), grouped], 2))
+            .max_dim(1)
+            .reshape([b * m2, 128]);
         // SA3: global.
-        let global: Tensor<2> = self.sa3.forward(Tensor::cat(vec![x.sa2_xyz.clone(), sa2.clone().reshape([b, m2, 128])], 2)).max_dim(1).reshape([b, 256]);
+        let global: Tensor<2> = self
+            .sa3
+            .forward(Tensor::cat(
+                vec![x.sa2_xyz.clone(), sa2.clone().reshape([b, m2, 128])],
+                2,
+            ))
+            .max_dim(1)
+            .reshape([b, 256]);
         // FP3: the global feature to every SA2 centre.
-        let g2 = global.clone().reshape([b, 1, 256]).expand([b, m2, 256]).reshape([b * m2, 256]);
+        let g2 = global
+            .clone()
+            .reshape([b, 1, 256])
+            .expand([b, m2, 256])
+            .reshape([b * m2, 256]);
         let fp3 = self.fp3.forward(Tensor::cat(vec![sa2, g2], 1)); // [b m2, 128]
         let interpolate = |coarse: Tensor<2>, level: usize, fine: usize| -> Tensor<2> {
             let [_, c] = coarse.dims();
             let (idx, w) = &x.interp[level];
-            (gather(coarse, idx.clone(), 3) * w.clone()).sum_dim(1).reshape([b * fine, c])
+            (gather(coarse, idx.clone(), 3) * w.clone())
+                .sum_dim(1)
+                .reshape([b * fine, c])
         };
         let fp2 = self.fp2.forward(Tensor::cat(vec![interpolate(fp3, 0, m1), sa1], 1)); // [b m1, 128]
         let mut fine = vec![interpolate(fp2, 1, n), x.xyz.clone()];
@@ -425,8 +532,14 @@ impl SegNet {
             fine.push(shape.clone());
         }
         let per_point = self.fp1.forward(Tensor::cat(fine, 1)); // [b n, 128]
-        let motion = self.motion_out.forward(relu(self.motion_hidden.forward(per_point.clone()))).reshape([b, n, 4]);
-        let mask_logits = self.mask_out.forward(relu(self.mask_hidden.forward(per_point.clone()))).reshape([b, n, self.masks]);
+        let motion = self
+            .motion_out
+            .forward(relu(self.motion_hidden.forward(per_point.clone())))
+            .reshape([b, n, 4]);
+        let mask_logits = self
+            .mask_out
+            .forward(relu(self.mask_hidden.forward(per_point.clone())))
+            .reshape([b, n, self.masks]);
         let mask_log = log_softmax(mask_logits, 2);
         let masks = mask_log.clone().exp();
         let confidence = match &self.confidence_hidden {
@@ -444,7 +557,12 @@ impl SegNet {
                 sigmoid(self.confidence.forward(Tensor::cat(vec![global, pooled], 1)))
             }
         };
-        SegOutput { motion, masks, mask_log, confidence }
+        SegOutput {
+            motion,
+            masks,
+            mask_log,
+            confidence,
+        }
     }
 }
 
@@ -491,9 +609,18 @@ impl LossScale {
             let count = part_points(x, masks);
             let present = count.iter().filter(|&&c| c > 0).count();
             parts += present;
-            assignment += if balanced { present as f64 } else { count.iter().sum::<usize>() as f64 };
+            assignment += if balanced {
+                present as f64
+            } else {
+                count.iter().sum::<usize>() as f64
+            };
         }
-        Self { points: samples.iter().map(|x| x.points.len()).sum(), clouds: samples.len(), parts, assignment }
+        Self {
+            points: samples.iter().map(|x| x.points.len()).sum(),
+            clouds: samples.len(),
+            parts,
+            assignment,
+        }
     }
 }
 
@@ -504,8 +631,16 @@ impl LossScale {
 /// gradient per point shrinks with the part's size). Each term is divided by its denominator
 /// in `scale`: `LossScale::of(samples, ..)` for a batch on its own, the whole batch's for a
 /// part of it. Returns the total and its four terms.
-pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, opts: &SegTrainOptions, scale: LossScale, device: &Device) -> (Tensor<1>, [f32; 4]) {
-    let (assignment_weight, balanced, hard_confidence) = (opts.assignment_weight, opts.balanced_assignment, opts.hard_confidence);
+pub fn seg_loss(
+    out: SegOutput,
+    samples: &[SegSample],
+    masks: usize,
+    opts: &SegTrainOptions,
+    scale: LossScale,
+    device: &Device,
+) -> (Tensor<1>, [f32; 4]) {
+    let (assignment_weight, balanced, hard_confidence) =
+        (opts.assignment_weight, opts.balanced_assignment, opts.hard_confidence);
     let b = samples.len();
     let n = samples[0].points.len();
     let p_max = masks;
@@ -521,8 +656,15 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, opts: &SegT
         }
     }
     let f3 = |v: Vec<f32>, sh: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, sh), device);
-    let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4])).sum().neg().div_scalar(scale.points.max(1) as f32);
-    let probabilities: Vec<f32> = if hard_confidence { out.masks.clone().into_data().try_to_vec().expect("f32") } else { Vec::new() };
+    let motion_loss = (log_softmax(out.motion, 2) * f3(motion, [b, n, 4]))
+        .sum()
+        .neg()
+        .div_scalar(scale.points.max(1) as f32);
+    let probabilities: Vec<f32> = if hard_confidence {
+        out.masks.clone().into_data().try_to_vec().expect("f32")
+    } else {
+        Vec::new()
+    };
     let iou = soft_iou(out.masks, f3(parts, [b, n, p_max]));
     let values: Vec<f32> = iou.clone().into_data().try_to_vec().expect("f32");
     let mut matched = vec![0f32; b * masks * p_max];
@@ -530,10 +672,29 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, opts: &SegT
     let mut gt_parts = 0usize;
     let counts: Vec<Vec<usize>> = samples.iter().map(|x| part_points(x, p_max)).collect();
     for ((s, x), count) in samples.iter().enumerate().zip(&counts) {
-        let present: Vec<usize> = count.iter().enumerate().filter(|(_, &c)| c > 0).map(|(p, _)| p).collect();
+        let present: Vec<usize> = count
+            .iter()
+            .enumerate()
+            .filter(|(_, &c)| c > 0)
+            .map(|(p, _)| p)
+            .collect();
         gt_parts += present.len();
-        let weights: Vec<Vec<f64>> = (0..masks).map(|m| present.iter().map(|&p| values[(s * masks + m) * p_max + p] as f64).collect()).collect();
-        let hard = hard_confidence.then(|| ArgmaxOverlap::of(&probabilities[s * n * masks..(s + 1) * n * masks], &x.part, masks, p_max));
+        let weights: Vec<Vec<f64>> = (0..masks)
+            .map(|m| {
+                present
+                    .iter()
+                    .map(|&p| values[(s * masks + m) * p_max + p] as f64)
+                    .collect()
+            })
+            .collect();
+        let hard = hard_confidence.then(|| {
+            ArgmaxOverlap::of(
+                &probabilities[s * n * masks..(s + 1) * n * masks],
+                &x.part,
+                masks,
+                p_max,
+            )
+        });
         for (m, col) in max_weight_assignment(&weights).into_iter().enumerate() {
             if let Some(c) = col {
                 let p = present[c];
@@ -559,17 +720,39 @@ pub fn seg_loss(out: SegOutput, samples: &[SegSample], masks: usize, opts: &SegT
         }
         for i in 0..n {
             if let Some(m) = mask_of_part.get(x.part[i] as usize).copied().flatten() {
-                let w = if balanced { 1.0 / count[x.part[i] as usize] as f32 } else { 1.0 };
+                let w = if balanced {
+                    1.0 / count[x.part[i] as usize] as f32
+                } else {
+                    1.0
+                };
                 assigned[(s * n + i) * masks + m] = w;
             }
         }
     }
-    let iou_loss = (iou * f3(matched, [b, masks, p_max])).sum().neg().add_scalar(gt_parts as f32).div_scalar(scale.parts.max(1) as f32);
+    let iou_loss = (iou * f3(matched, [b, masks, p_max]))
+        .sum()
+        .neg()
+        .add_scalar(gt_parts as f32)
+        .div_scalar(scale.parts.max(1) as f32);
     let target = Tensor::<2>::from_data(TensorData::new(conf_target, [b, masks]), device);
-    let conf_loss = (out.confidence - target).powi_scalar(2).sum().div_scalar((scale.clouds * masks).max(1) as f32);
-    let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks])).sum().neg().div_scalar(scale.assignment.max(1e-9) as f32);
-    let terms = [motion_loss.clone().into_scalar::<f32>(), iou_loss.clone().into_scalar::<f32>(), conf_loss.clone().into_scalar::<f32>(), assignment_loss.clone().into_scalar::<f32>()];
-    (motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight), terms)
+    let conf_loss = (out.confidence - target)
+        .powi_scalar(2)
+        .sum()
+        .div_scalar((scale.clouds * masks).max(1) as f32);
+    let assignment_loss = (out.mask_log * f3(assigned, [b, n, masks]))
+        .sum()
+        .neg()
+        .div_scalar(scale.assignment.max(1e-9) as f32);
+    let terms = [
+        motion_loss.clone().into_scalar::<f32>(),
+        iou_loss.clone().into_scalar::<f32>(),
+        conf_loss.clone().into_scalar::<f32>(),
+        assignment_loss.clone().into_scalar::<f32>(),
+    ];
+    (
+        motion_loss + iou_loss + conf_loss + assignment_loss.mul_scalar(assignment_weight),
+        terms,
+    )
 }
 
 /// Each point's most probable mask, and how many points each (mask, part) pair shares: the
@@ -602,7 +785,11 @@ impl ArgmaxOverlap {
     fn iou(&self, m: usize, p: usize, part_size: usize) -> f32 {
         let inter = self.shared[m * self.parts + p];
         let union = self.size[m] + part_size - inter;
-        if union == 0 { 0.0 } else { inter as f32 / union as f32 }
+        if union == 0 {
+            0.0
+        } else {
+            inter as f32 / union as f32
+        }
     }
 }
 
@@ -625,7 +812,15 @@ pub struct PredictedPart {
 /// Turns one sample's outputs into parts: argmax mask per point, masks with fewer than
 /// `min_points` points or a confidence under `min_confidence` dropped (their points become
 /// unassigned), motion type by majority of the points' argmax, score confidence x maskness.
-pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: usize, m: usize, min_points: usize, min_confidence: f32) -> Vec<PredictedPart> {
+pub fn parts_from_masks(
+    masks: &[f32],
+    motion: &[f32],
+    confidence: &[f32],
+    n: usize,
+    m: usize,
+    min_points: usize,
+    min_confidence: f32,
+) -> Vec<PredictedPart> {
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); m];
     for i in 0..n {
         let row = &masks[i * m..(i + 1) * m];
@@ -642,7 +837,13 @@ pub fn parts_from_masks(masks: &[f32], motion: &[f32], confidence: &[f32], n: us
             }
             let motion = (0..4).max_by_key(|&c| (votes[c], std::cmp::Reverse(c))).unwrap_or(0) as u8;
             let maskness = points.iter().map(|&i| masks[i as usize * m + k]).sum::<f32>() / points.len() as f32;
-            PredictedPart { points, confidence: confidence[k], maskness, score: confidence[k] * maskness, motion }
+            PredictedPart {
+                points,
+                confidence: confidence[k],
+                maskness,
+                score: confidence[k] * maskness,
+                motion,
+            }
         })
         .collect()
 }
@@ -658,7 +859,12 @@ pub fn seg_sample(cloud: &crate::scene::LabelledCloud, parts: usize, n: usize, s
 fn gathered(points: &[[f32; 3]], part: &[u16], motion: &[u8], parts: usize, idx: &[usize]) -> SegSample {
     let mut drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
     normalise(&mut drawn);
-    SegSample { points: drawn, part: idx.iter().map(|&i| part[i]).collect(), motion: idx.iter().map(|&i| motion[i]).collect(), parts }
+    SegSample {
+        points: drawn,
+        part: idx.iter().map(|&i| part[i]).collect(),
+        motion: idx.iter().map(|&i| motion[i]).collect(),
+        parts,
+    }
 }
 
 /// `n` indices into `total` points in a seeded random order: each point at most once when
@@ -680,7 +886,13 @@ fn draw_indices(total: usize, n: usize, seed: u64) -> Vec<usize> {
 /// `n` points of `sample` (a whole stored cloud) drawn as `seg_sample` draws them, normalised
 /// again: the same distribution as a draw from the stored cloud itself (normalising is affine).
 pub fn redrawn(sample: &SegSample, n: usize, seed: u64) -> SegSample {
-    gathered(&sample.points, &sample.part, &sample.motion, sample.parts, &draw_indices(sample.points.len(), n, seed))
+    gathered(
+        &sample.points,
+        &sample.part,
+        &sample.motion,
+        sample.parts,
+        &draw_indices(sample.points.len(), n, seed),
+    )
 }
 
 /// The seed of a sample's point draw for the segmentation network (training and eval alike).
@@ -701,9 +913,21 @@ pub struct SegDataset {
 }
 
 impl SegDataset {
-    pub fn open(data_dirs: &[std::path::PathBuf], split: crate::dataset::Split, points: Option<usize>, seed: u64) -> anyhow::Result<Self> {
-        let shards = data_dirs.iter().map(|d| super::data::ShardDataset::open(d, split)).collect::<anyhow::Result<Vec<_>>>()?;
-        Ok(Self { shards: burn::data::dataset::transform::ComposedDataset::new(shards), points, seed })
+    pub fn open(
+        data_dirs: &[std::path::PathBuf],
+        split: crate::dataset::Split,
+        points: Option<usize>,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let shards = data_dirs
+            .iter()
+            .map(|d| super::data::ShardDataset::open(d, split))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(Self {
+            shards: burn::data::dataset::transform::ComposedDataset::new(shards),
+            points,
+            seed,
+        })
     }
 }
 
@@ -711,7 +935,13 @@ impl Dataset<SegSample, crate::shard::reader::ReadError> for SegDataset {
     fn get(&self, index: usize) -> Result<SegSample, crate::shard::reader::ReadError> {
         let sample = self.shards.get(index)?;
         let n = self.points.unwrap_or(sample.cloud.points.len());
-        Ok(seg_sample(&sample.cloud, sample.record.parts.len(), n, seg_seed(self.seed, &sample.record)).0)
+        Ok(seg_sample(
+            &sample.cloud,
+            sample.record.parts.len(),
+            n,
+            seg_seed(self.seed, &sample.record),
+        )
+        .0)
     }
 
     fn len(&self) -> usize {
@@ -770,7 +1000,19 @@ fn one() -> f32 {
 
 impl Default for SegTrainOptions {
     fn default() -> Self {
-        Self { epochs: 20, batch: 8, lr: 1e-4, augment: false, scale_jitter: 0.0, assignment_weight: 1.0, balanced_assignment: true, cosine: false, hard_confidence: true, redraw: true, seed: 0 }
+        Self {
+            epochs: 20,
+            batch: 8,
+            lr: 1e-4,
+            augment: false,
+            scale_jitter: 0.0,
+            assignment_weight: 1.0,
+            balanced_assignment: true,
+            cosine: false,
+            hard_confidence: true,
+            redraw: true,
+            seed: 0,
+        }
     }
 }
 
@@ -792,13 +1034,24 @@ fn augmented(mut sample: SegSample, seed: u64, rotate: bool, jitter: f32) -> Seg
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let (angle, s): (f32, [f32; 3]) = if rotate {
-        (rng.random_range(0.0..std::f32::consts::TAU), [rng.random_range(0.9..1.1), rng.random_range(0.9..1.1), rng.random_range(0.9..1.1)])
+        (
+            rng.random_range(0.0..std::f32::consts::TAU),
+            [
+                rng.random_range(0.9..1.1),
+                rng.random_range(0.9..1.1),
+                rng.random_range(0.9..1.1),
+            ],
+        )
     } else {
         (0.0, [0; 3].map(|_| rng.random_range(1.0 - jitter..=1.0 + jitter)))
     };
     let (sin, cos) = angle.sin_cos();
     for p in sample.points.iter_mut() {
-        *p = [(cos * p[0] - sin * p[1]) * s[0], (sin * p[0] + cos * p[1]) * s[1], p[2] * s[2]];
+        *p = [
+            (cos * p[0] - sin * p[1]) * s[0],
+            (sin * p[0] + cos * p[1]) * s[1],
+            p[2] * s[2],
+        ];
     }
     normalise(&mut sample.points);
     sample
@@ -819,7 +1072,14 @@ pub fn learning_rate(opts: &SegTrainOptions, step: usize, total: usize) -> f64 {
 /// whole batch's `LossScale`, so that the halves' gradients add up to the batch's. The halves
 /// are the same, and added in the same order, whatever the thread count; with one thread they
 /// run one after the other.
-fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, config: &SegConfig, opts: &SegTrainOptions, device: &Device) -> (burn::optim::GradientsParams, f64, [f32; 4]) {
+fn seg_step(
+    net: &SegNet,
+    batcher: &SegBatcher,
+    mut items: Vec<SegSample>,
+    config: &SegConfig,
+    opts: &SegTrainOptions,
+    device: &Device,
+) -> (burn::optim::GradientsParams, f64, [f32; 4]) {
     use burn::data::dataloader::batcher::Batcher;
     let scale = LossScale::of(&items, config.masks, opts.balanced_assignment);
     let second = items.split_off(items.len().div_ceil(2));
@@ -832,7 +1092,11 @@ fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, confi
             let out = net.forward(&batch.inputs, config);
             let (loss, t) = seg_loss(out, &batch.samples, config.masks, opts, scale, device);
             let value = loss.clone().into_scalar::<f32>() as f64;
-            (burn::optim::GradientsParams::from_grads(loss.backward(), &net), value, t)
+            (
+                burn::optim::GradientsParams::from_grads(loss.backward(), &net),
+                value,
+                t,
+            )
         }
     };
     let results = if second.is_empty() {
@@ -855,14 +1119,30 @@ fn seg_step(net: &SegNet, batcher: &SegBatcher, mut items: Vec<SegSample>, confi
 
 /// Trains (or resumes) the segmentation network in `run_dir/seg/` on `samples` (any burn
 /// `Dataset`, e.g. a `SegDataset` streamed from the shards).
-pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Dataset<SegSample, E>, config: &SegConfig, opts: &SegTrainOptions, run_dir: &std::path::Path, device: &Device, mut on_step: impl FnMut(usize, usize, f64)) -> anyhow::Result<Vec<SegEpochLog>> {
+pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(
+    samples: &impl Dataset<SegSample, E>,
+    config: &SegConfig,
+    opts: &SegTrainOptions,
+    run_dir: &std::path::Path,
+    device: &Device,
+    mut on_step: impl FnMut(usize, usize, f64),
+) -> anyhow::Result<Vec<SegEpochLog>> {
     use super::checkpoint::{append_line, Checkpoint};
     use crate::kinematics::pose::derive_seed;
-    anyhow::ensure!(!samples.is_empty(), "no training clouds: the dataset's train split is empty");
-    anyhow::ensure!((0.0..1.0).contains(&opts.scale_jitter), "seg scale jitter {} is outside [0, 1)", opts.scale_jitter);
+    anyhow::ensure!(
+        !samples.is_empty(),
+        "no training clouds: the dataset's train split is empty"
+    );
+    anyhow::ensure!(
+        (0.0..1.0).contains(&opts.scale_jitter),
+        "seg scale jitter {} is outside [0, 1)",
+        opts.scale_jitter
+    );
     let checkpoint = Checkpoint::create(run_dir, "seg")?;
     let device = device.clone().autodiff();
-    let net = super::checkpoint::seeded(&device, derive_seed(opts.seed, &[0x736567]), || SegNet::new(config, &device));
+    let net = super::checkpoint::seeded(&device, derive_seed(opts.seed, &[0x736567]), || {
+        SegNet::new(config, &device)
+    });
     let (mut net, mut optim, start) = checkpoint.resume(net, burn::optim::AdamConfig::new().init(), config)?;
     let batcher = SegBatcher { config: config.clone() };
     let steps_per_epoch = samples.len().div_ceil(opts.batch.max(1));
@@ -874,8 +1154,17 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
             let mut items = Vec::with_capacity(chunk.len());
             for &i in chunk {
                 let seed = derive_seed(opts.seed, &[0x736567, epoch as u64, i as u64]);
-                let sample = if opts.redraw { redrawn(&samples.get(i)?, config.points, derive_seed(seed, &[0x64726177])) } else { samples.get(i)? };
-                anyhow::ensure!(sample.points.len() == config.points, "a training cloud has {} points, the network takes {}", sample.points.len(), config.points);
+                let sample = if opts.redraw {
+                    redrawn(&samples.get(i)?, config.points, derive_seed(seed, &[0x64726177]))
+                } else {
+                    samples.get(i)?
+                };
+                anyhow::ensure!(
+                    sample.points.len() == config.points,
+                    "a training cloud has {} points, the network takes {}",
+                    sample.points.len(),
+                    config.points
+                );
                 items.push(match (opts.augment, opts.scale_jitter > 0.0) {
                     (true, _) => augmented(sample, seed, true, 0.0),
                     (false, true) => augmented(sample, seed, false, opts.scale_jitter),
@@ -883,7 +1172,11 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
                 });
             }
             let (grads, value, t) = seg_step(&net, &batcher, items, config, opts, &device);
-            net = optim.step(learning_rate(opts, epoch * steps_per_epoch + steps, steps_per_epoch * opts.epochs), net, grads);
+            net = optim.step(
+                learning_rate(opts, epoch * steps_per_epoch + steps, steps_per_epoch * opts.epochs),
+                net,
+                grads,
+            );
             sum += value;
             for k in 0..4 {
                 terms[k] += t[k] as f64;
@@ -892,7 +1185,14 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
             on_step(epoch, steps, value);
         }
         let n = steps.max(1) as f64;
-        let log = SegEpochLog { stage: "seg".into(), epoch, loss: sum / n, parts: terms.map(|t| t / n), steps, clouds_per_s: samples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9) };
+        let log = SegEpochLog {
+            stage: "seg".into(),
+            epoch,
+            loss: sum / n,
+            parts: terms.map(|t| t / n),
+            steps,
+            clouds_per_s: samples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9),
+        };
         checkpoint.save(&net, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
         logs.push(log);
@@ -902,12 +1202,21 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(samples: &impl Da
 
 /// Loads the trained segmentation network of `run_dir` on `device`.
 pub fn load_seg(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(SegNet, SegConfig)> {
-    let (net, config, _) = super::checkpoint::Checkpoint::load_trained(run_dir, "seg", |c: &SegConfig| SegNet::new(c, device))?;
+    let (net, config, _) =
+        super::checkpoint::Checkpoint::load_trained(run_dir, "seg", |c: &SegConfig| SegNet::new(c, device))?;
     Ok((net, config))
 }
 
 /// Predicted parts of each cloud, `batch` clouds at a time.
-pub fn segment(net: &SegNet, clouds: &[&[[f32; 3]]], config: &SegConfig, batch: usize, min_points: usize, min_confidence: f32, device: &Device) -> Vec<Vec<PredictedPart>> {
+pub fn segment(
+    net: &SegNet,
+    clouds: &[&[[f32; 3]]],
+    config: &SegConfig,
+    batch: usize,
+    min_points: usize,
+    min_confidence: f32,
+    device: &Device,
+) -> Vec<Vec<PredictedPart>> {
     let mut out = Vec::with_capacity(clouds.len());
     for chunk in clouds.chunks(batch.max(1)) {
         let o = net.forward(&SegInputs::new(chunk, config, device), config);
@@ -916,7 +1225,15 @@ pub fn segment(net: &SegNet, clouds: &[&[[f32; 3]]], config: &SegConfig, batch: 
         let conf: Vec<f32> = o.confidence.into_data().try_to_vec().expect("f32");
         let (n, m) = (config.points, config.masks);
         for s in 0..chunk.len() {
-            out.push(parts_from_masks(&masks[s * n * m..(s + 1) * n * m], &motion[s * n * 4..(s + 1) * n * 4], &conf[s * m..(s + 1) * m], n, m, min_points, min_confidence));
+            out.push(parts_from_masks(
+                &masks[s * n * m..(s + 1) * n * m],
+                &motion[s * n * 4..(s + 1) * n * 4],
+                &conf[s * m..(s + 1) * m],
+                n,
+                m,
+                min_points,
+                min_confidence,
+            ));
         }
     }
     out
@@ -930,11 +1247,17 @@ mod tests {
     fn soft_iou_by_hand() {
         let device = Device::flex();
         // 4 points; mask 0 = (1, 1, 0, 0), mask 1 = (0, 0, 0.5, 0.5); part 0 = points 0, 1, 2.
-        let masks = Tensor::<3>::from_data(TensorData::new(vec![1f32, 0., 1., 0., 0., 0.5, 0., 0.5], [1, 4, 2]), &device);
+        let masks = Tensor::<3>::from_data(
+            TensorData::new(vec![1f32, 0., 1., 0., 0., 0.5, 0., 0.5], [1, 4, 2]),
+            &device,
+        );
         let parts = Tensor::<3>::from_data(TensorData::new(vec![1f32, 1., 1., 0.], [1, 4, 1]), &device);
         let v: Vec<f32> = soft_iou(masks, parts).into_data().try_to_vec().unwrap();
         // mask 0: inter 2, union 2 + 3 - 2 = 3 -> 2/3; mask 1: inter 0.5, union 1 + 3 - 0.5 = 3.5.
-        assert!((v[0] - 2.0 / 3.0).abs() < 1e-6 && (v[1] - 0.5 / 3.5).abs() < 1e-6, "{v:?}");
+        assert!(
+            (v[0] - 2.0 / 3.0).abs() < 1e-6 && (v[1] - 0.5 / 3.5).abs() < 1e-6,
+            "{v:?}"
+        );
     }
 
     // A stored cloud whose coordinates carry its labels (y = motion, z = part, x = index):
@@ -954,17 +1277,37 @@ mod tests {
         for i in 0..n {
             for j in 0..n {
                 let (p, q) = (a.points[i], a.points[j]);
-                assert_eq!(a.part[i] == a.part[j], (p[2] - q[2]).abs() < 1e-5, "part labels follow the points");
-                assert_eq!(a.motion[i] == a.motion[j], (p[1] - q[1]).abs() < 1e-5, "motion labels follow the points");
+                assert_eq!(
+                    a.part[i] == a.part[j],
+                    (p[2] - q[2]).abs() < 1e-5,
+                    "part labels follow the points"
+                );
+                assert_eq!(
+                    a.motion[i] == a.motion[j],
+                    (p[1] - q[1]).abs() < 1e-5,
+                    "motion labels follow the points"
+                );
                 assert!(i == j || (p[0] - q[0]).abs() > 1e-5, "point drawn twice");
             }
         }
-        let (lo, hi) = a.points.iter().fold(([f32::MAX; 3], [f32::MIN; 3]), |(lo, hi), p| ([0, 1, 2].map(|k| lo[k].min(p[k])), [0, 1, 2].map(|k| hi[k].max(p[k]))));
-        assert!((0..3).all(|k| (lo[k] + hi[k]).abs() < 1e-5), "bounding box centred: {lo:?} {hi:?}");
-        assert!(((0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt() - 2.0).abs() < 1e-5, "half-diagonal 1");
+        let (lo, hi) = a.points.iter().fold(([f32::MAX; 3], [f32::MIN; 3]), |(lo, hi), p| {
+            ([0, 1, 2].map(|k| lo[k].min(p[k])), [0, 1, 2].map(|k| hi[k].max(p[k])))
+        });
+        assert!(
+            (0..3).all(|k| (lo[k] + hi[k]).abs() < 1e-5),
+            "bounding box centred: {lo:?} {hi:?}"
+        );
+        assert!(
+            ((0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt() - 2.0).abs() < 1e-5,
+            "half-diagonal 1"
+        );
         assert_eq!(redrawn(&sample, n, 7), a);
         assert_ne!(redrawn(&sample, n, 8).points, a.points);
-        assert_eq!(redrawn(&sample, 150, 7).points.len(), 150, "fewer stored points than asked: repeats");
+        assert_eq!(
+            redrawn(&sample, 150, 7).points.len(),
+            150,
+            "fewer stored points than asked: repeats"
+        );
     }
 
     #[test]
@@ -980,8 +1323,12 @@ mod tests {
     #[test]
     fn parts_from_masks_drops_small_and_unsure_masks() {
         // 5 points, 3 masks: points 0-2 -> mask 0, 3 -> mask 1, 4 -> mask 2 (confidence 0.01).
-        let masks = [0.9, 0.05, 0.05, 0.8, 0.1, 0.1, 0.7, 0.2, 0.1, 0.1, 0.8, 0.1, 0.1, 0.1, 0.8];
-        let motion = [0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let masks = [
+            0.9, 0.05, 0.05, 0.8, 0.1, 0.1, 0.7, 0.2, 0.1, 0.1, 0.8, 0.1, 0.1, 0.1, 0.8,
+        ];
+        let motion = [
+            0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ];
         let parts = parts_from_masks(&masks, &motion, &[0.9, 0.9, 0.01], 5, 3, 1, 0.1);
         assert_eq!(parts.len(), 2);
         assert_eq!(parts[0].points, vec![0, 1, 2]);
@@ -1008,11 +1355,41 @@ mod tests {
             mask_log: masks.clone().log(),
             confidence: Tensor::<2>::from_data(TensorData::new(vec![0.5f32, 0.5], [1, 2]), &device),
         };
-        let sample = SegSample { points: vec![[0.0; 3]; 4], part: vec![0, 0, 0, 1], motion: vec![0; 4], parts: 2 };
+        let sample = SegSample {
+            points: vec![[0.0; 3]; 4],
+            part: vec![0, 0, 0, 1],
+            motion: vec![0; 4],
+            parts: 2,
+        };
         let one = std::slice::from_ref(&sample);
-        let (_, per_point) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: false, hard_confidence: false, ..Default::default() }, LossScale::of(one, 2, false), &device);
-        let (_, balanced) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: true, hard_confidence: false, ..Default::default() }, LossScale::of(one, 2, true), &device);
-        let (a, b) = (-(3.0 * 0.9f32.ln() + 0.6f32.ln()) / 4.0, -(0.9f32.ln() + 0.6f32.ln()) / 2.0);
+        let (_, per_point) = seg_loss(
+            out(),
+            one,
+            2,
+            &SegTrainOptions {
+                balanced_assignment: false,
+                hard_confidence: false,
+                ..Default::default()
+            },
+            LossScale::of(one, 2, false),
+            &device,
+        );
+        let (_, balanced) = seg_loss(
+            out(),
+            one,
+            2,
+            &SegTrainOptions {
+                balanced_assignment: true,
+                hard_confidence: false,
+                ..Default::default()
+            },
+            LossScale::of(one, 2, true),
+            &device,
+        );
+        let (a, b) = (
+            -(3.0 * 0.9f32.ln() + 0.6f32.ln()) / 4.0,
+            -(0.9f32.ln() + 0.6f32.ln()) / 2.0,
+        );
         assert!((per_point[3] - a).abs() < 1e-5, "{} vs {a}", per_point[3]);
         assert!((balanced[3] - b).abs() < 1e-5, "{} vs {b}", balanced[3]);
         // The matched soft IoU does not depend on the weighting: mask 0 sums to 3.1, mask 1 to
@@ -1024,7 +1401,18 @@ mod tests {
         // point's most probable mask is its part's, so both are 1.
         let soft = ((0.5f32 - 2.7 / 3.4).powi(2) + (0.5f32 - 0.6 / 1.3).powi(2)) / 2.0;
         assert!((per_point[2] - soft).abs() < 1e-6, "{} vs {soft}", per_point[2]);
-        let (_, hard) = seg_loss(out(), one, 2, &SegTrainOptions { balanced_assignment: true, hard_confidence: true, ..Default::default() }, LossScale::of(one, 2, true), &device);
+        let (_, hard) = seg_loss(
+            out(),
+            one,
+            2,
+            &SegTrainOptions {
+                balanced_assignment: true,
+                hard_confidence: true,
+                ..Default::default()
+            },
+            LossScale::of(one, 2, true),
+            &device,
+        );
         assert!((hard[2] - 0.25).abs() < 1e-6, "{}", hard[2]);
         assert_eq!(&hard[..2], &balanced[..2], "the other terms stay");
     }
@@ -1033,17 +1421,26 @@ mod tests {
     // part is past `parts` = 1 in the second case, so it counts in no pair.
     #[test]
     fn argmax_overlap_by_hand() {
-        let probs = [0.8f32, 0.1, 0.1, 0.6, 0.3, 0.1, 0.2, 0.7, 0.1, 0.1, 0.5, 0.4, 0.2, 0.2, 0.6];
+        let probs = [
+            0.8f32, 0.1, 0.1, 0.6, 0.3, 0.1, 0.2, 0.7, 0.1, 0.1, 0.5, 0.4, 0.2, 0.2, 0.6,
+        ];
         let o = ArgmaxOverlap::of(&probs, &[0, 0, 0, 1, 1], 3, 2);
         assert_eq!(o.size, vec![2, 2, 1]);
         // mask 0 and part 0 (3 points): 2 shared of 3; mask 1: 1 shared with each part, of
         // 2 + 3 - 1 and 2 + 2 - 1; mask 2 and part 1: 1 of 2.
-        let got: Vec<f32> = [(0, 0, 3), (1, 0, 3), (1, 1, 2), (2, 1, 2), (2, 0, 3)].iter().map(|&(m, p, n)| o.iou(m, p, n)).collect();
+        let got: Vec<f32> = [(0, 0, 3), (1, 0, 3), (1, 1, 2), (2, 1, 2), (2, 0, 3)]
+            .iter()
+            .map(|&(m, p, n)| o.iou(m, p, n))
+            .collect();
         let want = [2.0 / 3.0, 1.0 / 4.0, 1.0 / 3.0, 1.0 / 2.0, 0.0];
         assert!(got.iter().zip(&want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?}");
         let o = ArgmaxOverlap::of(&probs, &[0, 0, 0, 1, 1], 3, 1);
         assert_eq!(o.shared, vec![2, 1, 0]);
-        assert_eq!(ArgmaxOverlap::of(&[], &[], 3, 2).iou(0, 0, 0), 0.0, "empty mask and part");
+        assert_eq!(
+            ArgmaxOverlap::of(&[], &[], 3, 2).iou(0, 0, 0),
+            0.0,
+            "empty mask and part"
+        );
     }
 
     // Two masks over three points with features 1, 2, 4 (one channel): mask 0 holds them at
@@ -1054,10 +1451,19 @@ mod tests {
         let masks = Tensor::<3>::from_data(TensorData::new(vec![1f32, 0.0, 1.0, 0.5, 0.0, 1.0], [1, 3, 2]), &device);
         let features = Tensor::<3>::from_data(TensorData::new(vec![1f32, 2.0, 4.0], [1, 3, 1]), &device);
         let (mean, share) = mask_pooled(masks, features);
-        let (mean, share): (Vec<f32>, Vec<f32>) = (mean.into_data().try_to_vec().unwrap(), share.into_data().try_to_vec().unwrap());
+        let (mean, share): (Vec<f32>, Vec<f32>) = (
+            mean.into_data().try_to_vec().unwrap(),
+            share.into_data().try_to_vec().unwrap(),
+        );
         // Means (1 + 2) / 2 and (0.5 x 2 + 4) / 1.5; shares 2 / 3 and 1.5 / 3.
-        assert!((mean[0] - 1.5).abs() < 1e-5 && (mean[1] - 5.0 / 1.5).abs() < 1e-5, "{mean:?}");
-        assert!((share[0] - 2.0 / 3.0).abs() < 1e-6 && (share[1] - 0.5).abs() < 1e-6, "{share:?}");
+        assert!(
+            (mean[0] - 1.5).abs() < 1e-5 && (mean[1] - 5.0 / 1.5).abs() < 1e-5,
+            "{mean:?}"
+        );
+        assert!(
+            (share[0] - 2.0 / 3.0).abs() < 1e-6 && (share[1] - 0.5).abs() < 1e-6,
+            "{share:?}"
+        );
     }
 
     // Points at x = 0, 0.125, 0.375, 1 and 0.25 (equidistant from 0.125 and 0.375; all exact
@@ -1065,7 +1471,13 @@ mod tests {
     // LOCAL_SCALE = 0.1.
     #[test]
     fn local_neighbourhoods_by_hand() {
-        let pts = [[0.0f32, 0., 0.], [0.125, 0., 0.], [0.375, 0., 0.], [1.0, 0., 0.], [0.25, 0., 0.]];
+        let pts = [
+            [0.0f32, 0., 0.],
+            [0.125, 0., 0.],
+            [0.375, 0., 0.],
+            [1.0, 0., 0.],
+            [0.25, 0., 0.],
+        ];
         let v = local_neighbourhoods(&pts, 2);
         let x: Vec<f32> = v.chunks(3).map(|c| (c[0] * 1e3).round() / 1e3).collect();
         assert_eq!(x, vec![0.0, 1.25, 0.0, -1.25, 0.0, -1.25, 0.0, -6.25, 0.0, -1.25]);
@@ -1082,13 +1494,26 @@ mod tests {
         let f = shape_features(&grid, 9);
         assert_eq!(f.len(), 9 * SHAPE_FEATURES);
         let centre = &f[4 * SHAPE_FEATURES..5 * SHAPE_FEATURES];
-        assert!(centre.iter().zip([0.5, 0.5, 0.0, 0.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6), "{centre:?}");
-        assert!(shape_features(&grid, 4).chunks(SHAPE_FEATURES).all(|c| c[2] == 0.0 && c[4] == 0.0 && c[5] == 0.0 && (c[0] + c[1] - 1.0).abs() < 1e-6));
+        assert!(
+            centre
+                .iter()
+                .zip([0.5, 0.5, 0.0, 0.0, 0.0, 0.0])
+                .all(|(a, b)| (a - b).abs() < 1e-6),
+            "{centre:?}"
+        );
+        assert!(shape_features(&grid, 4)
+            .chunks(SHAPE_FEATURES)
+            .all(|c| c[2] == 0.0 && c[4] == 0.0 && c[5] == 0.0 && (c[0] + c[1] - 1.0).abs() < 1e-6));
         let line: Vec<[f32; 3]> = (0..5).map(|i| [i as f32 * 0.3, 2.0, -1.0]).collect();
-        assert!(shape_features(&line, 3).chunks(SHAPE_FEATURES).all(|c| (c[0] - 1.0).abs() < 1e-6 && c[1..].iter().all(|v| v.abs() < 1e-6)));
+        assert!(shape_features(&line, 3)
+            .chunks(SHAPE_FEATURES)
+            .all(|c| (c[0] - 1.0).abs() < 1e-6 && c[1..].iter().all(|v| v.abs() < 1e-6)));
         // A diagonal line (1, 1, 0) / sqrt 2: u u^T = (0.5, 0.5, 0, 0.5, 0, 0).
         let diagonal: Vec<[f32; 3]> = (0..4).map(|i| [i as f32, i as f32, 0.0]).collect();
-        assert!(shape_features(&diagonal, 4).chunks(SHAPE_FEATURES).all(|c| c.iter().zip([0.5, 0.5, 0.0, 0.5, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6)));
+        assert!(shape_features(&diagonal, 4).chunks(SHAPE_FEATURES).all(|c| c
+            .iter()
+            .zip([0.5, 0.5, 0.0, 0.5, 0.0, 0.0])
+            .all(|(a, b)| (a - b).abs() < 1e-6)));
         assert_eq!(&shape_features(&[[1.0, 1.0, 1.0]; 3], 2)[..3], &[1.0 / 3.0; 3]);
     }
 
@@ -1097,25 +1522,73 @@ mod tests {
     #[test]
     fn halves_of_a_batch_add_up_to_the_batch() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0, pooled_confidence: true };
+        let config = SegConfig {
+            points: 64,
+            masks: 4,
+            centres: [16, 8],
+            neighbours: 8,
+            radii: [0.3, 0.6],
+            local_neighbours: 0,
+            shape_neighbours: 0,
+            pooled_confidence: true,
+        };
         let net = SegNet::new(&config, &device);
         let cloud = |shift: f32, parts: u16| {
-            let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + shift, (i / 8) as f32 * 0.1, (i % 3) as f32 * 0.05]).collect();
+            let mut pts: Vec<[f32; 3]> = (0..64)
+                .map(|i| {
+                    [
+                        (i % 8) as f32 * 0.1 + shift,
+                        (i / 8) as f32 * 0.1,
+                        (i % 3) as f32 * 0.05,
+                    ]
+                })
+                .collect();
             normalise(&mut pts);
-            SegSample { part: (0..64).map(|i| (i % parts as usize) as u16).collect(), motion: (0..64).map(|i| (i % 4) as u8).collect(), parts: parts as usize, points: pts }
+            SegSample {
+                part: (0..64).map(|i| (i % parts as usize) as u16).collect(),
+                motion: (0..64).map(|i| (i % 4) as u8).collect(),
+                parts: parts as usize,
+                points: pts,
+            }
         };
         let both = [cloud(0.0, 2), cloud(0.3, 3)];
         let scale = LossScale::of(&both, 4, true);
-        assert_eq!(scale, LossScale { points: 128, clouds: 2, parts: 5, assignment: 5.0 });
+        assert_eq!(
+            scale,
+            LossScale {
+                points: 128,
+                clouds: 2,
+                parts: 5,
+                assignment: 5.0
+            }
+        );
         let loss_of = |samples: &[SegSample]| {
-            let out = net.forward(&SegInputs::new(&samples.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(), &config, &device), &config);
+            let out = net.forward(
+                &SegInputs::new(
+                    &samples.iter().map(|s| s.points.as_slice()).collect::<Vec<_>>(),
+                    &config,
+                    &device,
+                ),
+                &config,
+            );
             seg_loss(out, samples, 4, &SegTrainOptions::default(), scale, &device)
         };
-        let grad = |loss: Tensor<1>| -> Vec<f32> { net.mask_out.weight.grad(&loss.backward()).unwrap().into_data().try_to_vec().unwrap() };
+        let grad = |loss: Tensor<1>| -> Vec<f32> {
+            net.mask_out
+                .weight
+                .grad(&loss.backward())
+                .unwrap()
+                .into_data()
+                .try_to_vec()
+                .unwrap()
+        };
         let (whole, whole_terms) = loss_of(&both);
         let (a, a_terms) = loss_of(&both[..1]);
         let (b, b_terms) = loss_of(&both[1..]);
-        let (w, sum) = (whole.clone().into_scalar::<f32>(), a.clone().into_scalar::<f32>() + b.clone().into_scalar::<f32>());
+        let (w, sum) = (
+            whole.clone().into_scalar::<f32>(),
+            a.clone().into_scalar::<f32>() + b.clone().into_scalar::<f32>(),
+        );
         assert!((w - sum).abs() < 1e-5 * w.abs().max(1.0), "{w} vs {sum}");
         for k in 0..4 {
             assert!((whole_terms[k] - a_terms[k] - b_terms[k]).abs() < 1e-5, "term {k}");
@@ -1123,7 +1596,12 @@ mod tests {
         let (gw, ga, gb) = (grad(whole), grad(a), grad(b));
         let max = gw.iter().fold(0f32, |m, v| m.max(v.abs()));
         assert!(max > 0.0);
-        assert!(gw.iter().zip(ga.iter().zip(&gb)).all(|(w, (a, b))| (w - a - b).abs() <= 1e-4 * max), "gradients add up");
+        assert!(
+            gw.iter()
+                .zip(ga.iter().zip(&gb))
+                .all(|(w, (a, b))| (w - a - b).abs() <= 1e-4 * max),
+            "gradients add up"
+        );
     }
 
     // Training on two threads (the half-batches side by side) gives the one-thread run's
@@ -1131,20 +1609,49 @@ mod tests {
     // network within seconds; at this size they do not, so this test does not catch that.)
     #[test]
     fn training_on_two_threads_matches_one_thread() {
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 0, shape_neighbours: 0, pooled_confidence: true };
+        let config = SegConfig {
+            points: 64,
+            masks: 4,
+            centres: [16, 8],
+            neighbours: 8,
+            radii: [0.3, 0.6],
+            local_neighbours: 0,
+            shape_neighbours: 0,
+            pooled_confidence: true,
+        };
         let clouds: Vec<SegSample> = (0..24)
             .map(|c| {
-                let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1 + (c % 5) as f32 * 0.07, (i / 8) as f32 * 0.1, ((i + c) % 3) as f32 * 0.05]).collect();
+                let mut pts: Vec<[f32; 3]> = (0..64)
+                    .map(|i| {
+                        [
+                            (i % 8) as f32 * 0.1 + (c % 5) as f32 * 0.07,
+                            (i / 8) as f32 * 0.1,
+                            ((i + c) % 3) as f32 * 0.05,
+                        ]
+                    })
+                    .collect();
                 normalise(&mut pts);
-                SegSample { part: (0..64).map(|i| (i / 16) as u16 % (2 + c as u16 % 3)).collect(), motion: (0..64).map(|i| (i / 16) as u8 % 4).collect(), parts: 2 + c % 3, points: pts }
+                SegSample {
+                    part: (0..64).map(|i| (i / 16) as u16 % (2 + c as u16 % 3)).collect(),
+                    motion: (0..64).map(|i| (i / 16) as u8 % 4).collect(),
+                    parts: 2 + c % 3,
+                    points: pts,
+                }
             })
             .collect();
         let data = burn::data::dataset::InMemDataset::new(clouds);
-        let opts = SegTrainOptions { epochs: 3, batch: 4, lr: 1e-3, ..Default::default() };
+        let opts = SegTrainOptions {
+            epochs: 3,
+            batch: 4,
+            lr: 1e-3,
+            ..Default::default()
+        };
         let losses = |threads: usize| {
             let dir = tempfile::tempdir().unwrap();
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let logs = pool.install(|| train_seg(&data, &config, &opts, dir.path(), &Device::flex(), |_, _, _| {})).unwrap();
+            let logs = pool
+                .install(|| train_seg(&data, &config, &opts, dir.path(), &Device::flex(), |_, _, _| {}))
+                .unwrap();
             logs.iter().map(|l| l.loss).collect::<Vec<_>>()
         };
         let two = losses(2);
@@ -1158,10 +1665,25 @@ mod tests {
     // the jitter's bounds; a jitter of 0 leaves a normalised cloud as it is.
     #[test]
     fn scale_jitter_stretches_axes_within_bounds() {
-        let mut pts: Vec<[f32; 3]> = (0..27).map(|i| [(i % 3) as f32 - 1.0, ((i / 3) % 3) as f32 * 0.5 - 0.5, (i / 9) as f32 * 0.25 - 0.25]).collect();
+        let mut pts: Vec<[f32; 3]> = (0..27)
+            .map(|i| {
+                [
+                    (i % 3) as f32 - 1.0,
+                    ((i / 3) % 3) as f32 * 0.5 - 0.5,
+                    (i / 9) as f32 * 0.25 - 0.25,
+                ]
+            })
+            .collect();
         normalise(&mut pts);
-        let sample = SegSample { part: vec![0; 27], motion: vec![0; 27], parts: 1, points: pts.clone() };
-        let extent = |p: &[[f32; 3]], k: usize| p.iter().map(|q| q[k]).fold(f32::MIN, f32::max) - p.iter().map(|q| q[k]).fold(f32::MAX, f32::min);
+        let sample = SegSample {
+            part: vec![0; 27],
+            motion: vec![0; 27],
+            parts: 1,
+            points: pts.clone(),
+        };
+        let extent = |p: &[[f32; 3]], k: usize| {
+            p.iter().map(|q| q[k]).fold(f32::MIN, f32::max) - p.iter().map(|q| q[k]).fold(f32::MAX, f32::min)
+        };
         let mut changed = 0;
         for seed in 0..20 {
             let out = augmented(sample.clone(), seed, false, 0.2);
@@ -1174,12 +1696,20 @@ mod tests {
         }
         assert!(changed > 15, "the proportions change");
         let same = augmented(sample, 3, false, 0.0);
-        assert!(same.points.iter().zip(&pts).all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6)));
+        assert!(same
+            .points
+            .iter()
+            .zip(&pts)
+            .all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6)));
     }
 
     #[test]
     fn cosine_schedule_by_hand() {
-        let opts = SegTrainOptions { lr: 1e-3, cosine: true, ..Default::default() };
+        let opts = SegTrainOptions {
+            lr: 1e-3,
+            cosine: true,
+            ..Default::default()
+        };
         assert_eq!(learning_rate(&opts, 0, 100), 1e-3);
         assert!((learning_rate(&opts, 50, 100) - 5e-4).abs() < 1e-12);
         assert!(learning_rate(&opts, 100, 100).abs() < 1e-12);
@@ -1189,27 +1719,74 @@ mod tests {
     #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
-        let config = SegConfig { points: 64, masks: 4, centres: [16, 8], neighbours: 8, radii: [0.3, 0.6], local_neighbours: 4, shape_neighbours: 5, pooled_confidence: true };
+        let config = SegConfig {
+            points: 64,
+            masks: 4,
+            centres: [16, 8],
+            neighbours: 8,
+            radii: [0.3, 0.6],
+            local_neighbours: 4,
+            shape_neighbours: 5,
+            pooled_confidence: true,
+        };
         let net = SegNet::new(&config, &device);
-        let mut pts: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0]).collect();
+        let mut pts: Vec<[f32; 3]> = (0..64)
+            .map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0])
+            .collect();
         normalise(&mut pts);
-        let sample = SegSample { part: (0..64).map(|i| (i % 2) as u16).collect(), motion: vec![0; 64], parts: 2, points: pts };
-        let out = net.forward(&SegInputs::new(&[&sample.points, &sample.points], &config, &device), &config);
+        let sample = SegSample {
+            part: (0..64).map(|i| (i % 2) as u16).collect(),
+            motion: vec![0; 64],
+            parts: 2,
+            points: pts,
+        };
+        let out = net.forward(
+            &SegInputs::new(&[&sample.points, &sample.points], &config, &device),
+            &config,
+        );
         assert_eq!(out.motion.dims(), [2, 64, 4]);
         assert_eq!(out.masks.dims(), [2, 64, 4]);
         assert_eq!(out.confidence.dims(), [2, 4]);
-        let (loss, terms) = seg_loss(out, &[sample.clone(), sample.clone()], 4, &SegTrainOptions::default(), LossScale::of(&[sample.clone(), sample.clone()], 4, true), &device);
+        let (loss, terms) = seg_loss(
+            out,
+            &[sample.clone(), sample.clone()],
+            4,
+            &SegTrainOptions::default(),
+            LossScale::of(&[sample.clone(), sample.clone()], 4, true),
+            &device,
+        );
         assert!(terms.iter().all(|t| t.is_finite()));
         let grads = loss.backward();
-        let g: Vec<f32> = net.mask_out.weight.grad(&grads).expect("mask head gradient").into_data().try_to_vec().unwrap();
+        let g: Vec<f32> = net
+            .mask_out
+            .weight
+            .grad(&grads)
+            .expect("mask head gradient")
+            .into_data()
+            .try_to_vec()
+            .unwrap();
         assert!(g.iter().any(|v| v.abs() > 0.0));
         let hidden = net.confidence_hidden.as_ref().expect("pooled confidence head");
-        let g: Vec<f32> = hidden.weight.grad(&grads).expect("confidence head gradient").into_data().try_to_vec().unwrap();
+        let g: Vec<f32> = hidden
+            .weight
+            .grad(&grads)
+            .expect("confidence head gradient")
+            .into_data()
+            .try_to_vec()
+            .unwrap();
         assert!(g.iter().any(|v| v.abs() > 0.0));
         // The head of runs trained before the pooled one.
-        let old = SegConfig { pooled_confidence: false, ..config };
+        let old = SegConfig {
+            pooled_confidence: false,
+            ..config
+        };
         let net = SegNet::new(&old, &device);
         assert!(net.confidence_hidden.is_none());
-        assert_eq!(net.forward(&SegInputs::new(&[&sample.points], &old, &device), &old).confidence.dims(), [1, 4]);
+        assert_eq!(
+            net.forward(&SegInputs::new(&[&sample.points], &old, &device), &old)
+                .confidence
+                .dims(),
+            [1, 4]
+        );
     }
 }

@@ -68,7 +68,12 @@ impl GpuRenderer {
         let adapter = adapters
             .into_iter()
             .min_by_key(|a| rank(a.get_info().device_type))
-            .ok_or_else(|| RenderError::NoAdapter("no Vulkan adapter (install a Vulkan driver, e.g. Debian's mesa-vulkan-drivers for lavapipe)".into()))?;
+            .ok_or_else(|| {
+                RenderError::NoAdapter(
+                    "no Vulkan adapter (install a Vulkan driver, e.g. Debian's mesa-vulkan-drivers for lavapipe)"
+                        .into(),
+                )
+            })?;
         let info = adapter.get_info();
         let adapter_name = format!("{} ({:?}, {})", info.name, info.device_type, info.driver_info);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
@@ -86,11 +91,19 @@ impl GpuRenderer {
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::VERTEX,
-                ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
                 count: None,
             }],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("depth"), bind_group_layouts: &[Some(&bind_layout)], immediate_size: 0 });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("depth"),
+            bind_group_layouts: &[Some(&bind_layout)],
+            immediate_size: 0,
+        });
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("depth"),
             layout: Some(&layout),
@@ -104,7 +117,10 @@ impl GpuRenderer {
                     attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Uint32],
                 })],
             },
-            primitive: wgpu::PrimitiveState { cull_mode: None, ..Default::default() },
+            primitive: wgpu::PrimitiveState {
+                cull_mode: None,
+                ..Default::default()
+            },
             depth_stencil: Some(wgpu::DepthStencilState {
                 format: wgpu::TextureFormat::Depth32Float,
                 depth_write_enabled: Some(true),
@@ -117,12 +133,22 @@ impl GpuRenderer {
                 module: &shader,
                 entry_point: Some("fs_main"),
                 compilation_options: Default::default(),
-                targets: &[Some(wgpu::TextureFormat::R32Float.into()), Some(wgpu::TextureFormat::R32Uint.into())],
+                targets: &[
+                    Some(wgpu::TextureFormat::R32Float.into()),
+                    Some(wgpu::TextureFormat::R32Uint.into()),
+                ],
             }),
             multiview_mask: None,
             cache: None,
         });
-        Ok(Self { device, queue, pipeline, bind_layout, slots: Vec::new(), adapter_name })
+        Ok(Self {
+            device,
+            queue,
+            pipeline,
+            bind_layout,
+            slots: Vec::new(),
+            adapter_name,
+        })
     }
 
     pub fn adapter_name(&self) -> &str {
@@ -133,7 +159,11 @@ impl GpuRenderer {
         let target = |format, usage, label| {
             device.create_texture(&wgpu::TextureDescriptor {
                 label: Some(label),
-                size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
+                size: wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: 1,
+                },
                 mip_level_count: 1,
                 sample_count: 1,
                 dimension: wgpu::TextureDimension::D2,
@@ -144,13 +174,24 @@ impl GpuRenderer {
         };
         let color = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
         let bytes = (padded_row_bytes(width) * height) as u64;
-        let readback = |label| device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let readback = |label| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
         Slot {
             width,
             height,
             depth_target: target(wgpu::TextureFormat::R32Float, color, "depth_m"),
             part_target: target(wgpu::TextureFormat::R32Uint, color, "part"),
-            z_buffer: target(wgpu::TextureFormat::Depth32Float, wgpu::TextureUsages::RENDER_ATTACHMENT, "z"),
+            z_buffer: target(
+                wgpu::TextureFormat::Depth32Float,
+                wgpu::TextureUsages::RENDER_ATTACHMENT,
+                "z",
+            ),
             depth_readback: readback("depth readback"),
             part_readback: readback("part readback"),
         }
@@ -166,17 +207,40 @@ impl GpuRenderer {
                 self.slots[n] = Self::slot(&self.device, w, h);
             }
         }
-        let vertices: Vec<Vertex> = scene.triangles.iter().zip(&scene.part).flat_map(|(t, &p)| t.map(|position| Vertex { position, part: p as u32 })).collect();
-        let vertex_buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("scene"), contents: bytemuck::cast_slice(&vertices), usage: wgpu::BufferUsages::VERTEX });
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("views") });
+        let vertices: Vec<Vertex> = scene
+            .triangles
+            .iter()
+            .zip(&scene.part)
+            .flat_map(|(t, &p)| {
+                t.map(|position| Vertex {
+                    position,
+                    part: p as u32,
+                })
+            })
+            .collect();
+        let vertex_buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("scene"),
+            contents: bytemuck::cast_slice(&vertices),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("views") });
         let mut bind_groups = Vec::with_capacity(cameras.len());
         for cam in cameras {
             let uniform = view_uniform(cam);
-            let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("view"), contents: bytemuck::bytes_of(&uniform), usage: wgpu::BufferUsages::UNIFORM });
+            let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("view"),
+                contents: bytemuck::bytes_of(&uniform),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
             bind_groups.push(self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("view"),
                 layout: &self.bind_layout,
-                entries: &[wgpu::BindGroupEntry { binding: 0, resource: buffer.as_entire_binding() }],
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: buffer.as_entire_binding(),
+                }],
             }));
         }
         for (n, _) in cameras.iter().enumerate() {
@@ -190,7 +254,15 @@ impl GpuRenderer {
                         view,
                         depth_slice: None,
                         resolve_target: None,
-                        ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: clear, g: 0.0, b: 0.0, a: 0.0 }), store: wgpu::StoreOp::Store },
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color {
+                                r: clear,
+                                g: 0.0,
+                                b: 0.0,
+                                a: 0.0,
+                            }),
+                            store: wgpu::StoreOp::Store,
+                        },
                     })
                 };
                 let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
@@ -198,7 +270,10 @@ impl GpuRenderer {
                     color_attachments: &[attachment(&depth_view, 0.0), attachment(&part_view, NO_PART as f64)],
                     depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                         view: &z_view,
-                        depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
+                        depth_ops: Some(wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(1.0),
+                            store: wgpu::StoreOp::Discard,
+                        }),
                         stencil_ops: None,
                     }),
                     timestamp_writes: None,
@@ -212,9 +287,25 @@ impl GpuRenderer {
             }
             let copy = |texture: &wgpu::Texture, buffer: &wgpu::Buffer, encoder: &mut wgpu::CommandEncoder| {
                 encoder.copy_texture_to_buffer(
-                    wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-                    wgpu::TexelCopyBufferInfo { buffer, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(padded_row_bytes(slot.width)), rows_per_image: Some(slot.height) } },
-                    wgpu::Extent3d { width: slot.width, height: slot.height, depth_or_array_layers: 1 },
+                    wgpu::TexelCopyTextureInfo {
+                        texture,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d::ZERO,
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    wgpu::TexelCopyBufferInfo {
+                        buffer,
+                        layout: wgpu::TexelCopyBufferLayout {
+                            offset: 0,
+                            bytes_per_row: Some(padded_row_bytes(slot.width)),
+                            rows_per_image: Some(slot.height),
+                        },
+                    },
+                    wgpu::Extent3d {
+                        width: slot.width,
+                        height: slot.height,
+                        depth_or_array_layers: 1,
+                    },
                 );
             };
             copy(&slot.depth_target, &slot.depth_readback, &mut encoder);
@@ -228,7 +319,10 @@ impl GpuRenderer {
         }
         // Bounded, so that a lost or stuck device becomes a reported error, never a hang.
         self.device
-            .poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(std::time::Duration::from_secs(120)) })
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: Some(std::time::Duration::from_secs(120)),
+            })
             .map_err(|e| RenderError::Device(e.to_string()))?;
         let mut frames = Vec::with_capacity(cameras.len());
         for slot in &self.slots[..cameras.len()] {
@@ -236,7 +330,11 @@ impl GpuRenderer {
             let row = padded_row_bytes(slot.width) as usize;
             let w = slot.width as usize;
             {
-                let mapped = |b: &wgpu::Buffer| b.slice(..).get_mapped_range().map_err(|e| RenderError::Device(format!("readback failed: {e}")));
+                let mapped = |b: &wgpu::Buffer| {
+                    b.slice(..)
+                        .get_mapped_range()
+                        .map_err(|e| RenderError::Device(format!("readback failed: {e}")))
+                };
                 let depth = mapped(&slot.depth_readback)?;
                 let part = mapped(&slot.part_readback)?;
                 for j in 0..slot.height as usize {
@@ -279,5 +377,8 @@ fn view_uniform(cam: &Camera) -> ViewUniform {
         }
         out
     };
-    ViewUniform { clip_from_world: to_f32(clip_from_world), camera_from_world: to_f32(camera_from_world) }
+    ViewUniform {
+        clip_from_world: to_f32(clip_from_world),
+        camera_from_world: to_f32(camera_from_world),
+    }
 }

@@ -44,14 +44,25 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// Kinect v1: 640 x 480, f = 580 px, principal point at the image centre.
     pub fn kinect_v1() -> Self {
-        Self { width: 640, height: 480, fx: 580.0, fy: 580.0, cx: 320.0, cy: 240.0 }
+        Self {
+            width: 640,
+            height: 480,
+            fx: 580.0,
+            fy: 580.0,
+            cx: 320.0,
+            cy: 240.0,
+        }
     }
     pub fn pixels(&self) -> usize {
         (self.width * self.height) as usize
     }
     /// Unit-z ray direction (x/z, y/z, 1) of a pixel centre, in the camera frame.
     pub fn ray(&self, i: u32, j: u32) -> Vector3<f64> {
-        Vector3::new((i as f64 + 0.5 - self.cx) / self.fx, (j as f64 + 0.5 - self.cy) / self.fy, 1.0)
+        Vector3::new(
+            (i as f64 + 0.5 - self.cx) / self.fx,
+            (j as f64 + 0.5 - self.cy) / self.fy,
+            1.0,
+        )
     }
 }
 
@@ -73,14 +84,20 @@ impl Camera {
         let y = z.cross(&x);
         let rotation = parry3d::na::Rotation3::from_basis_unchecked(&[x, y, z]);
         let world_from_camera = Iso::from_parts(eye.coords.into(), UnitQuaternion::from_rotation_matrix(&rotation));
-        Self { intrinsics, world_from_camera }
+        Self {
+            intrinsics,
+            world_from_camera,
+        }
     }
 
     /// The same camera moved by `offset_m` along its own x axis (the Kinect projector sits at
     /// +baseline along x).
     pub fn shifted_x(&self, offset_m: f64) -> Self {
         let t = self.world_from_camera * parry3d::na::Translation3::new(offset_m, 0.0, 0.0);
-        Self { intrinsics: self.intrinsics, world_from_camera: t }
+        Self {
+            intrinsics: self.intrinsics,
+            world_from_camera: t,
+        }
     }
 }
 
@@ -98,7 +115,12 @@ pub struct Frame {
 impl Frame {
     pub fn empty(width: u32, height: u32) -> Self {
         let n = (width * height) as usize;
-        Self { width, height, depth_m: vec![0.0; n], part: vec![NO_PART; n] }
+        Self {
+            width,
+            height,
+            depth_m: vec![0.0; n],
+            part: vec![NO_PART; n],
+        }
     }
     pub fn valid_pixels(&self) -> usize {
         self.depth_m.iter().filter(|&&d| d > 0.0).count()
@@ -116,7 +138,10 @@ impl PosedScene {
     /// The object's parts at `world_from_part`, plus (optionally) a square floor of half-size
     /// `floor_half_m` at the object's lowest point, facing up.
     pub fn new(geometry: &ObjectGeometry, world_from_part: &[Iso], floor_half_m: Option<f64>) -> Self {
-        let mut scene = PosedScene { triangles: Vec::with_capacity(geometry.triangles.len() + 2), part: Vec::with_capacity(geometry.triangles.len() + 2) };
+        let mut scene = PosedScene {
+            triangles: Vec::with_capacity(geometry.triangles.len() + 2),
+            part: Vec::with_capacity(geometry.triangles.len() + 2),
+        };
         let mut z_min = f64::MAX;
         for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
             let w = world_from_part[p as usize];
@@ -218,7 +243,11 @@ pub(crate) mod tests {
     /// Three boxes on a floor, a box's worth of occlusion and grazing edges included.
     pub(crate) fn boxes_scene() -> PosedScene {
         let mut scene = PosedScene::default();
-        let boxes = [([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]), ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]), ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8])];
+        let boxes = [
+            ([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]),
+            ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]),
+            ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8]),
+        ];
         for (part, (c, size)) in boxes.iter().enumerate() {
             let soup = crate::scene::box_soup(*size);
             for t in &soup.triangles {
@@ -250,19 +279,35 @@ pub(crate) mod tests {
         let cams: Vec<Camera> = (0..4)
             .map(|v| {
                 let a = v as f64 * 1.3;
-                Camera::look_at(k, Point3::new(1.6 * a.cos(), 1.6 * a.sin(), 1.0), Point3::new(0.0, 0.0, 0.3), Vector3::z())
+                Camera::look_at(
+                    k,
+                    Point3::new(1.6 * a.cos(), 1.6 * a.sin(), 1.0),
+                    Point3::new(0.0, 0.0, 0.3),
+                    Vector3::z(),
+                )
             })
             .collect();
         let exact = raycast::RaycastRenderer.render(&scene, &cams);
         let fast = gpu.render(&scene, &cams).unwrap();
         for (e, f) in exact.iter().zip(&fast) {
-            let both: Vec<usize> = (0..e.depth_m.len()).filter(|&i| e.depth_m[i] > 0.0 && f.depth_m[i] > 0.0).collect();
+            let both: Vec<usize> = (0..e.depth_m.len())
+                .filter(|&i| e.depth_m[i] > 0.0 && f.depth_m[i] > 0.0)
+                .collect();
             assert!(both.len() > 100_000, "{}", both.len());
-            let close = both.iter().filter(|&&i| (e.depth_m[i] - f.depth_m[i]).abs() < 1e-3).count();
+            let close = both
+                .iter()
+                .filter(|&&i| (e.depth_m[i] - f.depth_m[i]).abs() < 1e-3)
+                .count();
             let same_part = both.iter().filter(|&&i| e.part[i] == f.part[i]).count();
             assert!(close as f64 >= 0.99 * both.len() as f64, "{close} of {}", both.len());
-            assert!(same_part as f64 >= 0.99 * both.len() as f64, "{same_part} of {}", both.len());
-            let seen_by_one = (0..e.depth_m.len()).filter(|&i| (e.depth_m[i] > 0.0) != (f.depth_m[i] > 0.0)).count();
+            assert!(
+                same_part as f64 >= 0.99 * both.len() as f64,
+                "{same_part} of {}",
+                both.len()
+            );
+            let seen_by_one = (0..e.depth_m.len())
+                .filter(|&i| (e.depth_m[i] > 0.0) != (f.depth_m[i] > 0.0))
+                .count();
             assert!(seen_by_one < e.depth_m.len() / 100, "{seen_by_one}");
         }
     }

@@ -72,9 +72,24 @@ impl ObjectGeometry {
         }
         let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
         let (triangles, triangle_part): (Vec<_>, Vec<_>) = triangles.into_iter().unzip();
-        let areas: Vec<f64> = cumulative_area_m2.iter().scan(0.0, |prev, &c| { let a = c - *prev; *prev = c; Some(a) }).collect();
+        let areas: Vec<f64> = cumulative_area_m2
+            .iter()
+            .scan(0.0, |prev, &c| {
+                let a = c - *prev;
+                *prev = c;
+                Some(a)
+            })
+            .collect();
         let alias = AliasTable::new(&areas);
-        Self { triangles, triangle_part, cumulative_area_m2, part_triangles, part_area_m2, rest_diagonal_m, alias }
+        Self {
+            triangles,
+            triangle_part,
+            cumulative_area_m2,
+            part_triangles,
+            part_area_m2,
+            rest_diagonal_m,
+            alias,
+        }
     }
 
     pub fn total_area_m2(&self) -> f64 {
@@ -131,7 +146,11 @@ impl AliasTable {
 }
 
 /// Loads every visual of `model` into part frames. `roots` (canonical) confine mesh paths.
-pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLimits) -> Result<ObjectGeometry, SceneError> {
+pub fn load_geometry(
+    model: &KinematicModel,
+    roots: &[PathBuf],
+    limits: &MeshLimits,
+) -> Result<ObjectGeometry, SceneError> {
     let urdf_dir = model.source.parent().unwrap_or(Path::new("."));
     let rest = model.forward(&model.rest_values());
     let world_from_part = model.part_poses(&rest);
@@ -141,7 +160,12 @@ pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLim
         let Some(part) = model.link_part[li] else { continue };
         let part_from_link = world_from_part[part.0].inv_mul(&rest[li]);
         for (vi, visual) in link.visuals.iter().enumerate() {
-            let err = |source| SceneError { urdf: model.source.clone(), link: link.name.clone(), visual: vi, source };
+            let err = |source| SceneError {
+                urdf: model.source.clone(),
+                link: link.name.clone(),
+                visual: vi,
+                source,
+            };
             let part_from_visual = part_from_link * visual.link_from_visual;
             let primitive;
             let (soup, scale) = match &visual.geometry {
@@ -169,7 +193,8 @@ pub fn load_geometry(model: &KinematicModel, roots: &[PathBuf], limits: &MeshLim
             for t in &soup.triangles {
                 let corner = |i: u32| {
                     let v = soup.vertices[i as usize];
-                    part_from_visual * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
+                    part_from_visual
+                        * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
                 };
                 triangles.push(([corner(t[0]), corner(t[1]), corner(t[2])], part.0 as u16));
             }
@@ -192,13 +217,26 @@ pub struct LabelledCloud {
 /// (capped so that floors take at most half of `n`) uniformly over its own area, the rest are
 /// drawn uniformly over the whole surface (probability proportional to area). Points come out
 /// in random order. Returns the cloud and the floor used.
-pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso], motions: &[Motion], n: usize, min_per_part: usize, rng: &mut R) -> (LabelledCloud, usize) {
+pub fn sample_surface<R: Rng>(
+    geometry: &ObjectGeometry,
+    world_from_part: &[Iso],
+    motions: &[Motion],
+    n: usize,
+    min_per_part: usize,
+    rng: &mut R,
+) -> (LabelledCloud, usize) {
     let total = geometry.total_area_m2();
-    let mut cloud = LabelledCloud { points: Vec::with_capacity(n), part: Vec::with_capacity(n), motion: Vec::with_capacity(n) };
+    let mut cloud = LabelledCloud {
+        points: Vec::with_capacity(n),
+        part: Vec::with_capacity(n),
+        motion: Vec::with_capacity(n),
+    };
     if total <= 0.0 || n == 0 {
         return (cloud, 0);
     }
-    let with_surface: Vec<usize> = (0..geometry.part_area_m2.len()).filter(|&p| geometry.part_area_m2[p] > 0.0).collect();
+    let with_surface: Vec<usize> = (0..geometry.part_area_m2.len())
+        .filter(|&p| geometry.part_area_m2[p] > 0.0)
+        .collect();
     let floor = min_per_part.min(n / (2 * with_surface.len().max(1)));
     let point_on = |rng: &mut R, t: usize| {
         let [a, b, c] = geometry.triangles[t];
@@ -216,7 +254,11 @@ pub fn sample_surface<R: Rng>(geometry: &ObjectGeometry, world_from_part: &[Iso]
     for &p in &with_surface {
         // The floor: inverse CDF within the part's own triangles.
         let range = geometry.part_triangles[p].clone();
-        let lo = if range.start == 0 { 0.0 } else { geometry.cumulative_area_m2[range.start - 1] };
+        let lo = if range.start == 0 {
+            0.0
+        } else {
+            geometry.cumulative_area_m2[range.start - 1]
+        };
         let hi = geometry.cumulative_area_m2[range.end - 1];
         for _ in 0..floor {
             let u = lo + rng.random::<f64>() * (hi - lo);
@@ -283,12 +325,21 @@ impl CollisionChecker {
             let joint = &model.joints[j.0];
             let mut q = model.rest_values();
             let step = 0.05 * (joint.upper - joint.lower);
-            q.0[j.0] = if q.0[j.0] + step <= joint.upper { q.0[j.0] + step } else { q.0[j.0] - step };
+            q.0[j.0] = if q.0[j.0] + step <= joint.upper {
+                q.0[j.0] + step
+            } else {
+                q.0[j.0] - step
+            };
             model.apply_mimic(&mut q);
             probes.push(q);
         }
         let probe_poses: Vec<Vec<Iso>> = probes.iter().map(|q| model.part_poses(&model.forward(q))).collect();
-        let mut checker = Self { meshes, boxes, checked_pairs: Vec::new(), touching_at_rest: 0 };
+        let mut checker = Self {
+            meshes,
+            boxes,
+            checked_pairs: Vec::new(),
+            touching_at_rest: 0,
+        };
         for a in 0..parts {
             for b in a + 1..parts {
                 if checker.meshes[a].is_none() || checker.meshes[b].is_none() {
@@ -310,11 +361,16 @@ impl CollisionChecker {
 
     /// The first checked pair of parts that interpenetrates at these part poses, if any.
     pub fn collision(&self, world_from_part: &[Iso]) -> Option<(usize, usize)> {
-        self.checked_pairs.iter().copied().find(|&(a, b)| self.pair_intersects(a, b, world_from_part))
+        self.checked_pairs
+            .iter()
+            .copied()
+            .find(|&(a, b)| self.pair_intersects(a, b, world_from_part))
     }
 
     fn pair_intersects(&self, a: usize, b: usize, world_from_part: &[Iso]) -> bool {
-        let (Some(ma), Some(mb)) = (&self.meshes[a], &self.meshes[b]) else { return false };
+        let (Some(ma), Some(mb)) = (&self.meshes[a], &self.meshes[b]) else {
+            return false;
+        };
         let wa: Isometry3<f32> = world_from_part[a].cast();
         let wb: Isometry3<f32> = world_from_part[b].cast();
         if !world_boxes_overlap(self.boxes[a].unwrap(), &wa, self.boxes[b].unwrap(), &wb) {
@@ -324,7 +380,12 @@ impl CollisionChecker {
     }
 }
 
-fn world_boxes_overlap(a: (Point3<f32>, Point3<f32>), wa: &Isometry3<f32>, b: (Point3<f32>, Point3<f32>), wb: &Isometry3<f32>) -> bool {
+fn world_boxes_overlap(
+    a: (Point3<f32>, Point3<f32>),
+    wa: &Isometry3<f32>,
+    b: (Point3<f32>, Point3<f32>),
+    wb: &Isometry3<f32>,
+) -> bool {
     let world = |(lo, hi): (Point3<f32>, Point3<f32>), w: &Isometry3<f32>| {
         let aabb = parry3d::bounding_volume::Aabb::new(lo, hi).transform_by(w);
         (aabb.mins, aabb.maxs)
@@ -339,12 +400,25 @@ pub fn box_soup(size: [f64; 3]) -> TriangleSoup {
     let h = size.map(|s| (s * 0.5) as f32);
     let mut vertices = Vec::with_capacity(8);
     for i in 0..8 {
-        vertices.push([if i & 1 == 0 { -h[0] } else { h[0] }, if i & 2 == 0 { -h[1] } else { h[1] }, if i & 4 == 0 { -h[2] } else { h[2] }]);
+        vertices.push([
+            if i & 1 == 0 { -h[0] } else { h[0] },
+            if i & 2 == 0 { -h[1] } else { h[1] },
+            if i & 4 == 0 { -h[2] } else { h[2] },
+        ]);
     }
     let triangles = vec![
-        [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], // -z, +z
-        [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], // -y, +y
-        [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5], // -x, +x
+        [0, 2, 1],
+        [1, 2, 3],
+        [4, 5, 6],
+        [5, 7, 6], // -z, +z
+        [0, 1, 4],
+        [1, 5, 4],
+        [2, 6, 3],
+        [3, 6, 7], // -y, +y
+        [0, 4, 2],
+        [2, 4, 6],
+        [1, 3, 5],
+        [3, 7, 5], // -x, +x
     ];
     TriangleSoup { vertices, triangles }
 }
@@ -375,7 +449,11 @@ pub fn sphere_soup(radius: f64, rings: u32, segments: u32) -> TriangleSoup {
         let theta = std::f32::consts::PI * i as f32 / rings as f32;
         for j in 0..segments {
             let phi = std::f32::consts::TAU * j as f32 / segments as f32;
-            vertices.push([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()]);
+            vertices.push([
+                r * theta.sin() * phi.cos(),
+                r * theta.sin() * phi.sin(),
+                r * theta.cos(),
+            ]);
         }
     }
     let mut triangles = Vec::new();
@@ -437,7 +515,10 @@ mod tests {
         let exact = 2.0 * std::f64::consts::PI * 1.0 * 2.0 + 2.0 * std::f64::consts::PI;
         assert!((cyl - exact).abs() / exact < 1e-3, "{cyl} {exact}");
         let sph = area(&sphere_soup(1.0, 128, 256));
-        assert!((sph - 4.0 * std::f64::consts::PI).abs() / (4.0 * std::f64::consts::PI) < 1e-3, "{sph}");
+        assert!(
+            (sph - 4.0 * std::f64::consts::PI).abs() / (4.0 * std::f64::consts::PI) < 1e-3,
+            "{sph}"
+        );
     }
 
     // Area weighting: a unit square and a 3x unit square get points in ratio 1:3 beyond the
@@ -446,8 +527,14 @@ mod tests {
     fn sampling_is_area_weighted_above_the_floor() {
         let square = |s: f64, z: f64, part: u16| {
             vec![
-                ([Point3::new(0.0, 0.0, z), Point3::new(s, 0.0, z), Point3::new(0.0, s, z)], part),
-                ([Point3::new(s, 0.0, z), Point3::new(s, s, z), Point3::new(0.0, s, z)], part),
+                (
+                    [Point3::new(0.0, 0.0, z), Point3::new(s, 0.0, z), Point3::new(0.0, s, z)],
+                    part,
+                ),
+                (
+                    [Point3::new(s, 0.0, z), Point3::new(s, s, z), Point3::new(0.0, s, z)],
+                    part,
+                ),
             ]
         };
         let mut triangles = square(3f64.sqrt(), 1.0, 1);
@@ -462,7 +549,10 @@ mod tests {
         assert_eq!(floor, 5000);
         let ones = cloud.part.iter().filter(|&&p| p == 1).count() as f64;
         let expected = 5000.0 + 0.75 * (n as f64 - 10_000.0);
-        assert!((ones - expected).abs() < 4.0 * (30_000.0f64 * 0.75 * 0.25).sqrt(), "{ones} vs {expected}");
+        assert!(
+            (ones - expected).abs() < 4.0 * (30_000.0f64 * 0.75 * 0.25).sqrt(),
+            "{ones} vs {expected}"
+        );
         for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
             assert_eq!(p[2], part as f32);
             assert_eq!(motion as u16, part, "part 0 is static (0), part 1 rotating (1)");

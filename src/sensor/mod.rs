@@ -81,7 +81,10 @@ impl SensorModel {
     }
 
     pub fn of_kind(kind: SensorKind) -> Self {
-        Self { kind, ..Self::kinect_v1() }
+        Self {
+            kind,
+            ..Self::kinect_v1()
+        }
     }
 
     /// Nguyen's published axial standard deviation at depth z, m.
@@ -143,13 +146,21 @@ impl SensorModel {
                 // Grazing: normal from neighbouring points on the same surface.
                 let (ia, ib) = if i + 1 < w { (i, i + 1) } else { (i - 1, i) };
                 let (ja, jb) = if j + 1 < h { (j, j + 1) } else { (j - 1, j) };
-                if clean.depth_m[at(ib, j)] <= 0.0 || clean.depth_m[at(ia, j)] <= 0.0 || clean.depth_m[at(i, jb)] <= 0.0 || clean.depth_m[at(i, ja)] <= 0.0 {
+                if clean.depth_m[at(ib, j)] <= 0.0
+                    || clean.depth_m[at(ia, j)] <= 0.0
+                    || clean.depth_m[at(i, jb)] <= 0.0
+                    || clean.depth_m[at(i, ja)] <= 0.0
+                {
                     continue;
                 }
                 let (px0, px1, py0, py1) = (point(ia, j), point(ib, j), point(i, ja), point(i, jb));
                 let dx = [px1[0] - px0[0], px1[1] - px0[1], px1[2] - px0[2]];
                 let dy = [py1[0] - py0[0], py1[1] - py0[1], py1[2] - py0[2]];
-                let n = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]];
+                let n = [
+                    dx[1] * dy[2] - dx[2] * dy[1],
+                    dx[2] * dy[0] - dx[0] * dy[2],
+                    dx[0] * dy[1] - dx[1] * dy[0],
+                ];
                 let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
                 let pn = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 if nn <= 0.0 || (n[0] * p[0] + n[1] * p[1] + n[2] * p[2]).abs() / (nn * pn) < cos_limit {
@@ -162,7 +173,10 @@ impl SensorModel {
         //    else the nearest), Nguyen-sized disparity noise on a coarse grid, 1/8-px lattice.
         let fb = self.fb();
         let step = 1.0 / self.subpixel_steps;
-        let (gw, gh) = ((w as f64 / self.noise_cell_px).ceil() as usize + 1, (h as f64 / self.noise_cell_px).ceil() as usize + 1);
+        let (gw, gh) = (
+            (w as f64 / self.noise_cell_px).ceil() as usize + 1,
+            (h as f64 / self.noise_cell_px).ceil() as usize + 1,
+        );
         let field: Vec<f64> = (0..gw * gh).map(|_| StandardNormal.sample(rng)).collect();
         let mut disparity = vec![0.0f64; w * h];
         let mut label = vec![NO_PART; w * h];
@@ -201,7 +215,9 @@ impl SensorModel {
         let r = self.window_px as isize / 2;
         let mut out = Frame::empty(clean.width, clean.height);
         let mut fill_weight = vec![0.0f64; w * h];
-        let dots: Vec<bool> = (0..w * h).map(|n| dot_pattern(n % w, n / w) < self.dot_density).collect();
+        let dots: Vec<bool> = (0..w * h)
+            .map(|n| dot_pattern(n % w, n / w) < self.dot_density)
+            .collect();
         // Summed-area tables of dots, valid dots and their disparities: O(1) window counts.
         let (iw, ih) = (w + 1, h + 1);
         let (mut n_dots, mut n_valid, mut d_sum) = (vec![0u32; iw * ih], vec![0u32; iw * ih], vec![0f64; iw * ih]);
@@ -221,10 +237,17 @@ impl SensorModel {
             let sum = d_sum[y1 * iw + x1] + d_sum[y0 * iw + x0] - d_sum[y0 * iw + x1] - d_sum[y1 * iw + x0];
             (q(&n_dots) as usize, q(&n_valid) as usize, sum)
         };
-        let weights: Vec<f64> = (-r..=r).flat_map(|dy| (-r..=r).map(move |dx| (dx, dy))).map(|(dx, dy)| {
-            let r2 = (dx * dx + dy * dy) as f64 * 1.44;
-            if r2 == 0.0 { 1.0 } else { 1.0 / r2 }
-        }).collect();
+        let weights: Vec<f64> = (-r..=r)
+            .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
+            .map(|(dx, dy)| {
+                let r2 = (dx * dx + dy * dy) as f64 * 1.44;
+                if r2 == 0.0 {
+                    1.0
+                } else {
+                    1.0 / r2
+                }
+            })
+            .collect();
         for j in r as usize..h - r as usize {
             for i in r as usize..w - r as usize {
                 let c = at(i, j);
@@ -289,7 +312,14 @@ fn dot_pattern(i: usize, j: usize) -> f64 {
 /// views, thins them on a voxel grid and draws exactly `n` points (without replacement when
 /// enough were seen, each seen part first getting up to `min_per_part`; else all of them plus
 /// repeats). Returns the cloud, how many distinct voxels were observed, and the floor used.
-pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: usize, min_per_part: usize, rng: &mut R) -> (LabelledCloud, usize, usize) {
+pub fn fuse<R: Rng>(
+    views: &[(Frame, Camera)],
+    motions: &[u8],
+    voxel_m: f64,
+    n: usize,
+    min_per_part: usize,
+    rng: &mut R,
+) -> (LabelledCloud, usize, usize) {
     let mut points: Vec<([f32; 3], u16)> = Vec::new();
     let mut seen_voxels = std::collections::HashSet::new();
     for (frame, camera) in views {
@@ -302,7 +332,11 @@ pub fn fuse<R: Rng>(views: &[(Frame, Camera)], motions: &[u8], voxel_m: f64, n: 
                     continue;
                 }
                 let p = camera.world_from_camera * parry3d::na::Point3::from(k.ray(i, j) * z);
-                let key = ((p.x / voxel_m).floor() as i64, (p.y / voxel_m).floor() as i64, (p.z / voxel_m).floor() as i64);
+                let key = (
+                    (p.x / voxel_m).floor() as i64,
+                    (p.y / voxel_m).floor() as i64,
+                    (p.z / voxel_m).floor() as i64,
+                );
                 if seen_voxels.insert(key) {
                     points.push(([p.x as f32, p.y as f32, p.z as f32], part));
                 }
@@ -374,7 +408,12 @@ mod tests_support {
         let mut scene = PosedScene::default();
         // A wall facing the camera: the floor primitive tilted up by moving the camera.
         scene.add_floor(0.0, 20.0);
-        let cam = Camera::look_at(Intrinsics::kinect_v1(), Point3::new(0.0, 0.0, z), Point3::new(0.0, 0.0, 0.0), Vector3::y());
+        let cam = Camera::look_at(
+            Intrinsics::kinect_v1(),
+            Point3::new(0.0, 0.0, z),
+            Point3::new(0.0, 0.0, 0.0),
+            Vector3::y(),
+        );
         (scene, cam)
     }
 
@@ -398,7 +437,6 @@ mod tests_support {
         let var = values.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / values.len() as f64;
         (var.sqrt(), values)
     }
-
 }
 
 #[cfg(test)]
@@ -419,7 +457,10 @@ mod tests {
             let (sigma, values) = plane_sigma(&model, z, n as u64);
             let published = model.nguyen_sigma_m(z);
             assert!(values.len() > 5000, "{z}: {} valid pixels", values.len());
-            assert!((sigma / published - 1.0).abs() < 0.25, "z = {z}: measured {sigma}, published {published}");
+            assert!(
+                (sigma / published - 1.0).abs() < 0.25,
+                "z = {z}: measured {sigma}, published {published}"
+            );
             for &d in &values {
                 let steps = fb / d as f64 * 8.0;
                 assert!((steps - steps.round()).abs() < 2e-3, "{d} is off the lattice ({steps})");
@@ -435,14 +476,24 @@ mod tests {
     fn projector_shadow_has_the_predicted_width() {
         let mut scene = PosedScene::default();
         scene.add_floor(0.0, 20.0); // the wall, at z = 0 in the world, normal +z
-        scene.triangles.push([[0.0, -0.5, 1.0], [2.0, -0.5, 1.0], [2.0, 0.5, 1.0]]);
-        scene.triangles.push([[0.0, -0.5, 1.0], [2.0, 0.5, 1.0], [0.0, 0.5, 1.0]]);
+        scene
+            .triangles
+            .push([[0.0, -0.5, 1.0], [2.0, -0.5, 1.0], [2.0, 0.5, 1.0]]);
+        scene
+            .triangles
+            .push([[0.0, -0.5, 1.0], [2.0, 0.5, 1.0], [0.0, 0.5, 1.0]]);
         scene.part.extend([0, 0]);
         let k = Intrinsics::kinect_v1();
         let cam = Camera::look_at(k, Point3::new(0.0, 0.0, 2.0), Point3::new(0.0, 0.0, 0.0), Vector3::y());
         let right = cam.world_from_camera.rotation * Vector3::x();
-        assert!((right - Vector3::x()).norm() < 1e-9, "camera x must be world x: {right}");
-        let model = SensorModel { shift_sigma_px: 0.0, ..SensorModel::kinect_v1() };
+        assert!(
+            (right - Vector3::x()).norm() < 1e-9,
+            "camera x must be world x: {right}"
+        );
+        let model = SensorModel {
+            shift_sigma_px: 0.0,
+            ..SensorModel::kinect_v1()
+        };
         let frames = RaycastRenderer.render(&scene, &[cam, model.projector(&cam)]);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let noisy = model.simulate(&frames[0], &frames[1], &mut rng);
@@ -456,7 +507,10 @@ mod tests {
         }
         let mean = widths.iter().sum::<f64>() / widths.len() as f64;
         // The window filter drops up to 4 px more at the band's edges or fills up to 3 px in.
-        assert!((mean - predicted).abs() <= 4.5, "shadow {widths:?} px, predicted {predicted:.2} px");
+        assert!(
+            (mean - predicted).abs() <= 4.5,
+            "shadow {widths:?} px, predicted {predicted:.2} px"
+        );
         // The exact model has no band: the wall is seen right up to the board.
         let exact = SensorModel::of_kind(SensorKind::None).simulate(&frames[0], &frames[1], &mut rng);
         assert!(exact.depth_m[240 * w + edge - 2] > 1.9);
@@ -501,7 +555,12 @@ mod tests {
         let k = Intrinsics::kinect_v1();
         let cams = [
             Camera::look_at(k, Point3::new(1.5, 0.2, 1.0), Point3::new(0.0, 0.0, 0.3), Vector3::z()),
-            Camera::look_at(k, Point3::new(-1.2, -1.0, 1.2), Point3::new(0.0, 0.0, 0.3), Vector3::z()),
+            Camera::look_at(
+                k,
+                Point3::new(-1.2, -1.0, 1.2),
+                Point3::new(0.0, 0.0, 0.3),
+                Vector3::z(),
+            ),
         ];
         let frames = RaycastRenderer.render(&scene, &cams);
         let views: Vec<(Frame, Camera)> = frames.into_iter().zip(cams).collect();
@@ -509,18 +568,28 @@ mod tests {
         let (cloud, observed, floor) = fuse(&views, &[0, 1, 2], 0.004, 5000, 400, &mut rng);
         assert_eq!(floor, 400);
         for part in 0..3u16 {
-            assert!(cloud.part.iter().filter(|&&p| p == part).count() >= 400, "part {part} under its floor");
+            assert!(
+                cloud.part.iter().filter(|&&p| p == part).count() >= 400,
+                "part {part} under its floor"
+            );
         }
         assert!(observed > 5000);
         assert_eq!(cloud.points.len(), 5000);
-        let boxes = [([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]), ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]), ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8])];
+        let boxes = [
+            ([0.0, 0.0, 0.25], [0.5, 0.4, 0.5]),
+            ([0.35, 0.3, 0.15], [0.2, 0.2, 0.3]),
+            ([-0.3, -0.35, 0.4], [0.15, 0.15, 0.8]),
+        ];
         for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
             assert!(part < 3, "floor or background in the cloud");
             assert_eq!(motion as u16, part);
             let (c, s) = boxes[part as usize];
             // On the box's surface: inside the box grown by 1 mm, and on one of its faces.
             let d: Vec<f64> = (0..3).map(|a| (p[a] as f64 - c[a]).abs() - s[a] / 2.0).collect();
-            assert!(d.iter().all(|&x| x < 1e-3) && d.iter().any(|&x| x.abs() < 1e-3), "{p:?} is not on box {part}");
+            assert!(
+                d.iter().all(|&x| x < 1e-3) && d.iter().any(|&x| x.abs() < 1e-3),
+                "{p:?} is not on box {part}"
+            );
         }
     }
 }
@@ -540,7 +609,12 @@ mod report {
         for z in [0.6, 0.8, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 3.9] {
             let (sigma, _) = plane_sigma(&model, z, 7);
             let published = model.nguyen_sigma_m(z);
-            println!("| {z:.1} | {:.2} | {:.2} | {:.2} |", sigma * 1e3, published * 1e3, sigma / published);
+            println!(
+                "| {z:.1} | {:.2} | {:.2} | {:.2} |",
+                sigma * 1e3,
+                published * 1e3,
+                sigma / published
+            );
         }
     }
 }

@@ -19,11 +19,14 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use foxglove::messages::{packed_element_field::NumericType, CameraCalibration, FrameTransform, FrameTransforms, PackedElementField, PointCloud, Pose, Quaternion, RawImage, Timestamp, Vector3};
+use foxglove::messages::{
+    packed_element_field::NumericType, CameraCalibration, FrameTransform, FrameTransforms, PackedElementField,
+    PointCloud, Pose, Quaternion, RawImage, Timestamp, Vector3,
+};
 use foxglove::Encode;
 use sha2::{Digest, Sha256};
 
-use crate::dataset::{SavedView, Sample, Split};
+use crate::dataset::{Sample, SavedView, Split};
 pub use manifest::{Manifest, ShardEntry};
 
 pub const CLOUD_TOPIC: &str = "/cloud";
@@ -60,7 +63,12 @@ pub struct ShardOptions {
 
 impl Default for ShardOptions {
     fn default() -> Self {
-        Self { shard_samples: 256, zstd_level: 1, save_depth: false, chunk_bytes: 4 << 20 }
+        Self {
+            shard_samples: 256,
+            zstd_level: 1,
+            save_depth: false,
+            chunk_bytes: 4 << 20,
+        }
     }
 }
 
@@ -89,7 +97,14 @@ pub struct SplitWriter {
 
 impl SplitWriter {
     pub fn new(out_root: &Path, split: Split, opts: ShardOptions) -> Self {
-        Self { out_root: out_root.to_path_buf(), split, opts, open: None, next_index: 0, shards: Vec::new() }
+        Self {
+            out_root: out_root.to_path_buf(),
+            split,
+            opts,
+            open: None,
+            next_index: 0,
+            shards: Vec::new(),
+        }
     }
 
     pub fn samples_written(&self) -> u64 {
@@ -102,20 +117,43 @@ impl SplitWriter {
         }
         let index = self.next_index;
         let shard = self.open.as_mut().unwrap();
-        let mcap_err = |source| ShardError::Mcap { path: shard.tmp.clone(), source };
+        let mcap_err = |source| ShardError::Mcap {
+            path: shard.tmp.clone(),
+            source,
+        };
         let log_time = index * 1_000_000_000;
         let stamp = Timestamp::new(index as u32, 0);
-        let header = |channel_id| mcap::records::MessageHeader { channel_id, sequence: index as u32, log_time, publish_time: log_time };
+        let header = |channel_id| mcap::records::MessageHeader {
+            channel_id,
+            sequence: index as u32,
+            log_time,
+            publish_time: log_time,
+        };
         let root_frame = sample.link_names[0].clone();
-        shard.writer.write_to_known_channel(&header(shard.cloud), &encode_cloud(sample, stamp, &root_frame)).map_err(mcap_err)?;
+        shard
+            .writer
+            .write_to_known_channel(&header(shard.cloud), &encode_cloud(sample, stamp, &root_frame))
+            .map_err(mcap_err)?;
         let json = serde_json::to_vec(&sample.record).expect("records serialise");
-        shard.writer.write_to_known_channel(&header(shard.kinematics), &json).map_err(mcap_err)?;
-        shard.writer.write_to_known_channel(&header(shard.tf), &encode_tf(sample, stamp)).map_err(mcap_err)?;
+        shard
+            .writer
+            .write_to_known_channel(&header(shard.kinematics), &json)
+            .map_err(mcap_err)?;
+        shard
+            .writer
+            .write_to_known_channel(&header(shard.tf), &encode_tf(sample, stamp))
+            .map_err(mcap_err)?;
         if let Some((depth, info)) = shard.depth {
             for (v, view) in sample.views.iter().enumerate() {
                 let (image, calibration) = encode_view(view, v, stamp);
-                shard.writer.write_to_known_channel(&header(depth), &image).map_err(mcap_err)?;
-                shard.writer.write_to_known_channel(&header(info), &calibration).map_err(mcap_err)?;
+                shard
+                    .writer
+                    .write_to_known_channel(&header(depth), &image)
+                    .map_err(mcap_err)?;
+                shard
+                    .writer
+                    .write_to_known_channel(&header(info), &calibration)
+                    .map_err(mcap_err)?;
             }
         }
         shard.samples += 1;
@@ -134,12 +172,21 @@ impl SplitWriter {
 
     fn start_shard(&self) -> Result<OpenShard, ShardError> {
         let dir = self.out_root.join(self.split.name());
-        std::fs::create_dir_all(&dir).map_err(|source| ShardError::Io { path: dir.clone(), source })?;
+        std::fs::create_dir_all(&dir).map_err(|source| ShardError::Io {
+            path: dir.clone(),
+            source,
+        })?;
         let name = format!("shard-{:05}.mcap", self.shards.len());
         let path = dir.join(&name);
         let tmp = dir.join(format!(".{name}.tmp"));
-        let file = File::create(&tmp).map_err(|source| ShardError::Io { path: tmp.clone(), source })?;
-        let mcap_err = |source| ShardError::Mcap { path: tmp.clone(), source };
+        let file = File::create(&tmp).map_err(|source| ShardError::Io {
+            path: tmp.clone(),
+            source,
+        })?;
+        let mcap_err = |source| ShardError::Mcap {
+            path: tmp.clone(),
+            source,
+        };
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(self.opts.zstd_level)
@@ -151,39 +198,88 @@ impl SplitWriter {
         let no_meta = BTreeMap::new();
         let cloud_schema = PointCloud::get_schema().expect("foxglove schema");
         let tf_schema = FrameTransforms::get_schema().expect("foxglove schema");
-        let s_cloud = writer.add_schema(&cloud_schema.name, &cloud_schema.encoding, &cloud_schema.data).map_err(mcap_err)?;
-        let s_tf = writer.add_schema(&tf_schema.name, &tf_schema.encoding, &tf_schema.data).map_err(mcap_err)?;
-        let s_kin = writer.add_schema(KINEMATICS_SCHEMA_NAME, "jsonschema", KINEMATICS_SCHEMA.as_bytes()).map_err(mcap_err)?;
-        let cloud = writer.add_channel(s_cloud, CLOUD_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
-        let kinematics = writer.add_channel(s_kin, KINEMATICS_TOPIC, "json", &no_meta).map_err(mcap_err)?;
-        let tf = writer.add_channel(s_tf, TF_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?;
+        let s_cloud = writer
+            .add_schema(&cloud_schema.name, &cloud_schema.encoding, &cloud_schema.data)
+            .map_err(mcap_err)?;
+        let s_tf = writer
+            .add_schema(&tf_schema.name, &tf_schema.encoding, &tf_schema.data)
+            .map_err(mcap_err)?;
+        let s_kin = writer
+            .add_schema(KINEMATICS_SCHEMA_NAME, "jsonschema", KINEMATICS_SCHEMA.as_bytes())
+            .map_err(mcap_err)?;
+        let cloud = writer
+            .add_channel(s_cloud, CLOUD_TOPIC, "protobuf", &no_meta)
+            .map_err(mcap_err)?;
+        let kinematics = writer
+            .add_channel(s_kin, KINEMATICS_TOPIC, "json", &no_meta)
+            .map_err(mcap_err)?;
+        let tf = writer
+            .add_channel(s_tf, TF_TOPIC, "protobuf", &no_meta)
+            .map_err(mcap_err)?;
         let depth = if self.opts.save_depth {
             let image = RawImage::get_schema().expect("foxglove schema");
             let calibration = CameraCalibration::get_schema().expect("foxglove schema");
-            let s_image = writer.add_schema(&image.name, &image.encoding, &image.data).map_err(mcap_err)?;
-            let s_cal = writer.add_schema(&calibration.name, &calibration.encoding, &calibration.data).map_err(mcap_err)?;
+            let s_image = writer
+                .add_schema(&image.name, &image.encoding, &image.data)
+                .map_err(mcap_err)?;
+            let s_cal = writer
+                .add_schema(&calibration.name, &calibration.encoding, &calibration.data)
+                .map_err(mcap_err)?;
             Some((
-                writer.add_channel(s_image, DEPTH_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?,
-                writer.add_channel(s_cal, CAMERA_INFO_TOPIC, "protobuf", &no_meta).map_err(mcap_err)?,
+                writer
+                    .add_channel(s_image, DEPTH_TOPIC, "protobuf", &no_meta)
+                    .map_err(mcap_err)?,
+                writer
+                    .add_channel(s_cal, CAMERA_INFO_TOPIC, "protobuf", &no_meta)
+                    .map_err(mcap_err)?,
             ))
         } else {
             None
         };
-        Ok(OpenShard { writer, tmp, path, cloud, kinematics, tf, depth, samples: 0, first_sample: self.next_index })
+        Ok(OpenShard {
+            writer,
+            tmp,
+            path,
+            cloud,
+            kinematics,
+            tf,
+            depth,
+            samples: 0,
+            first_sample: self.next_index,
+        })
     }
 
     fn finish_shard(&mut self) -> Result<(), ShardError> {
-        let Some(mut shard) = self.open.take() else { return Ok(()) };
-        shard.writer.finish().map_err(|source| ShardError::Mcap { path: shard.tmp.clone(), source })?;
-        let io = |source| ShardError::Io { path: shard.tmp.clone(), source };
+        let Some(mut shard) = self.open.take() else {
+            return Ok(());
+        };
+        shard.writer.finish().map_err(|source| ShardError::Mcap {
+            path: shard.tmp.clone(),
+            source,
+        })?;
+        let io = |source| ShardError::Io {
+            path: shard.tmp.clone(),
+            source,
+        };
         let file = shard.writer.into_inner().into_inner().map_err(|e| io(e.into_error()))?;
         file.sync_all().map_err(io)?;
         drop(file);
         let bytes = std::fs::read(&shard.tmp).map_err(io)?;
         let sha256 = hex(&Sha256::digest(&bytes));
         std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
-        let rel = format!("{}/{}", self.split.name(), shard.path.file_name().unwrap().to_string_lossy());
-        self.shards.push(ShardEntry { path: rel, split: self.split, samples: shard.samples as u64, first_sample: shard.first_sample, bytes: bytes.len() as u64, sha256 });
+        let rel = format!(
+            "{}/{}",
+            self.split.name(),
+            shard.path.file_name().unwrap().to_string_lossy()
+        );
+        self.shards.push(ShardEntry {
+            path: rel,
+            split: self.split,
+            samples: shard.samples as u64,
+            first_sample: shard.first_sample,
+            bytes: bytes.len() as u64,
+            sha256,
+        });
         Ok(())
     }
 }
@@ -198,11 +294,23 @@ fn encode_cloud(sample: &Sample, stamp: Timestamp, frame: &str) -> Vec<u8> {
         data.extend_from_slice(&part.to_le_bytes());
         data.push(motion);
     }
-    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField { name: name.into(), offset, r#type: ty as i32 };
+    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    };
     let msg = PointCloud {
         timestamp: Some(stamp),
         frame_id: frame.into(),
-        pose: Some(Pose { position: Some(Vector3 { x: 0.0, y: 0.0, z: 0.0 }), orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }) }),
+        pose: Some(Pose {
+            position: Some(Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
+            orientation: Some(Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
         point_stride: POINT_STRIDE,
         fields: vec![
             field("x", 0, NumericType::Float32),
@@ -223,10 +331,20 @@ fn encode_tf(sample: &Sample, stamp: Timestamp) -> Vec<u8> {
     for (i, name) in sample.link_names.iter().enumerate() {
         let Some(parent) = sample.link_parents[i] else { continue };
         let parent_from_link = sample.world_from_link[parent].inv_mul(&sample.world_from_link[i]);
-        transforms.push(frame_transform(stamp, &sample.link_names[parent], name, &parent_from_link));
+        transforms.push(frame_transform(
+            stamp,
+            &sample.link_names[parent],
+            name,
+            &parent_from_link,
+        ));
     }
     for (v, view) in sample.views.iter().enumerate() {
-        transforms.push(frame_transform(stamp, &sample.link_names[0], &camera_frame(v), &view.camera.world_from_camera));
+        transforms.push(frame_transform(
+            stamp,
+            &sample.link_names[0],
+            &camera_frame(v),
+            &view.camera.world_from_camera,
+        ));
     }
     let msg = FrameTransforms { transforms };
     let mut buf = Vec::new();
@@ -239,7 +357,12 @@ pub fn camera_frame(view: usize) -> String {
     format!("camera_{view:02}")
 }
 
-fn frame_transform(stamp: Timestamp, parent: &str, child: &str, parent_from_child: &crate::kinematics::Iso) -> FrameTransform {
+fn frame_transform(
+    stamp: Timestamp,
+    parent: &str,
+    child: &str,
+    parent_from_child: &crate::kinematics::Iso,
+) -> FrameTransform {
     let t = parent_from_child.translation.vector;
     let r = parent_from_child.rotation;
     FrameTransform {
@@ -247,7 +370,12 @@ fn frame_transform(stamp: Timestamp, parent: &str, child: &str, parent_from_chil
         parent_frame_id: parent.into(),
         child_frame_id: child.into(),
         translation: Some(Vector3 { x: t.x, y: t.y, z: t.z }),
-        rotation: Some(Quaternion { x: r.i, y: r.j, z: r.k, w: r.w }),
+        rotation: Some(Quaternion {
+            x: r.i,
+            y: r.j,
+            z: r.k,
+            w: r.w,
+        }),
     }
 }
 
@@ -257,7 +385,15 @@ fn encode_view(view: &SavedView, v: usize, stamp: Timestamp) -> (Vec<u8>, Vec<u8
     for d in &view.depth_m {
         data.extend_from_slice(&d.to_le_bytes());
     }
-    let image = RawImage { timestamp: Some(stamp), frame_id: camera_frame(v), width: k.width, height: k.height, encoding: "32FC1".into(), step: 4 * k.width, data: data.into() };
+    let image = RawImage {
+        timestamp: Some(stamp),
+        frame_id: camera_frame(v),
+        width: k.width,
+        height: k.height,
+        encoding: "32FC1".into(),
+        step: 4 * k.width,
+        data: data.into(),
+    };
     let calibration = CameraCalibration {
         timestamp: Some(stamp),
         frame_id: camera_frame(v),

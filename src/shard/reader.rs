@@ -17,7 +17,11 @@ pub enum ReadError {
     #[error("cannot read {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: sha256 {found} does not match the manifest's {expected}")]
-    Checksum { path: PathBuf, found: String, expected: String },
+    Checksum {
+        path: PathBuf,
+        found: String,
+        expected: String,
+    },
     #[error("{path}: not a readable MCAP file: {source}")]
     Mcap { path: PathBuf, source: mcap::McapError },
     #[error("{path}: sample at log time {log_time}: {msg}")]
@@ -38,14 +42,24 @@ pub struct StoredSample {
 
 /// Reads every sample of one shard; with `sha256`, first checks the file against it.
 pub fn read_shard(path: &Path, sha256: Option<&str>) -> Result<Vec<StoredSample>, ReadError> {
-    let bytes = std::fs::read(path).map_err(|source| ReadError::Io { path: path.into(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| ReadError::Io {
+        path: path.into(),
+        source,
+    })?;
     if let Some(expected) = sha256 {
         let found = hex(&Sha256::digest(&bytes));
         if found != expected {
-            return Err(ReadError::Checksum { path: path.into(), found, expected: expected.into() });
+            return Err(ReadError::Checksum {
+                path: path.into(),
+                found,
+                expected: expected.into(),
+            });
         }
     }
-    let mcap_err = |source| ReadError::Mcap { path: path.into(), source };
+    let mcap_err = |source| ReadError::Mcap {
+        path: path.into(),
+        source,
+    };
     let mut out: Vec<StoredSample> = Vec::new();
     let mut current: Option<(u64, SampleBuilder)> = None;
     for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
@@ -56,7 +70,13 @@ pub fn read_shard(path: &Path, sha256: Option<&str>) -> Result<Vec<StoredSample>
             out.push(builder.finish(path, c)?);
         }
         let (_, builder) = current.get_or_insert_with(|| (t, SampleBuilder::default()));
-        builder.add(&message.channel.topic, &message.data).map_err(|msg| ReadError::Sample { path: path.into(), log_time: t, msg })?;
+        builder
+            .add(&message.channel.topic, &message.data)
+            .map_err(|msg| ReadError::Sample {
+                path: path.into(),
+                log_time: t,
+                msg,
+            })?;
     }
     if let Some((t, builder)) = current {
         out.push(builder.finish(path, t)?);
@@ -78,10 +98,17 @@ impl SampleBuilder {
     pub fn add(&mut self, topic: &str, data: &[u8]) -> Result<(), String> {
         match topic {
             CLOUD_TOPIC => self.cloud = Some(decode_cloud(data)?),
-            KINEMATICS_TOPIC => self.record = Some(serde_json::from_slice(data).map_err(|e| format!("/kinematics: {e}"))?),
+            KINEMATICS_TOPIC => {
+                self.record = Some(serde_json::from_slice(data).map_err(|e| format!("/kinematics: {e}"))?)
+            }
             TF_TOPIC => {
                 let tf = FrameTransforms::decode(data).map_err(|e| format!("/tf: {e}"))?;
-                self.frames = Some(tf.transforms.into_iter().map(|t| (t.parent_frame_id, t.child_frame_id)).collect());
+                self.frames = Some(
+                    tf.transforms
+                        .into_iter()
+                        .map(|t| (t.parent_frame_id, t.child_frame_id))
+                        .collect(),
+                );
             }
             _ => {}
         }
@@ -90,8 +117,17 @@ impl SampleBuilder {
 
     pub fn finish(self, path: &Path, log_time: u64) -> Result<StoredSample, ReadError> {
         match (self.cloud, self.record, self.frames) {
-            (Some(cloud), Some(record), Some(frames)) => Ok(StoredSample { log_time, record, cloud, frames }),
-            _ => Err(ReadError::Sample { path: path.into(), log_time, msg: "missing /cloud, /kinematics or /tf".into() }),
+            (Some(cloud), Some(record), Some(frames)) => Ok(StoredSample {
+                log_time,
+                record,
+                cloud,
+                frames,
+            }),
+            _ => Err(ReadError::Sample {
+                path: path.into(),
+                log_time,
+                msg: "missing /cloud, /kinematics or /tf".into(),
+            }),
         }
     }
 }
@@ -100,20 +136,46 @@ impl SampleBuilder {
 fn decode_cloud(data: &[u8]) -> Result<LabelledCloud, String> {
     let msg = PointCloud::decode(data).map_err(|e| format!("/cloud: {e}"))?;
     let field = |name: &str, ty: NumericType| -> Result<usize, String> {
-        let f = msg.fields.iter().find(|f| f.name == name).ok_or_else(|| format!("/cloud has no field '{name}'"))?;
+        let f = msg
+            .fields
+            .iter()
+            .find(|f| f.name == name)
+            .ok_or_else(|| format!("/cloud has no field '{name}'"))?;
         if f.r#type != ty as i32 {
-            return Err(format!("/cloud field '{name}' has type {}, expected {:?}", f.r#type, ty));
+            return Err(format!(
+                "/cloud field '{name}' has type {}, expected {:?}",
+                f.r#type, ty
+            ));
         }
         Ok(f.offset as usize)
     };
-    let (x, y, z) = (field("x", NumericType::Float32)?, field("y", NumericType::Float32)?, field("z", NumericType::Float32)?);
-    let (instance, motion) = (field("instance", NumericType::Uint16)?, field("motion", NumericType::Uint8)?);
+    let (x, y, z) = (
+        field("x", NumericType::Float32)?,
+        field("y", NumericType::Float32)?,
+        field("z", NumericType::Float32)?,
+    );
+    let (instance, motion) = (
+        field("instance", NumericType::Uint16)?,
+        field("motion", NumericType::Uint8)?,
+    );
     let stride = msg.point_stride as usize;
-    if stride == 0 || msg.data.len() % stride != 0 || [x + 4, y + 4, z + 4, instance + 2, motion + 1].iter().any(|&end| end > stride) {
-        return Err(format!("/cloud: {} bytes do not hold points of stride {stride}", msg.data.len()));
+    if stride == 0
+        || msg.data.len() % stride != 0
+        || [x + 4, y + 4, z + 4, instance + 2, motion + 1]
+            .iter()
+            .any(|&end| end > stride)
+    {
+        return Err(format!(
+            "/cloud: {} bytes do not hold points of stride {stride}",
+            msg.data.len()
+        ));
     }
     let n = msg.data.len() / stride;
-    let mut cloud = LabelledCloud { points: Vec::with_capacity(n), part: Vec::with_capacity(n), motion: Vec::with_capacity(n) };
+    let mut cloud = LabelledCloud {
+        points: Vec::with_capacity(n),
+        part: Vec::with_capacity(n),
+        motion: Vec::with_capacity(n),
+    };
     for p in msg.data.chunks_exact(stride) {
         let f = |o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
         cloud.points.push([f(x), f(y), f(z)]);
@@ -135,16 +197,43 @@ mod tests {
     #[test]
     fn shards_read_back_what_was_written() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = crate::catalog::write_catalog(tmp.path(), &crate::catalog::CatalogOptions { objects: 3, seed: 2, ..Default::default() }).unwrap().root;
+        let root = crate::catalog::write_catalog(
+            tmp.path(),
+            &crate::catalog::CatalogOptions {
+                objects: 3,
+                seed: 2,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+        .root;
         let obj = &crate::urdf::object::discover(&root).unwrap()[2];
-        let model = KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
-        let geometry = crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
-        let info = ObjectInfo { id: &obj.id, category: "StorageFurniture", source: "x/mobility.urdf", split: Split::Train };
-        let opts = SampleOptions { poses: 3, points: 700, ..Default::default() };
+        let model =
+            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
+        let geometry =
+            crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
+        let info = ObjectInfo {
+            id: &obj.id,
+            category: "StorageFurniture",
+            source: "x/mobility.urdf",
+            split: Split::Train,
+        };
+        let opts = SampleOptions {
+            poses: 3,
+            points: 700,
+            ..Default::default()
+        };
         let samples = object_samples(&model, &geometry, &info, &opts, Cloud::Clean).samples;
         assert_eq!(samples.len(), 3);
         let out = tmp.path().join("out");
-        let mut writer = SplitWriter::new(&out, Split::Train, ShardOptions { shard_samples: 2, ..Default::default() });
+        let mut writer = SplitWriter::new(
+            &out,
+            Split::Train,
+            ShardOptions {
+                shard_samples: 2,
+                ..Default::default()
+            },
+        );
         for s in &samples {
             writer.write(s).unwrap();
         }
@@ -166,6 +255,9 @@ mod tests {
         let mid = bytes.len() / 2;
         bytes[mid] ^= 0xff;
         std::fs::write(&path, &bytes).unwrap();
-        assert!(matches!(read_shard(&path, Some(&shards[0].sha256)), Err(ReadError::Checksum { .. })));
+        assert!(matches!(
+            read_shard(&path, Some(&shards[0].sha256)),
+            Err(ReadError::Checksum { .. })
+        ));
     }
 }

@@ -56,7 +56,10 @@ pub struct SplitReader {
 }
 
 fn io_error(path: &Path) -> impl Fn(std::io::Error) -> ReadError + '_ {
-    move |source| ReadError::Io { path: path.into(), source }
+    move |source| ReadError::Io {
+        path: path.into(),
+        source,
+    }
 }
 
 /// sha256 of a file, read 1 MiB at a time.
@@ -79,7 +82,10 @@ fn read_summary(path: &Path) -> Result<mcap::Summary, ReadError> {
     use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
     let mut file = File::open(path).map_err(io_error(path))?;
     let size = file.metadata().map_err(io_error(path))?.len();
-    let mcap_err = |source| ReadError::Mcap { path: path.into(), source };
+    let mcap_err = |source| ReadError::Mcap {
+        path: path.into(),
+        source,
+    };
     let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
     while let Some(event) = reader.next_event() {
         match event.map_err(mcap_err)? {
@@ -93,7 +99,11 @@ fn read_summary(path: &Path) -> Result<mcap::Summary, ReadError> {
             }
         }
     }
-    reader.finish().ok_or_else(|| ReadError::Sample { path: path.into(), log_time: 0, msg: "the MCAP file has no summary section (chunk indexes)".into() })
+    reader.finish().ok_or_else(|| ReadError::Sample {
+        path: path.into(),
+        log_time: 0,
+        msg: "the MCAP file has no summary section (chunk indexes)".into(),
+    })
 }
 
 impl SplitReader {
@@ -105,21 +115,44 @@ impl SplitReader {
             let path = data_dir.join(&shard.path);
             let found = file_sha256(&path)?;
             if found != shard.sha256 {
-                return Err(ReadError::Checksum { path, found, expected: shard.sha256.clone() }.into());
+                return Err(ReadError::Checksum {
+                    path,
+                    found,
+                    expected: shard.sha256.clone(),
+                }
+                .into());
             }
             let summary = read_summary(&path)?;
             let topics = summary.channels.iter().map(|(&id, c)| (id, c.topic.clone())).collect();
             let mut chunks: Vec<ChunkSpan> = summary
                 .chunk_indexes
                 .iter()
-                .map(|c| ChunkSpan { first: (c.message_start_time / NS_PER_SAMPLE) as usize, last: (c.message_end_time / NS_PER_SAMPLE) as usize, offset: c.chunk_start_offset, length: c.chunk_length })
+                .map(|c| ChunkSpan {
+                    first: (c.message_start_time / NS_PER_SAMPLE) as usize,
+                    last: (c.message_end_time / NS_PER_SAMPLE) as usize,
+                    offset: c.chunk_start_offset,
+                    length: c.chunk_length,
+                })
                 .collect();
             chunks.sort_by_key(|c| (c.first, c.offset));
             let (first, samples) = (shard.first_sample as usize, shard.samples as usize);
             if let Some(c) = chunks.iter().find(|c| c.first < first || c.last >= first + samples) {
-                anyhow::bail!("{}: a chunk holds samples {}..={}, outside the manifest's {}..{}", path.display(), c.first, c.last, first, first + samples);
+                anyhow::bail!(
+                    "{}: a chunk holds samples {}..={}, outside the manifest's {}..{}",
+                    path.display(),
+                    c.first,
+                    c.last,
+                    first,
+                    first + samples
+                );
             }
-            shards.push(ShardIndex { path, first, samples, topics, chunks });
+            shards.push(ShardIndex {
+                path,
+                first,
+                samples,
+                topics,
+                chunks,
+            });
         }
         shards.sort_by_key(|s| s.first);
         let mut len = 0;
@@ -127,14 +160,21 @@ impl SplitReader {
             anyhow::ensure!(s.first == len, "{}: the {split:?} split's shards do not cover its samples in order (shard starts at {}, expected {len})", data_dir.display(), s.first);
             len += s.samples;
         }
-        Ok(Self { shards, len, last_chunk: Mutex::new(None) })
+        Ok(Self {
+            shards,
+            len,
+            last_chunk: Mutex::new(None),
+        })
     }
 
     fn decode_chunk(&self, shard: usize, chunk: usize) -> Result<DecodedChunk, ReadError> {
         let s = &self.shards[shard];
         let c = &s.chunks[chunk];
         let path = s.path.as_path();
-        let mcap_err = |source| ReadError::Mcap { path: path.into(), source };
+        let mcap_err = |source| ReadError::Mcap {
+            path: path.into(),
+            source,
+        };
         let file = File::open(path).map_err(io_error(path))?;
         let mut bytes = vec![0u8; c.length as usize];
         file.read_exact_at(&mut bytes, c.offset).map_err(io_error(path))?;
@@ -147,7 +187,10 @@ impl SplitReader {
         let mut messages = Vec::new();
         for record in mcap::read::ChunkReader::new(header, &data).map_err(mcap_err)? {
             if let mcap::records::Record::Message { header, data } = record.map_err(mcap_err)? {
-                let topic = s.topics.get(&header.channel_id).ok_or_else(|| mcap_err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)))?;
+                let topic = s
+                    .topics
+                    .get(&header.channel_id)
+                    .ok_or_else(|| mcap_err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)))?;
                 messages.push((header.log_time, topic.clone(), data.into_owned()));
             }
         }
@@ -166,13 +209,22 @@ impl SplitReader {
         let log_time = index as u64 * NS_PER_SAMPLE;
         let mut builder = SampleBuilder::default();
         let mut cache = self.last_chunk.lock().unwrap_or_else(|e| e.into_inner());
-        for (k, _) in s.chunks.iter().enumerate().filter(|(_, c)| c.first <= index && index <= c.last) {
+        for (k, _) in s
+            .chunks
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.first <= index && index <= c.last)
+        {
             if !cache.as_ref().is_some_and(|d| d.shard == shard && d.chunk == k) {
                 *cache = Some(self.decode_chunk(shard, k)?);
             }
             for (t, topic, data) in &cache.as_ref().expect("decoded").messages {
                 if *t == log_time {
-                    builder.add(topic, data).map_err(|msg| ReadError::Sample { path: s.path.clone(), log_time, msg })?;
+                    builder.add(topic, data).map_err(|msg| ReadError::Sample {
+                        path: s.path.clone(),
+                        log_time,
+                        msg,
+                    })?;
                 }
             }
         }
@@ -198,14 +250,49 @@ mod tests {
     /// Five samples of a catalog object in shards of 3 and 2 samples, with 64 KiB chunks (so
     /// that a sample's messages straddle chunks), and the manifest that names them.
     fn dataset(dir: &Path) -> Vec<crate::dataset::Sample> {
-        let root = crate::catalog::write_catalog(dir, &crate::catalog::CatalogOptions { objects: 3, seed: 5, ..Default::default() }).unwrap().root;
+        let root = crate::catalog::write_catalog(
+            dir,
+            &crate::catalog::CatalogOptions {
+                objects: 3,
+                seed: 5,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+        .root;
         let obj = &crate::urdf::object::discover(&root).unwrap()[0];
-        let model = KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
-        let geometry = crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
-        let info = ObjectInfo { id: &obj.id, category: "StorageFurniture", source: "x/mobility.urdf", split: Split::Train };
-        let samples = object_samples(&model, &geometry, &info, &SampleOptions { poses: 5, points: 3000, ..Default::default() }, Cloud::Clean).samples;
+        let model =
+            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
+        let geometry =
+            crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
+        let info = ObjectInfo {
+            id: &obj.id,
+            category: "StorageFurniture",
+            source: "x/mobility.urdf",
+            split: Split::Train,
+        };
+        let samples = object_samples(
+            &model,
+            &geometry,
+            &info,
+            &SampleOptions {
+                poses: 5,
+                points: 3000,
+                ..Default::default()
+            },
+            Cloud::Clean,
+        )
+        .samples;
         let out = dir.join("data");
-        let mut writer = SplitWriter::new(&out, Split::Train, ShardOptions { shard_samples: 3, chunk_bytes: 64 << 10, ..Default::default() });
+        let mut writer = SplitWriter::new(
+            &out,
+            Split::Train,
+            ShardOptions {
+                shard_samples: 3,
+                chunk_bytes: 64 << 10,
+                ..Default::default()
+            },
+        );
         for s in &samples {
             writer.write(s).unwrap();
         }
@@ -224,7 +311,13 @@ mod tests {
         let samples = dataset(tmp.path());
         let data = SplitReader::open(&tmp.path().join("data"), Split::Train).unwrap();
         assert_eq!(data.len(), 5);
-        assert!(data.shards.iter().flat_map(|s| s.chunks.windows(2)).any(|w| w[0].last == w[1].first), "some sample spans two chunks");
+        assert!(
+            data.shards
+                .iter()
+                .flat_map(|s| s.chunks.windows(2))
+                .any(|w| w[0].last == w[1].first),
+            "some sample spans two chunks"
+        );
         for i in [4, 0, 2, 3, 1, 2] {
             let got = data.get(i).unwrap();
             assert_eq!(got.log_time, i as u64 * NS_PER_SAMPLE);
@@ -232,7 +325,10 @@ mod tests {
             assert_eq!(got.cloud, samples[i].cloud);
         }
         assert!(matches!(data.get(5), Err(ReadError::OutOfRange { index: 5, len: 5 })));
-        assert_eq!(SplitReader::open(&tmp.path().join("data"), Split::Test).unwrap().len(), 0);
+        assert_eq!(
+            SplitReader::open(&tmp.path().join("data"), Split::Test).unwrap().len(),
+            0
+        );
     }
 
     #[test]
@@ -243,7 +339,10 @@ mod tests {
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[100] ^= 1;
         std::fs::write(&path, bytes).unwrap();
-        let err = SplitReader::open(&tmp.path().join("data"), Split::Train).err().unwrap().to_string();
+        let err = SplitReader::open(&tmp.path().join("data"), Split::Train)
+            .err()
+            .unwrap()
+            .to_string();
         assert!(err.contains("shard-00001.mcap") && err.contains("sha256"), "{err}");
     }
 }

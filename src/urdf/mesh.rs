@@ -11,9 +11,19 @@ use std::path::{Component, Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum MeshPathError {
     #[error("mesh '{filename}': package '{package}' not found above {urdf_dir}")]
-    PackageNotFound { filename: String, package: String, urdf_dir: PathBuf },
-    #[error("mesh '{filename}' resolves to {resolved}, outside the input root(s) {roots} (use --mesh-root to allow it)")]
-    OutsideRoot { filename: String, resolved: PathBuf, roots: String },
+    PackageNotFound {
+        filename: String,
+        package: String,
+        urdf_dir: PathBuf,
+    },
+    #[error(
+        "mesh '{filename}' resolves to {resolved}, outside the input root(s) {roots} (use --mesh-root to allow it)"
+    )]
+    OutsideRoot {
+        filename: String,
+        resolved: PathBuf,
+        roots: String,
+    },
     #[error("mesh file not found: {0}")]
     NotFound(PathBuf),
     #[error("mesh file is empty: {0}")]
@@ -43,7 +53,10 @@ pub struct MeshLimits {
 
 impl Default for MeshLimits {
     fn default() -> Self {
-        Self { max_bytes: 256 << 20, max_triangles: 5_000_000 }
+        Self {
+            max_bytes: 256 << 20,
+            max_triangles: 5_000_000,
+        }
     }
 }
 
@@ -88,7 +101,11 @@ pub fn resolve_mesh_path(filename: &str, urdf_dir: &Path, roots: &[PathBuf]) -> 
         return Err(MeshPathError::OutsideRoot {
             filename: filename.into(),
             resolved,
-            roots: roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
+            roots: roots
+                .iter()
+                .map(|r| r.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
         });
     }
     if !resolved.is_file() {
@@ -114,24 +131,44 @@ fn normalise_lexically(path: &Path) -> PathBuf {
 
 /// Loads one mesh file (OBJ, STL or COLLADA) into a single triangle soup.
 pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshPathError> {
-    let size = std::fs::metadata(path).map_err(|_| MeshPathError::NotFound(path.into()))?.len();
+    let size = std::fs::metadata(path)
+        .map_err(|_| MeshPathError::NotFound(path.into()))?
+        .len();
     if size == 0 {
         return Err(MeshPathError::Empty(path.into()));
     }
     if size > limits.max_bytes {
-        return Err(MeshPathError::TooLarge { path: path.into(), size, limit: limits.max_bytes });
+        return Err(MeshPathError::TooLarge {
+            path: path.into(),
+            size,
+            limit: limits.max_bytes,
+        });
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     if !matches!(ext.as_str(), "obj" | "stl" | "dae") {
         return Err(MeshPathError::Unsupported(path.into()));
     }
-    let bytes = std::fs::read(path).map_err(|e| MeshPathError::Load { path: path.into(), msg: e.to_string() })?;
+    let bytes = std::fs::read(path).map_err(|e| MeshPathError::Load {
+        path: path.into(),
+        msg: e.to_string(),
+    })?;
     let loader = mesh_loader::Loader::default();
     let main = path.to_path_buf();
     // Only the mesh itself is read; material libraries come back empty.
     let scene = loader
-        .load_from_slice_with_reader(&bytes, path, |p: &Path| if p == main { Ok(bytes.clone()) } else { Ok(Vec::new()) })
-        .map_err(|e| MeshPathError::Load { path: path.into(), msg: super::one_line(&e.to_string()) })?;
+        .load_from_slice_with_reader(
+            &bytes,
+            path,
+            |p: &Path| if p == main { Ok(bytes.clone()) } else { Ok(Vec::new()) },
+        )
+        .map_err(|e| MeshPathError::Load {
+            path: path.into(),
+            msg: super::one_line(&e.to_string()),
+        })?;
     let mut soup = TriangleSoup::default();
     for mesh in &scene.meshes {
         let base = soup.vertices.len() as u32;
@@ -147,7 +184,11 @@ pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshP
         }
         soup.vertices.extend_from_slice(&mesh.vertices);
         if soup.triangles.len() > limits.max_triangles {
-            return Err(MeshPathError::TooManyTriangles { path: path.into(), count: soup.triangles.len(), limit: limits.max_triangles });
+            return Err(MeshPathError::TooManyTriangles {
+                path: path.into(),
+                count: soup.triangles.len(),
+                limit: limits.max_triangles,
+            });
         }
     }
     if soup.triangles.is_empty() {
@@ -176,20 +217,47 @@ mod tests {
         let e = resolve_mesh_path("/etc/passwd", &urdf_dir, &roots).unwrap_err();
         assert!(e.to_string().contains("outside the input root"), "{e}");
         let wide = vec![root.clone()];
-        assert_eq!(resolve_mesh_path("../meshes/a.obj", &urdf_dir, &wide).unwrap(), pkg.join("meshes/a.obj"));
-        assert_eq!(resolve_mesh_path("package://mypkg/meshes/a.obj", &urdf_dir, &wide).unwrap(), pkg.join("meshes/a.obj"));
-        assert_eq!(resolve_mesh_path("./../meshes/./a.obj", &urdf_dir, &wide).unwrap(), pkg.join("meshes/a.obj"));
+        assert_eq!(
+            resolve_mesh_path("../meshes/a.obj", &urdf_dir, &wide).unwrap(),
+            pkg.join("meshes/a.obj")
+        );
+        assert_eq!(
+            resolve_mesh_path("package://mypkg/meshes/a.obj", &urdf_dir, &wide).unwrap(),
+            pkg.join("meshes/a.obj")
+        );
+        assert_eq!(
+            resolve_mesh_path("./../meshes/./a.obj", &urdf_dir, &wide).unwrap(),
+            pkg.join("meshes/a.obj")
+        );
         let e = resolve_mesh_path("../meshes/missing.obj", &urdf_dir, &wide).unwrap_err();
         assert!(matches!(e, MeshPathError::NotFound(_)), "{e}");
         let soup = load_mesh(&pkg.join("meshes/a.obj"), &MeshLimits::default()).unwrap();
         assert_eq!(soup.triangles, vec![[0, 1, 2]]);
         std::fs::write(pkg.join("meshes/empty.obj"), "").unwrap();
-        assert!(matches!(load_mesh(&pkg.join("meshes/empty.obj"), &MeshLimits::default()), Err(MeshPathError::Empty(_))));
-        let tight = MeshLimits { max_bytes: 10, max_triangles: 5_000_000 };
-        assert!(matches!(load_mesh(&pkg.join("meshes/a.obj"), &tight), Err(MeshPathError::TooLarge { .. })));
-        let few = MeshLimits { max_bytes: 1 << 20, max_triangles: 0 };
-        assert!(matches!(load_mesh(&pkg.join("meshes/a.obj"), &few), Err(MeshPathError::TooManyTriangles { .. })));
+        assert!(matches!(
+            load_mesh(&pkg.join("meshes/empty.obj"), &MeshLimits::default()),
+            Err(MeshPathError::Empty(_))
+        ));
+        let tight = MeshLimits {
+            max_bytes: 10,
+            max_triangles: 5_000_000,
+        };
+        assert!(matches!(
+            load_mesh(&pkg.join("meshes/a.obj"), &tight),
+            Err(MeshPathError::TooLarge { .. })
+        ));
+        let few = MeshLimits {
+            max_bytes: 1 << 20,
+            max_triangles: 0,
+        };
+        assert!(matches!(
+            load_mesh(&pkg.join("meshes/a.obj"), &few),
+            Err(MeshPathError::TooManyTriangles { .. })
+        ));
         std::fs::write(pkg.join("meshes/x.ply"), "ply").unwrap();
-        assert!(matches!(load_mesh(&pkg.join("meshes/x.ply"), &MeshLimits::default()), Err(MeshPathError::Unsupported(_))));
+        assert!(matches!(
+            load_mesh(&pkg.join("meshes/x.ply"), &MeshLimits::default()),
+            Err(MeshPathError::Unsupported(_))
+        ));
     }
 }

@@ -32,7 +32,9 @@ pub struct ReadOptions {
 
 impl Default for ReadOptions {
     fn default() -> Self {
-        Self { max_urdf_bytes: 16 << 20 }
+        Self {
+            max_urdf_bytes: 16 << 20,
+        }
     }
 }
 
@@ -46,7 +48,12 @@ pub enum UrdfError {
     #[error("{path}:{line}: malformed XML: {msg}")]
     Xml { path: PathBuf, line: u32, msg: String },
     #[error("{path}:{line}: {element}: {msg}")]
-    Invalid { path: PathBuf, line: u32, element: String, msg: String },
+    Invalid {
+        path: PathBuf,
+        line: u32,
+        element: String,
+        msg: String,
+    },
     #[error("{path}: urdf-rs rejected the file: {msg}")]
     Parse { path: PathBuf, msg: String },
 }
@@ -76,10 +83,17 @@ impl UrdfModel {
 
 /// Reads and validates one URDF file.
 pub fn read_file(path: &Path, opts: &ReadOptions) -> Result<UrdfModel, UrdfError> {
-    let io = |source| UrdfError::Io { path: path.to_path_buf(), source };
+    let io = |source| UrdfError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let size = std::fs::metadata(path).map_err(io)?.len();
     if size > opts.max_urdf_bytes {
-        return Err(UrdfError::TooLarge { path: path.to_path_buf(), size, limit: opts.max_urdf_bytes });
+        return Err(UrdfError::TooLarge {
+            path: path.to_path_buf(),
+            size,
+            limit: opts.max_urdf_bytes,
+        });
     }
     let bytes = std::fs::read(path).map_err(io)?;
     let text = String::from_utf8(bytes).map_err(|e| UrdfError::Xml {
@@ -118,7 +132,12 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         });
     }
 
-    let newlines: Vec<usize> = text.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i).collect();
+    let newlines: Vec<usize> = text
+        .bytes()
+        .enumerate()
+        .filter(|(_, b)| *b == b'\n')
+        .map(|(i, _)| i)
+        .collect();
     let line_at = |byte: usize| 1 + newlines.partition_point(|&n| n < byte) as u32;
     let mut inserts: Vec<(usize, String)> = Vec::new();
     let mut filled = Vec::new();
@@ -129,35 +148,58 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         let line = line_at(node.range().start);
         let tag = node.tag_name().name();
         let context = element_context(&node);
-        let invalid = |msg: String| UrdfError::Invalid { path: p(), line, element: context.clone(), msg };
+        let invalid = |msg: String| UrdfError::Invalid {
+            path: p(),
+            line,
+            element: context.clone(),
+            msg,
+        };
         match tag {
             "link" if node.parent_element() == Some(root) => {
-                let name = node.attribute("name").ok_or_else(|| invalid("missing attribute name".into()))?;
+                let name = node
+                    .attribute("name")
+                    .ok_or_else(|| invalid("missing attribute name".into()))?;
                 if link_lines.insert(name.to_string(), line).is_some() {
                     return Err(invalid(format!("duplicate link name '{name}'")));
                 }
             }
             "joint" if node.parent_element() == Some(root) => {
-                let name = node.attribute("name").ok_or_else(|| invalid("missing attribute name".into()))?;
+                let name = node
+                    .attribute("name")
+                    .ok_or_else(|| invalid("missing attribute name".into()))?;
                 if joint_lines.insert(name.to_string(), line).is_some() {
                     return Err(invalid(format!("duplicate joint name '{name}'")));
                 }
                 let ty = node.attribute("type").unwrap_or("");
                 let has_limit = node.children().any(|c| c.has_tag_name("limit"));
                 if (ty == "revolute" || ty == "prismatic") && !has_limit {
-                    return Err(invalid(format!("{ty} joint has no <limit lower upper> (required by the URDF spec)")));
+                    return Err(invalid(format!(
+                        "{ty} joint has no <limit lower upper> (required by the URDF spec)"
+                    )));
                 }
             }
             _ => {}
         }
         for attr in numeric_attributes(tag) {
             let Some(value) = node.attribute(*attr) else { continue };
-            let count = if matches!(*attr, "xyz" | "rpy" | "scale" | "size") { 3 } else if *attr == "rgba" { 4 } else { 1 };
+            let count = if matches!(*attr, "xyz" | "rpy" | "scale" | "size") {
+                3
+            } else if *attr == "rgba" {
+                4
+            } else {
+                1
+            };
             check_numbers(value, count).map_err(|why| invalid(format!("attribute {attr}=\"{value}\" {why}")))?;
         }
         if tag == "limit" && node.parent_element().is_some_and(|j| j.has_tag_name("joint")) {
-            let lower = node.attribute("lower").map(|v| v.trim().parse::<f64>().unwrap_or(0.0)).unwrap_or(0.0);
-            let upper = node.attribute("upper").map(|v| v.trim().parse::<f64>().unwrap_or(0.0)).unwrap_or(0.0);
+            let lower = node
+                .attribute("lower")
+                .map(|v| v.trim().parse::<f64>().unwrap_or(0.0))
+                .unwrap_or(0.0);
+            let upper = node
+                .attribute("upper")
+                .map(|v| v.trim().parse::<f64>().unwrap_or(0.0))
+                .unwrap_or(0.0);
             let joint = node.parent_element().and_then(|j| j.attribute("name")).unwrap_or("?");
             if lower > upper {
                 return Err(invalid(format!("lower={lower} is greater than upper={upper}")));
@@ -177,9 +219,18 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
     }
 
     let normalised = splice(text, &inserts);
-    let robot = urdf_rs::read_from_string(&normalised).map_err(|e| UrdfError::Parse { path: p(), msg: one_line(&e.to_string()) })?;
+    let robot = urdf_rs::read_from_string(&normalised).map_err(|e| UrdfError::Parse {
+        path: p(),
+        msg: one_line(&e.to_string()),
+    })?;
     filled.sort();
-    Ok(UrdfModel { path: p(), robot, filled_defaults: filled, link_lines, joint_lines })
+    Ok(UrdfModel {
+        path: p(),
+        robot,
+        filled_defaults: filled,
+        link_lines,
+        joint_lines,
+    })
 }
 
 /// The numeric attributes of each URDF element that khfarm validates.
@@ -250,12 +301,18 @@ fn splice(text: &str, inserts: &[(usize, String)]) -> String {
 }
 
 fn line_of(text: &str, byte: usize) -> u32 {
-    1 + text.as_bytes()[..byte.min(text.len())].iter().filter(|&&b| b == b'\n').count() as u32
+    1 + text.as_bytes()[..byte.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count() as u32
 }
 
 fn find_ascii_ci(haystack: &str, needle: &str) -> Option<usize> {
     let n = needle.len();
-    haystack.as_bytes().windows(n).position(|w| w.eq_ignore_ascii_case(needle.as_bytes()))
+    haystack
+        .as_bytes()
+        .windows(n)
+        .position(|w| w.eq_ignore_ascii_case(needle.as_bytes()))
 }
 
 pub(crate) fn one_line(s: &str) -> String {
@@ -320,7 +377,9 @@ mod tests {
 
     #[test]
     fn malformed_xml_gives_a_line() {
-        let e = read("<robot name=\"r\">\n<link name=\"a\">\n</robot>").unwrap_err().to_string();
+        let e = read("<robot name=\"r\">\n<link name=\"a\">\n</robot>")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("test.urdf:3: malformed XML"), "{e}");
     }
 

@@ -23,7 +23,11 @@ pub fn discover(input: &Path) -> std::io::Result<Vec<ObjectSource>> {
     if canonical.is_file() {
         let root = canonical.parent().unwrap_or(Path::new("/")).to_path_buf();
         let id = object_id(&canonical);
-        return Ok(vec![ObjectSource { id, urdf: canonical, root }]);
+        return Ok(vec![ObjectSource {
+            id,
+            urdf: canonical,
+            root,
+        }]);
     }
     let mut mobility = Vec::new();
     let mut plain = Vec::new();
@@ -39,7 +43,11 @@ pub fn discover(input: &Path) -> std::io::Result<Vec<ObjectSource>> {
         let n = paths.len();
         for (k, urdf) in paths.into_iter().enumerate() {
             let id = if n == 1 { id.clone() } else { format!("{id}~{k}") };
-            out.push(ObjectSource { id, urdf, root: canonical.clone() });
+            out.push(ObjectSource {
+                id,
+                urdf,
+                root: canonical.clone(),
+            });
         }
     }
     Ok(out)
@@ -49,10 +57,14 @@ fn walk(dir: &Path, depth: usize, mobility: &mut Vec<PathBuf>, plain: &mut Vec<P
     if depth > 12 {
         return Ok(());
     }
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
     entries.sort();
     for path in entries {
-        let Ok(meta) = std::fs::symlink_metadata(&path) else { continue };
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
         if meta.is_dir() {
             walk(&path, depth + 1, mobility, plain)?;
         } else if meta.is_file() {
