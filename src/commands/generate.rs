@@ -60,7 +60,33 @@ pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
 
 fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> {
     let started = Instant::now();
-    // Plan: find the objects.
+    let plan = plan(config)?;
+    let run = run_plan(config, plan, threads)?;
+    report(config, run, started, threads)
+}
+
+/// Every object that will be sampled, in plan order, and what was skipped before sampling.
+struct Plan {
+    objects: Vec<Planned>,
+    skipped_objects: Vec<SkippedObject>,
+    /// `--mesh-root` folders, canonical.
+    mesh_roots: Vec<PathBuf>,
+    /// Thread time spent parsing URDFs.
+    parse_time: std::time::Duration,
+}
+
+/// What the run wrote and counted.
+struct RunOutput {
+    shards: Vec<crate::shard::manifest::ShardEntry>,
+    objects: Vec<ObjectEntry>,
+    skipped_objects: Vec<SkippedObject>,
+    skipped_samples: Vec<SkippedSample>,
+    times: StageTimes,
+}
+
+/// The plan: every object found (the catalog written first when there is no input), parsed
+/// (no meshes), and assigned its split; objects that did not parse are skipped with a reason.
+fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
     let mut sources = Vec::new();
     if config.input.is_empty() {
         let opts = CatalogOptions {
@@ -116,7 +142,7 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         })
         .collect::<anyhow::Result<_>>()?;
 
-    // Plan: parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
+    // Parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
     let parsed: Vec<(Result<(KinematicModel, Vec<String>), String>, std::time::Duration)> = sources
         .par_iter()
         .map(|s| {
@@ -131,10 +157,7 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
             (result, clock.elapsed())
         })
         .collect();
-    let times = StageTimes {
-        parse: parsed.iter().map(|(_, t)| *t).sum(),
-        ..Default::default()
-    };
+    let parse_time = parsed.iter().map(|(_, t)| *t).sum();
     let parsed = parsed.into_iter().map(|(r, _)| r);
     let mut skipped_objects: Vec<SkippedObject> = Vec::new();
     let mut planned = Vec::new();
@@ -176,8 +199,18 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
             skipped_objects.len()
         );
     }
+    Ok(Plan {
+        objects: planned,
+        skipped_objects,
+        mesh_roots,
+        parse_time,
+    })
+}
 
-    // Run.
+/// The run: per object in parallel batches, load meshes, draw poses, sample (clean, or noisy
+/// scans) and build the graph; write every batch's samples in plan order while the next one is
+/// computed; finish the shards.
+fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Result<RunOutput> {
     let sample_opts = SampleOptions {
         poses: config.poses,
         points: config.points,
@@ -196,6 +229,12 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         .into_iter()
         .map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone())))
         .collect();
+    let Plan {
+        objects: planned,
+        skipped_objects,
+        mesh_roots,
+        parse_time,
+    } = plan;
     let total_samples = (planned.len() * config.poses) as u64;
     let progress = progress_bar(total_samples);
     let mut state = RunState {
@@ -203,7 +242,10 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
         objects: Vec::new(),
         skipped_objects,
         skipped_samples: Vec::new(),
-        times,
+        times: StageTimes {
+            parse: parse_time,
+            ..Default::default()
+        },
         progress: &progress,
         objects_done: 0,
         total_objects: planned.len(),
@@ -285,19 +327,36 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     let RunState {
         writers,
         objects,
-        mut skipped_objects,
+        skipped_objects,
         skipped_samples,
         mut times,
         ..
     } = state;
     progress.finish_and_clear();
-
     let clock = Instant::now();
     let mut shards = Vec::new();
     for (_, writer) in writers {
         shards.extend(writer.finish()?);
     }
     times.write += clock.elapsed();
+    Ok(RunOutput {
+        shards,
+        objects,
+        skipped_objects,
+        skipped_samples,
+        times,
+    })
+}
+
+/// The report: the manifest (written last, atomically), the summary lines and the outcome.
+fn report(config: &GenerateConfig, run: RunOutput, started: Instant, threads: usize) -> anyhow::Result<Outcome> {
+    let RunOutput {
+        shards,
+        objects,
+        mut skipped_objects,
+        skipped_samples,
+        times,
+    } = run;
     remove_stale_shards(&config.out, &shards)?;
     skipped_objects.sort_by(|a, b| a.id.cmp(&b.id));
     let split_samples = |s: Split| shards.iter().filter(|x| x.split == s).map(|x| x.samples).sum::<u64>();
