@@ -28,11 +28,11 @@ def khfarm_steps(binary, threads, tmp):
     run = os.path.join(tmp, "run")
     out = {}
     for stage, batch, key in [("ae", 32, "parts_per_s"), ("gnn", 16, "graphs_per_s"), ("seg", 8, "clouds_per_s")]:
-        args = [binary, "train", "--data", data, "--out", run, "--stage", stage, "--epochs", "2", "--batch", str(batch)]
-        if stage == "seg":
-            # The reference below has no shape features and the global confidence head
-            # (khfarm's defaults since they were measured): compare the same architecture.
-            args += ["--seg-shape-neighbours", "0", "--seg-global-confidence"]
+        # configs/bench-train-step.toml: the reference below has no shape features and the
+        # global confidence head (khfarm's defaults since they were measured): compare the same
+        # architecture. Its batches are the defaults, the `batch` of each row here.
+        config = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs", "bench-train-step.toml")
+        args = [binary, "train", "--data", data, "--out", run, "--stage", stage, "--epochs", "2", "--config", config]
         subprocess.run(args, check=True, capture_output=True, env=env)
         logs = [json.loads(l) for l in open(os.path.join(run, "metrics.jsonl")) if json.loads(l)["stage"] == stage]
         # The second epoch: warm caches and allocator.

@@ -39,6 +39,8 @@ pub enum Stage {
     All,
 }
 
+/// What a user changes from run to run; every network and training setting is in the train
+/// configuration (`--config`, `learn::train_config`), whose defaults are the best measured.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     /// A dataset folder written by `khfarm generate`; repeatable (e.g. clean and noisy)
@@ -49,59 +51,17 @@ pub struct TrainArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "all")]
     pub stage: Stage,
-    /// Epochs in total per stage (a resumed run trains up to this many) [default: ae 10, gnn 30, seg 20]
-    #[arg(long)]
+    /// A TOML file of `[ae|gnn|seg.model]` and `[ae|gnn|seg.train]` settings over the defaults
+    /// (configs/ holds the README's ablations)
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Epochs in total of every stage run (a resumed run trains up to this many)
+    /// [default: the config's: ae 8, gnn 30, seg 40]
+    #[arg(long, value_name = "N")]
     pub epochs: Option<usize>,
-    /// Items per step [default: ae 32 parts, gnn 16 graphs, seg 8 clouds]
-    #[arg(long)]
-    pub batch: Option<usize>,
-    /// Learning rate [default: ae 1e-3 (Nesterov SGD), gnn 1e-3 (Adam), seg 1e-4 (Adam)]
-    #[arg(long)]
-    pub lr: Option<f64>,
-    /// Learning rate of the seg stage (overrides --lr for it)
-    #[arg(long)]
-    pub seg_lr: Option<f64>,
-    /// Epochs of the seg stage (overrides --epochs for it)
-    #[arg(long)]
-    pub seg_epochs: Option<usize>,
-    /// Points per cloud given to the segmentation network
-    #[arg(long, default_value_t = 1024)]
-    pub seg_points: usize,
-    /// Nearest neighbours per point of an extra per-point local level in the segmentation network (0: none; it halves seg throughput on a CPU)
-    #[arg(long, default_value_t = 0)]
-    pub seg_local_neighbours: usize,
-    /// Nearest neighbours per point whose covariance is a shape feature of the segmentation network (0: none)
-    #[arg(long, default_value_t = 16)]
-    pub seg_shape_neighbours: usize,
-    /// Scale each seg training cloud per axis by a random factor in [1 - J, 1 + J] every epoch (without --augment; 0: off)
-    #[arg(long, default_value_t = 0.0)]
-    pub seg_scale_jitter: f32,
-    /// Weight of the seg stage's per-point mask-assignment cross-entropy (0: matched soft IoU alone)
-    #[arg(long, default_value_t = 1.0)]
-    pub seg_assignment_weight: f32,
-    /// Weigh the seg stage's assignment cross-entropy per point, not per part (every part weighing the same is the default)
-    #[arg(long)]
-    pub seg_unbalanced: bool,
-    /// Each seg mask's confidence from the global feature alone, not from its own points' features (the head of runs trained before the pooled one)
-    #[arg(long)]
-    pub seg_global_confidence: bool,
-    /// Train seg confidences toward the soft IoU of the matched mask, not the IoU of the part inference makes of it
-    #[arg(long)]
-    pub seg_soft_confidence: bool,
-    /// Decay the seg stage's learning rate to 0 along a half cosine over its epochs
-    #[arg(long)]
-    pub seg_cosine: bool,
-    /// Train the seg stage on one fixed draw of each cloud's points, not a new draw every epoch (as runs trained before the redraw)
-    #[arg(long)]
-    pub seg_fixed_draw: bool,
-    /// Augment: rotation about z and scale jitter per axis (gnn: the part layout; seg: the cloud)
-    #[arg(long)]
-    pub augment: bool,
-    /// Points per part
-    #[arg(long, default_value_t = 256)]
-    pub points: usize,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed of initialisation, batches, draws and augmentation of every stage [default: 0]
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

@@ -10,7 +10,8 @@ fn main() -> ExitCode {
         Ok(outcome) => ExitCode::from(outcome.exit_code()),
         Err(err) => {
             eprintln!("khfarm: error: {err:#}");
-            ExitCode::from(1)
+            let usage = err.chain().any(|e| e.is::<khfarm::commands::UsageError>());
+            ExitCode::from(if usage { 2 } else { 1 })
         }
     }
 }

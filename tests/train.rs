@@ -24,6 +24,8 @@ fn train_ae_writes_a_run_folder_and_resumes() {
         ]),
         "generate",
     );
+    let config = tmp.path().join("small.toml");
+    std::fs::write(&config, "[ae.model]\npoints = 64\n[ae.train]\nbatch = 8\n").unwrap();
     let train = |epochs: &str| {
         khfarm(&[
             "train",
@@ -35,10 +37,8 @@ fn train_ae_writes_a_run_folder_and_resumes() {
             "ae",
             "--epochs",
             epochs,
-            "--points",
-            "64",
-            "--batch",
-            "8",
+            "--config",
+            config.to_str().unwrap(),
         ])
     };
     assert_success(&train("2"), "train --epochs 2");
@@ -69,6 +69,8 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     assert!(lines.iter().all(|l| l["loss"].as_f64().unwrap().is_finite()));
     let config = read_json(&run.join("config.json"));
     assert_eq!(config["ae"]["model"]["points"], 64);
+    assert_eq!(config["ae"]["train"]["batch"], 8);
+    assert_eq!(config["ae"]["train"]["epochs"], 3);
     assert_eq!(config["backend"], "burn 0.22.1 flex (CPU)");
     assert_eq!(config["ae"]["data"][0], data.to_str().unwrap());
     assert!(run.join("ae/model.bpk").is_file());
@@ -108,6 +110,13 @@ fn train_all_stages_then_eval_prints_the_tables() {
         ]),
         "generate",
     );
+    let config = tmp.path().join("small.toml");
+    std::fs::write(
+        &config,
+        "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\n\
+         [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n",
+    )
+    .unwrap();
     let out = khfarm(&[
         "train",
         "--data",
@@ -118,12 +127,8 @@ fn train_all_stages_then_eval_prints_the_tables() {
         "all",
         "--epochs",
         "1",
-        "--points",
-        "64",
-        "--batch",
-        "4",
-        "--seg-points",
-        "256",
+        "--config",
+        config.to_str().unwrap(),
     ]);
     assert_success(&out, "train --stage all");
     for stage in ["ae", "gnn", "seg"] {
@@ -211,4 +216,41 @@ fn train_all_stages_then_eval_prints_the_tables() {
     ]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("holds clean samples"), "{}", stderr(&bad));
+}
+
+// A config file with a key the configuration does not have, or a value of the wrong type, is
+// refused before anything is read or trained, with one line naming the file and the key, and
+// exit 2 (bad input, as for a bad flag); no run folder is filled.
+#[test]
+fn train_config_file_errors_name_the_key_and_exit_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    for (text, expected) in [
+        ("[seg.train]\nredraws = false\n", "unknown key `seg.train.redraws`"),
+        (
+            "[ae.train]\nepochs = \"many\"\n",
+            "`ae.train.epochs`: invalid type: string",
+        ),
+        (
+            "[gnn.model]\nlatent = 64\n",
+            "`gnn.model.latent` is not set in a config file",
+        ),
+    ] {
+        let file = tmp.path().join("bad.toml");
+        std::fs::write(&file, text).unwrap();
+        let out = khfarm(&[
+            "train",
+            "--data",
+            tmp.path().join("no-data").to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--config",
+            file.to_str().unwrap(),
+        ]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains(&format!("{}: {expected}", file.display())), "{err}");
+        assert!(!run.join("config.json").exists());
+    }
 }

@@ -45,3 +45,28 @@ fn quiet_headless_vulkan() {
         std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     }
 }
+
+/// Bad input from the user (a flag, a config file): `main` exits 2 for it, as for a flag
+/// clap rejects, instead of 1 for a failure.
+#[derive(Debug)]
+pub struct UsageError(pub String);
+
+impl UsageError {
+    pub fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+}
+
+impl std::fmt::Display for UsageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for UsageError {}
+
+impl From<crate::learn::train_config::ConfigFileError> for UsageError {
+    fn from(err: crate::learn::train_config::ConfigFileError) -> Self {
+        Self(err.to_string())
+    }
+}

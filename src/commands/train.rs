@@ -1,7 +1,9 @@
-//! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|seg|all] [--epochs N] ...`: trains from
-//! datasets' train splits with burn (flex CPU backend, or `--backend` a GPU one built in), writing `config.json` (the resolved
-//! configuration of every stage run), checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl`
-//! into RUN_DIR, resuming each stage from its last checkpoint there.
+//! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|seg|all] [--config FILE] [--epochs N]
+//! [--seed S]`: trains from datasets' train splits with burn (flex CPU backend, or `--backend` a
+//! GPU one built in), writing `config.json` (the resolved configuration of every stage run),
+//! checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl` into RUN_DIR, resuming each stage from
+//! its last checkpoint there. Resolve (the config file over the defaults, then the flags), then
+//! run the stages.
 //!
 //! Stages: `ae`, the part autoencoder whose encoder gives the graph network its node
 //! features; `gnn`, the kinematic graph network on ground-truth parts (frozen encoder);
@@ -16,35 +18,53 @@ use super::Outcome;
 use crate::cli::{Stage, TrainArgs};
 use crate::dataset::Split;
 use crate::learn::ae::PointNetEncoder;
-use crate::learn::ae::{load_encoder, train_ae, AeConfig, AeTrainOptions};
+use crate::learn::ae::{load_encoder, train_ae, AeConfig};
 use crate::learn::data::{for_each_sample, DiskDataset, DiskWriter};
-use crate::learn::gnn::GnnConfig;
 use crate::learn::gnn_train::GnnExample;
-use crate::learn::gnn_train::{encode, train_gnn, GnnTrainOptions};
+use crate::learn::gnn_train::{encode, train_gnn};
 use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
+use crate::learn::train_config::TrainConfig;
 use burn::data::dataset::Dataset;
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let stages: &[Stage] = match args.stage {
         Stage::All => &[Stage::Ae, Stage::Gnn, Stage::Seg],
         Stage::Ae => &[Stage::Ae],
         Stage::Gnn => &[Stage::Gnn],
         Stage::Seg => &[Stage::Seg],
     };
+    let config = resolve(args)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // Every data folder is checked before any stage prepares or trains.
     for dir in &args.data {
         crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))?;
     }
     for stage in stages {
         match stage {
-            Stage::Ae => train_ae_stage(args)?,
-            Stage::Gnn => train_gnn_stage(args)?,
-            Stage::Seg => train_seg_stage(args)?,
+            Stage::Ae => train_ae_stage(args, &config)?,
+            Stage::Gnn => train_gnn_stage(args, &config)?,
+            Stage::Seg => train_seg_stage(args, &config)?,
             Stage::All => unreachable!("expanded above"),
         }
     }
     Ok(Outcome::Success)
+}
+
+/// The training configuration: the defaults, the `--config` file's keys over them, then
+/// `--epochs` and `--seed` over every stage.
+pub fn resolve(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let mut config = match &args.config {
+        Some(path) => TrainConfig::from_file(path).map_err(super::UsageError::from)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(epochs) = args.epochs {
+        anyhow::ensure!(epochs > 0, super::UsageError::new("--epochs must be at least 1"));
+        (config.ae.train.epochs, config.gnn.train.epochs, config.seg.train.epochs) = (epochs, epochs, epochs);
+    }
+    if let Some(seed) = args.seed {
+        (config.ae.train.seed, config.gnn.train.seed, config.seg.train.seed) = (seed, seed, seed);
+    }
+    Ok(config)
 }
 
 /// Records the stage's resolved configuration and its data folders in RUN_DIR/config.json
@@ -198,20 +218,9 @@ impl StageBar {
     }
 }
 
-fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
-    let config = AeConfig {
-        points: args.points,
-        ..Default::default()
-    };
-    let defaults = AeTrainOptions::default();
-    let opts = AeTrainOptions {
-        epochs: args.epochs.unwrap_or(defaults.epochs),
-        batch: args.batch.unwrap_or(defaults.batch),
-        lr: args.lr.unwrap_or(defaults.lr),
-        seed: args.seed,
-        ..defaults
-    };
-    if already_trained(args, "ae", &config, opts.epochs)? {
+fn train_ae_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
+    let (config, opts) = (&resolved.ae.model, &resolved.ae.train);
+    if already_trained(args, "ae", config, opts.epochs)? {
         return Ok(());
     }
     let parts = part_dataset(args, config.points, opts.seed, opts.poses_per_object)?;
@@ -228,7 +237,7 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
         opts.lr
     );
     let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
-    let logs = train_ae(&parts, &config, &opts, &args.out, &args.backend.device()?, |e, s, l| {
+    let logs = train_ae(&parts, config, opts, &args.out, &args.backend.device()?, |e, s, l| {
         bar.step(e, s, l)
     })?;
     bar.finish();
@@ -241,21 +250,15 @@ fn train_ae_stage(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
+fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
     let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.out, &device)?;
-    let config = GnnConfig {
+    // The node latent is always the trained encoder's.
+    let config = crate::learn::gnn::GnnConfig {
         latent: ae.latent,
-        ..Default::default()
+        ..resolved.gnn.model.clone()
     };
-    let defaults = GnnTrainOptions::default();
-    let opts = GnnTrainOptions {
-        epochs: args.epochs.unwrap_or(defaults.epochs),
-        batch: args.batch.unwrap_or(defaults.batch),
-        lr: args.lr.unwrap_or(defaults.lr),
-        augment: args.augment,
-        seed: args.seed,
-    };
+    let opts = &resolved.gnn.train;
     if already_trained(args, "gnn", &config, opts.epochs)? {
         return Ok(());
     }
@@ -281,7 +284,7 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
         if opts.augment { ", augmented" } else { "" }
     );
     let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
-    let logs = train_gnn(&examples, &config, &opts, &args.out, &device, |e, s, l| {
+    let logs = train_gnn(&examples, &config, opts, &args.out, &device, |e, s, l| {
         bar.step(e, s, l)
     })?;
     bar.finish();
@@ -292,30 +295,10 @@ fn train_gnn_stage(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
-    use crate::learn::seg::{train_seg, SegConfig, SegTrainOptions};
-    let config = SegConfig {
-        points: args.seg_points,
-        local_neighbours: args.seg_local_neighbours,
-        shape_neighbours: args.seg_shape_neighbours,
-        pooled_confidence: !args.seg_global_confidence,
-        ..Default::default()
-    };
-    let defaults = SegTrainOptions::default();
-    let opts = SegTrainOptions {
-        epochs: args.seg_epochs.or(args.epochs).unwrap_or(defaults.epochs),
-        batch: args.batch.unwrap_or(defaults.batch),
-        lr: args.seg_lr.or(args.lr).unwrap_or(defaults.lr),
-        augment: args.augment,
-        scale_jitter: args.seg_scale_jitter,
-        assignment_weight: args.seg_assignment_weight,
-        balanced_assignment: !args.seg_unbalanced,
-        cosine: args.seg_cosine,
-        hard_confidence: !args.seg_soft_confidence,
-        redraw: !args.seg_fixed_draw,
-        seed: args.seed,
-    };
-    if already_trained(args, "seg", &config, opts.epochs)? {
+fn train_seg_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
+    use crate::learn::seg::train_seg;
+    let (config, opts) = (&resolved.seg.model, &resolved.seg.train);
+    if already_trained(args, "seg", config, opts.epochs)? {
         return Ok(());
     }
     let samples = cloud_dataset(args, (!opts.redraw).then_some(config.points), opts.seed)?;
@@ -338,14 +321,9 @@ fn train_seg_stage(args: &TrainArgs) -> anyhow::Result<()> {
         } + if opts.redraw { ", drawn anew every epoch" } else { "" }
     );
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
-    let logs = train_seg(
-        &samples,
-        &config,
-        &opts,
-        &args.out,
-        &args.backend.device()?,
-        |e, s, l| bar.step(e, s, l),
-    )?;
+    let logs = train_seg(&samples, config, opts, &args.out, &args.backend.device()?, |e, s, l| {
+        bar.step(e, s, l)
+    })?;
     bar.finish();
     for log in &logs {
         let [m, i, c, a] = log.parts;

@@ -3,6 +3,7 @@
 //! of points, trained with the symmetric Chamfer distance and Nesterov SGD (lr 1e-3). Its
 //! encoder is the graph network's node encoder (the method's pre-training stage).
 
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::{Device, Tensor};
@@ -11,21 +12,21 @@ use burn::data::dataset::Dataset;
 
 use super::checkpoint::{append_line, seeded, Checkpoint};
 
-/// Sizes of the autoencoder. Every field documents its default.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+/// Sizes of the autoencoder (`[ae.model]` of a train config file). Every field documents its
+/// default.
+#[derive(Config, Debug, PartialEq)]
 pub struct AeConfig {
     /// Points per part, in and out. Default: 256.
+    #[config(default = 256)]
     pub points: usize,
     /// Latent size (the node feature). Default: 128.
+    #[config(default = 128)]
     pub latent: usize,
 }
 
 impl Default for AeConfig {
     fn default() -> Self {
-        Self {
-            points: 256,
-            latent: 128,
-        }
+        Self::new()
     }
 }
 
@@ -116,31 +117,32 @@ pub fn chamfer(x: Tensor<3>, y: Tensor<3>) -> Tensor<1> {
     x_to_y + y_to_x
 }
 
-/// How the autoencoder is trained. Every field documents its default.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+/// How the autoencoder is trained (`[ae.train]` of a train config file). Every field documents
+/// its default.
+#[derive(Config, Debug, PartialEq)]
 pub struct AeTrainOptions {
-    /// Passes over the training parts. Default: 10.
+    /// Passes over the training parts. Default: 8 (the README's measured runs: the Chamfer loss
+    /// has flattened by then, 1.4 min on the catalog).
+    #[config(default = 8)]
     pub epochs: usize,
     /// Parts per step. Default: 32.
+    #[config(default = 32)]
     pub batch: usize,
     /// Learning rate of Nesterov SGD (momentum 0.9). Default: 1e-3.
+    #[config(default = 1e-3)]
     pub lr: f64,
     /// Seed of part sampling and shuffling. Default: 0.
+    #[config(default = 0)]
     pub seed: u64,
     /// Poses per object whose parts are used (a part's shape repeats across poses; only its
     /// orientation changes). Default: 3.
+    #[config(default = 3)]
     pub poses_per_object: u32,
 }
 
 impl Default for AeTrainOptions {
     fn default() -> Self {
-        Self {
-            epochs: 10,
-            batch: 32,
-            lr: 1e-3,
-            seed: 0,
-            poses_per_object: 3,
-        }
+        Self::new()
     }
 }
 

@@ -10,29 +10,31 @@
 //! Graphs of a batch are concatenated into one node set; edges never cross graphs, so neither
 //! the convolutions nor the contractions mix them.
 
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::activation::{log_softmax, sigmoid};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-/// Sizes of the graph network. Every field documents its default.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+/// Sizes of the graph network (`[gnn.model]` of a train config file). Every field documents its
+/// default.
+#[derive(Config, Debug, PartialEq)]
 pub struct GnnConfig {
-    /// Node latent from the part encoder. Default: 128 (the autoencoder's).
+    /// Node latent from the part encoder. Default: 128; `train` always takes the trained
+    /// autoencoder's.
+    #[config(default = 128)]
     pub latent: usize,
     /// Width of every convolution. Default: 64.
+    #[config(default = 64)]
     pub hidden: usize,
     /// GraphSAGE + EdgePooling levels. Default: 3.
+    #[config(default = 3)]
     pub levels: usize,
 }
 
 impl Default for GnnConfig {
     fn default() -> Self {
-        Self {
-            latent: 128,
-            hidden: 64,
-            levels: 3,
-        }
+        Self::new()
     }
 }
 

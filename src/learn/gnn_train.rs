@@ -8,6 +8,7 @@
 //! over all candidate edges + edge-direction BCE over the tree edges. Optional augmentation
 //! rotates the layout about the object's z (up) axis and jitters its scale per axis.
 
+use burn::config::Config;
 use burn::data::dataset::Dataset;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -231,29 +232,33 @@ pub fn batch_loss(net: &KinematicGnn, batch: &Batch) -> (Tensor<1>, [f32; 4]) {
     (total, parts)
 }
 
-/// How the graph network is trained. Every field documents its default.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+/// How the graph network is trained (`[gnn.train]` of a train config file). Every field
+/// documents its default.
+#[derive(Config, Debug, PartialEq)]
 pub struct GnnTrainOptions {
     /// Default: 30.
+    #[config(default = 30)]
     pub epochs: usize,
     /// Graphs per step. Default: 16.
+    #[config(default = 16)]
     pub batch: usize,
     /// Adam's learning rate. Default: 1e-3.
+    #[config(default = 1e-3)]
     pub lr: f64,
-    /// Rotate about z and jitter the scale of each graph's layout. Default: false.
+    /// Rotate each graph's layout about z by a random angle and jitter its scale per axis
+    /// (seeded per graph and epoch). Default: true (see the README's training table: it gains
+    /// on the catalog's test split and more on real objects, whose up axis and proportions
+    /// differ from the catalog's).
+    #[config(default = true)]
     pub augment: bool,
+    /// Seed of batches and augmentation. Default: 0.
+    #[config(default = 0)]
     pub seed: u64,
 }
 
 impl Default for GnnTrainOptions {
     fn default() -> Self {
-        Self {
-            epochs: 30,
-            batch: 16,
-            lr: 1e-3,
-            augment: false,
-            seed: 0,
-        }
+        Self::new()
     }
 }
 

@@ -16,3 +16,4 @@ pub mod metrics;
 pub mod paper;
 pub mod sampling;
 pub mod seg;
+pub mod train_config;
