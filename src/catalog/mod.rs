@@ -186,6 +186,9 @@ impl Object {
         name.into()
     }
     /// Adds a new link `link_N` (or `link_N_helper` when `mesh` is None) under `parent`.
+    // The arguments are a URDF joint's own fields (type, parent, child mesh, origin xyz and
+    // rpy, axis, limits), in the order the file writes them: a struct would only rename them.
+    #[allow(clippy::too_many_arguments)]
     fn child(
         &mut self,
         kind: &'static str,
@@ -423,7 +426,7 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                             rel,
                             [0.0; 3],
                             [0.0, -1.0, 0.0],
-                            Some((-1.5708, 1.5708)),
+                            Some((-LATCH_LIMIT_RAD, LATCH_LIMIT_RAD)),
                         );
                     } else {
                         let mut hm = Mesh::default();
@@ -542,15 +545,20 @@ fn lamp<R: Rng>(rng: &mut R) -> Object {
     o
 }
 
+/// Written into the URDF as is: `FRAC_PI_2` would change every catalog object's bytes, and
+/// every measured run used this value.
+#[allow(clippy::approx_constant)]
+const LATCH_LIMIT_RAD: f64 = 1.5708;
+
 fn chair<R: Rng>(rng: &mut R) -> Object {
     let seat_w = rng.random_range(0.4..0.55);
     let seat_d = rng.random_range(0.38..0.5);
     let seat_t = rng.random_range(0.04..0.08);
     let office = rng.random_bool(0.7);
     let mut base = Mesh::default();
-    let seat_z; // top of whatever carries the seat
     let mut casters = Vec::new();
-    if office {
+    // The top of whatever carries the seat.
+    let seat_z = if office {
         let legs = 5;
         let r = rng.random_range(0.25..0.33);
         let wheel = 0.025;
@@ -566,15 +574,15 @@ fn chair<R: Rng>(rng: &mut R) -> Object {
             }
             casters.push((r * a.cos(), r * a.sin(), leg_z));
         }
-        seat_z = leg_z + 0.12;
+        leg_z + 0.12
     } else {
         let lh = rng.random_range(0.38..0.48);
         for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
             let (x, y) = (sx * (seat_w / 2.0 - 0.03), sy * (seat_d / 2.0 - 0.03));
             base.cuboid([x - 0.02, y - 0.02, 0.0], [x + 0.02, y + 0.02, lh]);
         }
-        seat_z = lh;
-    }
+        lh
+    };
     let mut o = Object::new(base);
     let with_casters = office && rng.random_bool(0.6);
     if with_casters {

@@ -591,14 +591,14 @@ fn end_to_end(
         truth_parts.push(truth.nodes.iter().map(|n| n.part).collect::<Vec<u16>>());
         truth_graphs.push(truth);
     }
-    let truth_examples = encode(&encoder, truth_graphs, ae.latent, device);
+    let truth_examples = encode(encoder, truth_graphs, ae.latent, device);
     let pred_examples: Vec<GnnExample> = encode(
-        &encoder,
+        encoder,
         pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(),
         ae.latent,
         device,
     );
-    let predictions = predict(&net, &pred_examples, gnn.latent, 32, device);
+    let predictions = predict(net, &pred_examples, gnn.latent, 32, device);
     let mut next = 0;
     for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples
         .iter()

@@ -65,6 +65,12 @@ fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> 
     report(config, run, started, threads)
 }
 
+/// A parsed URDF: the model and the defaults ingest filled in.
+type ParsedObject = (KinematicModel, Vec<String>);
+
+/// One object's samples, or why it was skipped.
+type ObjectResult = Result<ObjectSamples, String>;
+
 /// Every object that will be sampled, in plan order, and what was skipped before sampling.
 struct Plan {
     objects: Vec<Planned>,
@@ -143,7 +149,7 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
         .collect::<anyhow::Result<_>>()?;
 
     // Parse every URDF (cheap, no meshes) so splits can be assigned over the good objects.
-    let parsed: Vec<(Result<(KinematicModel, Vec<String>), String>, std::time::Duration)> = sources
+    let parsed: Vec<(Result<ParsedObject, String>, std::time::Duration)> = sources
         .par_iter()
         .map(|s| {
             let clock = Instant::now();
@@ -270,7 +276,7 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
         );
         renderers.lock().unwrap().push(first);
     }
-    let compute = |chunk: &[Planned]| -> Vec<Result<ObjectSamples, String>> {
+    let compute = |chunk: &[Planned]| -> Vec<ObjectResult> {
         chunk
             .par_iter()
             .map(|p| {
@@ -312,7 +318,7 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
     // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
     // Saved depth is about 10 MB a sample: keep fewer objects in flight.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let mut pending: Option<(&[Planned], Vec<Result<ObjectSamples, String>>)> = None;
+    let mut pending: Option<(&[Planned], Vec<ObjectResult>)> = None;
     for chunk in planned.chunks(batch) {
         let (written, results) = rayon::join(
             || pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)),
@@ -446,7 +452,7 @@ struct RunState<'a> {
 }
 
 impl RunState<'_> {
-    fn write_batch(&mut self, chunk: &[Planned], results: Vec<Result<ObjectSamples, String>>) -> anyhow::Result<()> {
+    fn write_batch(&mut self, chunk: &[Planned], results: Vec<ObjectResult>) -> anyhow::Result<()> {
         for (p, result) in chunk.iter().zip(results) {
             self.objects_done += 1;
             match result {

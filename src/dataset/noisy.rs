@@ -122,6 +122,10 @@ pub fn fuse_views(
     fuse(views, motions, voxel_m, points, min_part_points, &mut rng)
 }
 
+/// One scanned pose: the fused cloud, its scan details, the per-part point floor used, and
+/// every view's sensor frame with its camera.
+pub type ScannedPose = (LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>);
+
 /// Renders, simulates and fuses one pose. `seed` is the sample's seed.
 #[allow(clippy::too_many_arguments)]
 pub fn scan_pose(
@@ -133,7 +137,7 @@ pub fn scan_pose(
     opts: &ScanOptions,
     renderer: &mut Renderer,
     seed: u64,
-) -> Result<(LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>), String> {
+) -> Result<ScannedPose, String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
     let cameras = rig(scene.object_centre(), opts, derive_seed(seed, &[0]));
     let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer)

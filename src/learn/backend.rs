@@ -46,22 +46,6 @@ impl Backend {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn flex_is_always_there_and_missing_backends_say_how_to_build_them() {
-        assert!(Backend::Flex.device().is_ok());
-        #[cfg(not(feature = "gpu-cuda"))]
-        assert!(Backend::Cuda
-            .device()
-            .unwrap_err()
-            .to_string()
-            .contains("--features gpu-cuda"));
-    }
-}
-
 /// burn's flex backend allocates a fresh buffer for the output of every tensor operation and
 /// frees its inputs' buffers soon after. glibc serves blocks above its mmap threshold (dynamic,
 /// from 128 KiB) with mmap and gives freed memory at the top of the heap back to the system
@@ -77,5 +61,21 @@ fn keep_freed_buffers() {
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flex_is_always_there_and_missing_backends_say_how_to_build_them() {
+        assert!(Backend::Flex.device().is_ok());
+        #[cfg(not(feature = "gpu-cuda"))]
+        assert!(Backend::Cuda
+            .device()
+            .unwrap_err()
+            .to_string()
+            .contains("--features gpu-cuda"));
     }
 }

@@ -21,8 +21,9 @@ pub struct SceneError {
     pub urdf: PathBuf,
     pub link: String,
     pub visual: usize,
+    /// Boxed: a mesh error carries paths, and `Result`s of this error are returned per visual.
     #[source]
-    pub source: MeshPathError,
+    pub source: Box<MeshPathError>,
 }
 
 /// The triangles of every part in its own frame, grouped by part, for sampling.
@@ -160,11 +161,11 @@ pub fn load_geometry(
         let Some(part) = model.link_part[li] else { continue };
         let part_from_link = world_from_part[part.0].inv_mul(&rest[li]);
         for (vi, visual) in link.visuals.iter().enumerate() {
-            let err = |source| SceneError {
+            let err = |source: MeshPathError| SceneError {
                 urdf: model.source.clone(),
                 link: link.name.clone(),
                 visual: vi,
-                source,
+                source: Box::new(source),
             };
             let part_from_visual = part_from_link * visual.link_from_visual;
             let primitive;

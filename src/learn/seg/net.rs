@@ -114,7 +114,7 @@ pub struct SegNet {
     motion_hidden: Linear,
     motion_out: Linear,
     mask_hidden: Linear,
-    mask_out: Linear,
+    pub(super) mask_out: Linear,
     /// The pooled confidence head's hidden layer (`pooled_confidence`).
     confidence_hidden: Option<Linear>,
     confidence: Linear,
