@@ -155,6 +155,10 @@ pub struct GenerateArgs {
     /// Part-graph edge threshold, as a fraction of the object's bounding-box diagonal [default: 0.05]
     #[arg(long, value_name = "REL")]
     pub graph_threshold: Option<f64>,
+    /// How deep two parts may interpenetrate in a pose, as a fraction of the object's rest
+    /// diagonal [default: 0.002 for --input objects, 0 for the catalog]
+    #[arg(long, value_name = "REL")]
+    pub penetration_tolerance: Option<f64>,
     /// Pose draws before a pose whose parts keep interpenetrating is skipped [default: 20]
     #[arg(long, value_name = "N")]
     pub max_draws: Option<usize>,

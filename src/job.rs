@@ -24,6 +24,7 @@ pub struct JobSpec {
     pub test_fraction: Option<f64>,
     pub shard_samples: Option<usize>,
     pub graph_threshold: Option<f64>,
+    pub penetration_tolerance: Option<f64>,
     pub max_draws: Option<usize>,
     pub min_part_points: Option<usize>,
     pub noisy: Option<bool>,
@@ -64,6 +65,9 @@ pub struct GenerateConfig {
     pub test_fraction: f64,
     pub shard_samples: usize,
     pub graph_threshold: f64,
+    /// Deepest interpenetration a sampled pose may have, as a fraction of the rest diagonal:
+    /// 0 for the procedural catalog (exact solids), `PENETRATION_TOLERANCE_REL` for inputs.
+    pub penetration_tolerance: f64,
     pub max_draws: usize,
     pub min_part_points: usize,
     pub noisy: bool,
@@ -95,6 +99,7 @@ impl GenerateConfig {
         } else {
             job.input.unwrap_or_default()
         };
+        let catalog = input.is_empty();
         let config = Self {
             name: job.name.unwrap_or_else(|| {
                 if input.is_empty() {
@@ -117,6 +122,14 @@ impl GenerateConfig {
             test_fraction: args.test_fraction.or(job.test_fraction).unwrap_or(0.2),
             shard_samples: args.shard_samples.or(job.shard_samples).unwrap_or(256),
             graph_threshold: args.graph_threshold.or(job.graph_threshold).unwrap_or(0.05),
+            penetration_tolerance: args
+                .penetration_tolerance
+                .or(job.penetration_tolerance)
+                .unwrap_or(if catalog {
+                    0.0
+                } else {
+                    crate::scene::PENETRATION_TOLERANCE_REL
+                }),
             max_draws: args.max_draws.or(job.max_draws).unwrap_or(20),
             min_part_points: args.min_part_points.or(job.min_part_points).unwrap_or(50),
             noisy: args.noisy || job.noisy.unwrap_or(false),
@@ -176,6 +189,9 @@ impl GenerateConfig {
             || self.elevation_deg[0] > self.elevation_deg[1]
         {
             bail!("elevation_deg must be [min, max] within [-90, 90]");
+        }
+        if !(0.0..0.1).contains(&self.penetration_tolerance) {
+            bail!("--penetration-tolerance must be in [0, 0.1) (a fraction of the object's diagonal)");
         }
         if self.max_draws == 0 {
             bail!("--max-draws must be at least 1");

@@ -272,3 +272,39 @@ fn catalog_at_scale_has_no_impossible_poses_and_complete_graphs() {
     assert_eq!(m["totals"]["objects"], 120);
     assert_eq!(m["totals"]["test_objects"], 24, "20% of each category's 40 objects");
 }
+
+// Real meshes as they are (issue 14): the doors of PartNet-Mobility's 41085 graze its frame by a
+// few millimetres as they swing (its meshes are surfaces, not solids), and a test of mere contact
+// rejected every draw of five poses out of six. Within the penetration tolerance no pose is lost.
+// Every tree edge a part graph misses is listed per object with its reason, and the listed
+// samples add up to the object's graph_violations.
+#[test]
+fn real_cabinet_whose_doors_graze_its_frame_keeps_every_pose() {
+    let Some(data) = shared_data() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("data");
+    let object = data.join("partnet-mobility-corpus/41085");
+    let run = generate(
+        &out,
+        &["--input", object.to_str().unwrap(), "--poses", "6", "--points", "2000"],
+    );
+    assert_success(&run, "generate 41085");
+    let m = read_json(&out.join("manifest.json"));
+    assert_eq!(m["totals"]["skipped_samples"], 0, "{:#}", m["skipped_samples"]);
+    assert_eq!(
+        m["totals"]["train_samples"].as_u64().unwrap() + m["totals"]["test_samples"].as_u64().unwrap(),
+        6
+    );
+    for o in m["objects"].as_array().unwrap() {
+        let missing = o
+            .get("missing_tree_edges")
+            .and_then(|v| v.as_array())
+            .cloned()
+            .unwrap_or_default();
+        let listed: u64 = missing.iter().map(|e| e["samples"].as_u64().unwrap()).sum();
+        assert_eq!(listed, o["graph_violations"].as_u64().unwrap(), "{o:#}");
+        for e in &missing {
+            assert!(e["reason"].as_str().unwrap().contains("proximity threshold"), "{e:#}");
+        }
+    }
+}

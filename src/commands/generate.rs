@@ -222,6 +222,7 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
         points: config.points,
         max_draws: config.max_draws,
         graph_threshold_rel: config.graph_threshold,
+        penetration_tolerance_rel: config.penetration_tolerance,
         min_part_points: config.min_part_points,
         seed: config.seed,
     };
@@ -482,6 +483,19 @@ impl RunState<'_> {
                             reason: reason.clone(),
                         });
                     }
+                    for m in &result.missing_tree_edges {
+                        self.progress.suspend(|| {
+                            eprintln!(
+                                "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
+                                p.source.id,
+                                m.parent_link,
+                                m.child_link,
+                                m.samples,
+                                result.samples.len(),
+                                m.reason
+                            )
+                        });
+                    }
                     self.objects.push(ObjectEntry {
                         id: p.source.id.clone(),
                         category: p.category.clone(),
@@ -491,6 +505,7 @@ impl RunState<'_> {
                         samples: result.samples.len() as u64,
                         rejected_draws: result.rejected_draws,
                         graph_violations: result.graph_violations,
+                        missing_tree_edges: result.missing_tree_edges.clone(),
                         touching_pairs_at_rest: result.touching_pairs_at_rest,
                         checked_pairs: result.checked_pairs,
                         filled_defaults: p.filled_defaults.clone(),

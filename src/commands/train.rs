@@ -52,7 +52,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
 
 /// The training configuration: the defaults, the `--config` file's keys over them, then
 /// `--epochs` and `--seed` over every stage.
-pub fn resolve(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+fn resolve(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let mut config = match &args.config {
         Some(path) => TrainConfig::from_file(path).map_err(super::UsageError::from)?,
         None => TrainConfig::default(),

@@ -230,6 +230,36 @@ pub fn connect_components(cloud: &LabelledCloud, parts: usize, pairs: &[(u16, u1
     out
 }
 
+/// The closest approach (m) of the points of parts `a` and `b` in `cloud`; `None` when either
+/// part has no point there. Brute force: only called for the rare tree edges a graph misses.
+pub fn part_gap_m(cloud: &LabelledCloud, a: u16, b: u16) -> Option<f64> {
+    let of = |p: u16| -> Vec<[f32; 3]> {
+        cloud
+            .points
+            .iter()
+            .zip(&cloud.part)
+            .filter(|(_, &q)| q == p)
+            .map(|(x, _)| *x)
+            .collect()
+    };
+    let (pa, pb) = (of(a), of(b));
+    let mut best = f32::INFINITY;
+    for x in &pa {
+        for y in &pb {
+            best = best.min((0..3).map(|k| (x[k] - y[k]) * (x[k] - y[k])).sum());
+        }
+    }
+    best.is_finite().then(|| (best as f64).sqrt())
+}
+
+/// Tree edges (parent, child) that `pairs` lacks, in tree order.
+pub fn missing_tree_edges(pairs: &[(u16, u16)], tree: &[(PartId, PartId)]) -> Vec<(u16, u16)> {
+    tree.iter()
+        .map(|(p, c)| (p.0 as u16, c.0 as u16))
+        .filter(|&(p, c)| !pairs.contains(&(p.min(c), p.max(c))))
+        .collect()
+}
+
 /// Labels proximity pairs against the ground-truth tree; returns the edges and how many tree
 /// edges the graph misses.
 pub fn label_edges(pairs: &[(u16, u16)], tree: &[(PartId, PartId)]) -> (Vec<GraphEdge>, usize) {
@@ -248,14 +278,7 @@ pub fn label_edges(pairs: &[(u16, u16)], tree: &[(PartId, PartId)]) -> (Vec<Grap
             }
         })
         .collect();
-    let violations = tree
-        .iter()
-        .filter(|(p, c)| {
-            let (lo, hi) = (p.0.min(c.0) as u16, p.0.max(c.0) as u16);
-            !pairs.contains(&(lo, hi))
-        })
-        .count();
-    (edges, violations)
+    (edges, missing_tree_edges(pairs, tree).len())
 }
 
 #[cfg(test)]
@@ -341,5 +364,22 @@ mod tests {
         assert_eq!(connect_components(&cloud, 5, &[(2, 3)]), vec![(0, 1), (1, 2), (2, 3)]);
         let connected = [(0, 1), (0, 2), (2, 3)];
         assert_eq!(connect_components(&cloud, 5, &connected), connected.to_vec());
+    }
+
+    // The gap between two parts' nearest points by hand, a part without points, and the tree
+    // edges a graph lacks in tree order.
+    #[test]
+    fn missing_tree_edges_and_their_gaps() {
+        let cloud = LabelledCloud {
+            points: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.3, 0.4], [5.0, 0.0, 0.0]],
+            part: vec![0, 0, 1, 2],
+            motion: vec![0, 1, 1, 2],
+        };
+        assert!((part_gap_m(&cloud, 0, 1).unwrap() - 0.5).abs() < 1e-6);
+        assert!((part_gap_m(&cloud, 2, 1).unwrap() - (16.0f64 + 0.09 + 0.16).sqrt()).abs() < 1e-5);
+        assert_eq!(part_gap_m(&cloud, 0, 3), None);
+        let tree = [(PartId(0), PartId(2)), (PartId(0), PartId(1)), (PartId(2), PartId(3))];
+        assert_eq!(missing_tree_edges(&[(0, 1), (1, 2)], &tree), vec![(0, 2), (2, 3)]);
+        assert_eq!(label_edges(&[(0, 1), (1, 2)], &tree).1, 2);
     }
 }

@@ -28,6 +28,9 @@ pub struct SampleOptions {
     pub points: usize,
     /// Draws per pose before a colliding pose is given up. Default: 20.
     pub max_draws: usize,
+    /// How deep parts may interpenetrate, as a fraction of the rest diagonal. Default:
+    /// `PENETRATION_TOLERANCE_REL`.
+    pub penetration_tolerance_rel: f64,
     /// Graph edge threshold as a fraction of the object's rest bounding-box diagonal, raised to
     /// twice the mean point spacing when that is larger. Default: 0.05.
     pub graph_threshold_rel: f64,
@@ -45,6 +48,7 @@ impl Default for SampleOptions {
             poses: 18,
             points: 10_000,
             max_draws: 20,
+            penetration_tolerance_rel: crate::scene::PENETRATION_TOLERANCE_REL,
             graph_threshold_rel: 0.05,
             min_part_points: 50,
             seed: 0,
@@ -180,6 +184,8 @@ pub struct ObjectSamples {
     pub skipped: Vec<(u32, String)>,
     pub rejected_draws: u64,
     pub graph_violations: u64,
+    /// Every ground-truth tree edge missing from some sample's part graph, explained.
+    pub missing_tree_edges: Vec<MissingTreeEdge>,
     pub touching_pairs_at_rest: usize,
     pub checked_pairs: usize,
     /// Where the time went (thread time), for `--timings`; never written to the data.
@@ -261,7 +267,7 @@ pub fn object_samples(
     mut cloud_kind: Cloud,
 ) -> ObjectSamples {
     let clock = std::time::Instant::now();
-    let checker = CollisionChecker::new(geometry, model);
+    let checker = CollisionChecker::new(geometry, model, opts.penetration_tolerance_rel);
     let mut times = StageTimes {
         collision_setup: clock.elapsed(),
         ..Default::default()
@@ -283,6 +289,8 @@ pub fn object_samples(
         checked_pairs: checker.checked_pairs(),
         ..Default::default()
     };
+    // (parent, child) -> (samples missing it, closest approach of their points over them).
+    let mut missing: BTreeMap<(u16, u16), (u32, Option<f64>)> = BTreeMap::new();
     for pose in 0..opts.poses as u64 {
         let clock = std::time::Instant::now();
         let mut accepted = None;
@@ -387,6 +395,15 @@ pub fn object_samples(
         );
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
+        for (parent, child) in graph::missing_tree_edges(&pairs, &tree) {
+            let gap_m = graph::part_gap_m(&cloud, parent, child);
+            missing.entry((parent, child)).or_insert((0, gap_m)).0 += 1;
+            let entry = missing.get_mut(&(parent, child)).unwrap();
+            entry.1 = match (entry.1, gap_m) {
+                (Some(x), Some(y)) => Some(x.min(y)),
+                (x, y) => x.or(y),
+            };
+        }
         times.graph += clock.elapsed();
         let clock = std::time::Instant::now();
         let mut record = record(
@@ -417,8 +434,44 @@ pub fn object_samples(
         });
         times.records += clock.elapsed();
     }
+    let name = |p: u16| model.links[model.parts[p as usize].frame_link().0].name.clone();
+    out.missing_tree_edges = missing
+        .into_iter()
+        .map(|((parent, child), (samples, gap_m))| MissingTreeEdge {
+            parent,
+            child,
+            parent_link: name(parent),
+            child_link: name(child),
+            samples,
+            reason: match gap_m {
+                None => "one of the two parts has no point in the cloud".into(),
+                Some(gap) => format!(
+                    "their closest points are {:.1} mm apart, over the {:.1} mm proximity threshold",
+                    gap * 1e3,
+                    threshold_m * 1e3
+                ),
+            },
+            closest_gap_m: gap_m,
+        })
+        .collect();
     out.times = times;
     out
+}
+
+/// A ground-truth tree edge missing from the part graph of some of an object's samples, so
+/// that no spanning tree over those graphs can recover it: counted and explained per object.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissingTreeEdge {
+    pub parent: u16,
+    pub child: u16,
+    pub parent_link: String,
+    pub child_link: String,
+    /// Samples whose graph misses it.
+    pub samples: u32,
+    /// The closest approach of the two parts' points over those samples (m); absent when a
+    /// part had no point.
+    pub closest_gap_m: Option<f64>,
+    pub reason: String,
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -122,9 +122,17 @@ impl TrainConfig {
         Ok(serde_json::from_value(merged).expect("every leaf was checked alone"))
     }
 
-    /// The configuration as a TOML file that `from_toml` reads back to the same value.
+    /// The configuration as a TOML file that `from_toml` reads back to the same value (derived
+    /// keys left out).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("the configuration serialises as TOML")
+        let mut value = serde_json::to_value(self).expect("the configuration serialises");
+        for (key, _) in DERIVED_KEYS {
+            let (table, leaf) = key.rsplit_once('.').expect("derived keys are dotted");
+            slot_mut(&mut value, table)
+                .and_then(Value::as_object_mut)
+                .map(|t| t.remove(leaf));
+        }
+        toml::to_string(&value).expect("the configuration serialises as TOML")
     }
 }
 

@@ -281,11 +281,19 @@ pub fn sample_surface<R: Rng>(
     (cloud, floor)
 }
 
+/// How deep two parts of a real object may interpenetrate in a sampled pose, as a fraction of
+/// the object's rest bounding-box diagonal, before the pose is re-drawn (the default for
+/// `--input` objects; the catalog's exact solids get 0). Real meshes are surfaces, not solids:
+/// the doors of PartNet-Mobility's 41085 graze its frame by about 2 mm (0.1 % of its diagonal)
+/// as they swing, and a test of mere contact rejected five of its six poses.
+pub const PENETRATION_TOLERANCE_REL: f64 = 0.002;
+
 /// Interpenetration test between parts. Pairs that touch or overlap near the rest pose
 /// (meshes of real objects often do, by a hair, at rails and hinges) are in contact by design
-/// and are not judged by it; every other pair of parts with geometry must stay apart in a
-/// sampled pose. "Near the rest pose" means at rest, or with any one free joint moved 5% of its
-/// range from rest into its range.
+/// and are not judged by it; every other pair of parts with geometry may not interpenetrate
+/// deeper than the tolerance (a fraction of the rest diagonal) in a sampled pose (the depth
+/// is parry's deepest triangle-pair contact between the two meshes). "Near the rest pose"
+/// means at rest, or with any one free joint moved 5% of its range from rest into its range.
 pub struct CollisionChecker {
     meshes: Vec<Option<TriMesh>>,
     /// Part-frame bounding boxes (min, max), for a cheap first test.
@@ -293,10 +301,12 @@ pub struct CollisionChecker {
     checked_pairs: Vec<(usize, usize)>,
     /// Pairs left unchecked because they touch near the rest pose.
     pub touching_at_rest: usize,
+    /// Deepest interpenetration a checked pair may have (m).
+    tolerance_m: f32,
 }
 
 impl CollisionChecker {
-    pub fn new(geometry: &ObjectGeometry, model: &KinematicModel) -> Self {
+    pub fn new(geometry: &ObjectGeometry, model: &KinematicModel, tolerance_rel: f64) -> Self {
         let parts = model.parts.len();
         let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
         for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
@@ -340,6 +350,7 @@ impl CollisionChecker {
             boxes,
             checked_pairs: Vec::new(),
             touching_at_rest: 0,
+            tolerance_m: (tolerance_rel * geometry.rest_diagonal_m) as f32,
         };
         for a in 0..parts {
             for b in a + 1..parts {
@@ -360,12 +371,22 @@ impl CollisionChecker {
         self.checked_pairs.len()
     }
 
-    /// The first checked pair of parts that interpenetrates at these part poses, if any.
+    /// The first checked pair of parts that interpenetrates deeper than the tolerance at these
+    /// part poses, if any.
     pub fn collision(&self, world_from_part: &[Iso]) -> Option<(usize, usize)> {
-        self.checked_pairs
-            .iter()
-            .copied()
-            .find(|&(a, b)| self.pair_intersects(a, b, world_from_part))
+        self.checked_pairs.iter().copied().find(|&(a, b)| {
+            self.pair_intersects(a, b, world_from_part) && self.penetration_m(a, b, world_from_part) > self.tolerance_m
+        })
+    }
+
+    /// The deepest contact between the meshes of parts `a` and `b` at these poses (m; 0 when
+    /// they only touch): parry's contact manifolds between the two triangle meshes, each
+    /// triangle pair's penetration depth.
+    pub fn penetration_m(&self, a: usize, b: usize, world_from_part: &[Iso]) -> f32 {
+        let (Some(ma), Some(mb)) = (&self.meshes[a], &self.meshes[b]) else {
+            return 0.0;
+        };
+        mesh_penetration_m(ma, &world_from_part[a].cast(), mb, &world_from_part[b].cast())
     }
 
     fn pair_intersects(&self, a: usize, b: usize, world_from_part: &[Iso]) -> bool {
@@ -379,6 +400,21 @@ impl CollisionChecker {
         }
         parry3d::query::intersection_test(&wa, ma, &wb, mb).unwrap_or(false)
     }
+}
+
+/// The deepest triangle-pair contact between two triangle meshes placed at `wa` and `wb` (m; 0
+/// when they are apart or only touch): parry's contact manifolds between the composites.
+pub fn mesh_penetration_m(ma: &TriMesh, wa: &Isometry3<f32>, mb: &TriMesh, wb: &Isometry3<f32>) -> f32 {
+    use parry3d::query::{ContactManifold, DefaultQueryDispatcher, PersistentQueryDispatcher};
+    let mut manifolds: Vec<ContactManifold<(), ()>> = Vec::new();
+    let mut workspace = None;
+    // Composite against composite is always supported; an error would leave no contact, 0.
+    let _ = DefaultQueryDispatcher.contact_manifolds(&wa.inv_mul(wb), ma, mb, 0.0, &mut manifolds, &mut workspace);
+    manifolds
+        .iter()
+        .flat_map(|m| &m.points)
+        .map(|p| -p.dist)
+        .fold(0.0, f32::max)
 }
 
 fn world_boxes_overlap(
@@ -561,5 +597,28 @@ mod tests {
         // Random order: the first tenth holds both parts in about the same proportion.
         let head = cloud.part[..n / 10].iter().filter(|&&p| p == 1).count() as f64 / (n / 10) as f64;
         assert!((head - ones / n as f64).abs() < 0.03, "{head}");
+    }
+
+    fn trimesh(soup: &TriangleSoup) -> TriMesh {
+        let v = soup.vertices.iter().map(|p| Point3::from(*p)).collect();
+        TriMesh::new(v, soup.triangles.clone()).unwrap()
+    }
+
+    // Depth by hand: a 0.6 m bar pushed `d` into the +x face of a unit box (surface meshes,
+    // as real parts are) interpenetrates by `d` (the shift that separates them); placed clear
+    // of the box it has none. The bar's end faces lie inside the box and touch no triangle of
+    // it: only the crossing side faces count, as for a real door grazing its frame.
+    #[test]
+    fn penetration_depth_of_a_bar_in_a_box() {
+        let (unit, bar) = (trimesh(&box_soup([1.0; 3])), trimesh(&box_soup([0.6, 0.2, 0.2])));
+        let place = |x: f32| Isometry3::translation(x, 0.0, 0.0);
+        for d in [0.004f32, 0.02, 0.1] {
+            let depth = mesh_penetration_m(&unit, &Isometry3::identity(), &bar, &place(0.5 + 0.3 - d));
+            assert!((depth - d).abs() < 1e-4 + 0.02 * d, "pushed {d}: depth {depth}");
+        }
+        assert_eq!(
+            mesh_penetration_m(&unit, &Isometry3::identity(), &bar, &place(0.81)),
+            0.0
+        );
     }
 }

@@ -31,6 +31,9 @@ pub struct ObjectEntry {
     pub samples: u64,
     pub rejected_draws: u64,
     pub graph_violations: u64,
+    /// The tree edges behind `graph_violations`, each explained (absent when there are none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub missing_tree_edges: Vec<crate::dataset::MissingTreeEdge>,
     /// Part pairs touching in the rest pose, which the interpenetration test cannot judge.
     pub touching_pairs_at_rest: usize,
     pub checked_pairs: usize,
