@@ -397,8 +397,8 @@ pub fn object_samples(
         out.graph_violations += violations as u64;
         for (parent, child) in graph::missing_tree_edges(&pairs, &tree) {
             let gap_m = graph::part_gap_m(&cloud, parent, child);
-            missing.entry((parent, child)).or_insert((0, gap_m)).0 += 1;
-            let entry = missing.get_mut(&(parent, child)).unwrap();
+            let entry = missing.entry((parent, child)).or_insert((0, None));
+            entry.0 += 1;
             entry.1 = match (entry.1, gap_m) {
                 (Some(x), Some(y)) => Some(x.min(y)),
                 (x, y) => x.or(y),
