@@ -24,6 +24,11 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate a trained run on a dataset's test split: the method's metrics per category.
     Eval(EvalArgs),
+    /// Check a dataset folder: manifest against files (sizes, sha256), every message decoded,
+    /// every sample's labels, tree, graph and joint values.
+    Verify(VerifyArgs),
+    /// Gather the work units of a job's shards (`generate --shard-index`) into one dataset.
+    Merge(MergeArgs),
 }
 
 /// Training stages.
@@ -190,6 +195,32 @@ pub struct GenerateArgs {
     /// Folder the procedural catalog is written to [default: urdf_cache]
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,
+    /// Complete an interrupted job in --out: run only the work units without a record (the
+    /// same job: a different setting is refused)
+    #[arg(long)]
+    pub resume: bool,
+    /// Run only this process's share of the work units (0-based; with --shard-count) [default:
+    /// JOB_COMPLETION_INDEX, or SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN, else 0]
+    #[arg(long, value_name = "I")]
+    pub shard_index: Option<usize>,
+    /// Processes the work units are split over [default: SLURM_ARRAY_TASK_COUNT, else 1]
+    #[arg(long, value_name = "N")]
+    pub shard_count: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct VerifyArgs {
+    /// A dataset folder written by `khfarm generate` or `khfarm merge`
+    pub dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The dataset folder to complete (may be one of the parts)
+    pub out: PathBuf,
+    /// Output folders of `generate --shard-index I --shard-count N` runs of the same job
+    #[arg(required = true)]
+    pub parts: Vec<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -88,6 +88,29 @@ pub struct GenerateConfig {
 
 pub const DEFAULT_CATALOG_OBJECTS: usize = 30;
 
+/// An output location as a local folder: `file://` URLs become their path; any other URL
+/// (`s3://`, `gs://`, `az://`, `http://`, ...) is refused rather than taken for a folder name.
+pub fn local_path(out: PathBuf) -> anyhow::Result<PathBuf> {
+    let text = out.to_string_lossy();
+    let Some((scheme, rest)) = text.split_once("://") else {
+        return Ok(out);
+    };
+    let valid_scheme = !scheme.is_empty()
+        && scheme.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
+        && scheme.chars().all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c));
+    if !valid_scheme {
+        return Ok(out);
+    }
+    match scheme {
+        "file" if rest.starts_with('/') => Ok(PathBuf::from(rest)),
+        "file" => bail!("--out {text}: a file:// URL needs an absolute path (file:///data/ds)"),
+        "s3" | "gs" | "az" | "abfs" | "http" | "https" => bail!(
+            "--out {text}: this khfarm writes to local folders only; object storage is not supported yet (write locally, then copy with your storage's tools)"
+        ),
+        _ => bail!("--out {text}: unknown URL scheme '{scheme}://' (a local folder or file:// URL is expected)"),
+    }
+}
+
 impl GenerateConfig {
     pub fn resolve(args: &GenerateArgs) -> anyhow::Result<Self> {
         let job = match &args.job {
@@ -109,7 +132,7 @@ impl GenerateConfig {
                 }
             }),
             input,
-            out: args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data")),
+            out: local_path(args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data")))?,
             categories: args
                 .categories
                 .clone()

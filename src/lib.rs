@@ -9,6 +9,7 @@ pub mod job;
 pub mod kinematics;
 pub mod learn;
 pub mod output;
+pub mod plan;
 pub mod render;
 pub mod scene;
 pub mod sensor;

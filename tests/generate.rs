@@ -209,7 +209,7 @@ fn job_file_and_flag_overrides() {
     assert!(on_disk < shards_before);
     std::fs::write(&job, "objets = 3\n").unwrap();
     let bad = khfarm(&["generate", "--job", job.to_str().unwrap()]);
-    assert_eq!(bad.status.code(), Some(1));
+    assert_eq!(bad.status.code(), Some(2), "a bad job file is a usage error");
     assert!(stderr(&bad).contains("unknown field `objets`"), "{}", stderr(&bad));
 }
 

@@ -280,7 +280,7 @@ fn saved_depth_agrees_with_the_fused_cloud() {
     };
     assert_success(&check, "saved_depth.py");
     let bad = khfarm(&["generate", "--save-depth", "--out", out.to_str().unwrap()]);
-    assert_eq!(bad.status.code(), Some(1));
+    assert_eq!(bad.status.code(), Some(2), "a usage error");
     assert!(stderr(&bad).contains("--save-depth needs --noisy"));
 }
 

@@ -5,6 +5,7 @@
 mod util;
 
 mod bad_input;
+mod farm;
 mod generate;
 mod inspect;
 mod scan;

@@ -16,7 +16,7 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rayon::prelude::*;
 
-use super::Outcome;
+use super::{Outcome, UsageError};
 use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
 use crate::dataset::noisy::ScanOptions;
@@ -25,6 +25,7 @@ use crate::dataset::{
 };
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
+use crate::plan::{assemble, write_durable, JobPlan, PlanError, PlannedObject, UnitRecord, PLAN_FILE, UNITS_DIR};
 use crate::render::{open as open_renderer, Renderer};
 use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
@@ -45,7 +46,8 @@ struct Planned {
 }
 
 pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
-    let config = GenerateConfig::resolve(args)?;
+    let config = GenerateConfig::resolve(args).map_err(|e| UsageError::new(format!("{e:#}")))?;
+    let shard = ShardSelection::resolve(args.shard_index, args.shard_count, |k| std::env::var(k).ok())?;
     let threads = if config.threads == 0 {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     } else {
@@ -55,14 +57,158 @@ pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
         .num_threads(threads)
         .build()
         .context("cannot start worker threads")?;
-    pool.install(|| generate(&config, threads))
+    pool.install(|| generate(&config, args.resume, shard, threads))
 }
 
-fn generate(config: &GenerateConfig, threads: usize) -> anyhow::Result<Outcome> {
+fn generate(config: &GenerateConfig, resume: bool, shard: ShardSelection, threads: usize) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     let plan = plan(config)?;
-    let run = run_plan(config, plan, threads)?;
-    report(config, run, started, threads)
+    let digest = prepare_output(config, &plan.job, resume)?;
+    let selected = plan.job.units_of_shard(shard.index, shard.count);
+    let finished: BTreeMap<usize, UnitRecord> = if resume {
+        selected
+            .iter()
+            .filter_map(|&u| UnitRecord::read_finished(&config.out, &plan.job.units[u].id, &digest).map(|r| (u, r)))
+            .collect()
+    } else {
+        BTreeMap::new()
+    };
+    if shard.count > 1 {
+        eprintln!(
+            "khfarm: shard {} of {}: {} of the plan's {} work units",
+            shard.index,
+            shard.count,
+            selected.len(),
+            plan.job.units.len()
+        );
+    }
+    if resume {
+        eprintln!(
+            "khfarm: resuming {}: {} of {} work units already finished",
+            config.out.display(),
+            finished.len(),
+            selected.len()
+        );
+    }
+    let to_run: Vec<usize> = selected.iter().copied().filter(|u| !finished.contains_key(u)).collect();
+    let run = run_plan(config, &plan, &to_run, &digest, threads)?;
+    report(config, &plan.job, &digest, run, started, threads)
+}
+
+/// Which of N processes this is (`--shard-index`/`--shard-count`, else a Kubernetes Indexed
+/// Job's `JOB_COMPLETION_INDEX` with `--shard-count`, else a Slurm array's
+/// `SLURM_ARRAY_TASK_ID` - `SLURM_ARRAY_TASK_MIN` of `SLURM_ARRAY_TASK_COUNT`; else 0 of 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShardSelection {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl ShardSelection {
+    pub fn resolve(
+        index: Option<usize>,
+        count: Option<usize>,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Self, UsageError> {
+        let number = |name: &str, value: String| -> Result<usize, UsageError> {
+            value
+                .trim()
+                .parse::<usize>()
+                .map_err(|_| UsageError::new(format!("{name}={value} is not a whole number")))
+        };
+        let (index, count) = match (index, count) {
+            (Some(i), Some(n)) => (i, n),
+            (Some(_), None) => return Err(UsageError::new("--shard-index needs --shard-count")),
+            (None, count) => {
+                if let Some(i) = env("JOB_COMPLETION_INDEX") {
+                    let n = count.ok_or_else(|| {
+                        UsageError::new(
+                            "JOB_COMPLETION_INDEX is set (a Kubernetes Indexed Job): give --shard-count, the Job's completions",
+                        )
+                    })?;
+                    (number("JOB_COMPLETION_INDEX", i)?, n)
+                } else if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
+                    let id = number("SLURM_ARRAY_TASK_ID", id)?;
+                    let min = env("SLURM_ARRAY_TASK_MIN")
+                        .map(|v| number("SLURM_ARRAY_TASK_MIN", v))
+                        .transpose()?
+                        .unwrap_or(0);
+                    let n = match count {
+                        Some(n) => n,
+                        None => number(
+                            "SLURM_ARRAY_TASK_COUNT",
+                            env("SLURM_ARRAY_TASK_COUNT").ok_or_else(|| {
+                                UsageError::new(
+                                    "SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not: give --shard-count",
+                                )
+                            })?,
+                        )?,
+                    };
+                    let index = id.checked_sub(min).ok_or_else(|| {
+                        UsageError::new(format!("SLURM_ARRAY_TASK_ID {id} is below SLURM_ARRAY_TASK_MIN {min}"))
+                    })?;
+                    (index, n)
+                } else if let Some(n) = count {
+                    return Err(UsageError::new(format!(
+                        "--shard-count {n} needs --shard-index (or JOB_COMPLETION_INDEX / SLURM_ARRAY_TASK_ID)"
+                    )));
+                } else {
+                    (0, 1)
+                }
+            }
+        };
+        if count == 0 {
+            return Err(UsageError::new("--shard-count must be at least 1"));
+        }
+        if index >= count {
+            return Err(UsageError::new(format!(
+                "shard index {index} is not below the shard count {count}"
+            )));
+        }
+        Ok(Self { index, count })
+    }
+}
+
+/// Writes `OUT/plan.json` (a new run), or checks that it is this job's (a resume: refused,
+/// naming the setting, when the configuration or the objects found differ). Returns the plan's
+/// digest, which every unit record carries.
+fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyhow::Result<String> {
+    std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
+    let path = config.out.join(PLAN_FILE);
+    if resume {
+        let stored = match JobPlan::read(&path) {
+            Ok(p) => p,
+            Err(PlanError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
+                return Err(UsageError::new(format!(
+                    "nothing to resume in {}: it has no {PLAN_FILE} (run without --resume)",
+                    config.out.display()
+                ))
+                .into())
+            }
+            Err(e) => return Err(e.into()),
+        };
+        if let Some((key, was, now)) = stored.config_difference(job) {
+            return Err(UsageError::new(format!(
+                "cannot resume {}: setting '{key}' was {was} in its {PLAN_FILE}, is {now} now",
+                config.out.display()
+            ))
+            .into());
+        }
+        if stored != *job {
+            let was: Vec<&str> = stored.objects.iter().map(|o| o.id.as_str()).collect();
+            let now: Vec<&str> = job.objects.iter().map(|o| o.id.as_str()).collect();
+            return Err(UsageError::new(format!(
+                "cannot resume {}: the objects found now ({} ) differ from its {PLAN_FILE}'s ({}): the inputs changed",
+                config.out.display(),
+                now.len(),
+                was.len()
+            ))
+            .into());
+        }
+    } else {
+        write_durable(&path, &job.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(job.digest())
 }
 
 /// A parsed URDF: the model and the defaults ingest filled in.
@@ -71,10 +217,10 @@ type ParsedObject = (KinematicModel, Vec<String>);
 /// One object's samples, or why it was skipped.
 type ObjectResult = Result<ObjectSamples, String>;
 
-/// Every object that will be sampled, in plan order, and what was skipped before sampling.
+/// The job plan (`plan.json`) and, index for index with its objects, the parsed models.
 struct Plan {
+    job: JobPlan,
     objects: Vec<Planned>,
-    skipped_objects: Vec<SkippedObject>,
     /// `--mesh-root` folders, canonical.
     mesh_roots: Vec<PathBuf>,
     /// Thread time spent parsing URDFs.
@@ -83,10 +229,8 @@ struct Plan {
 
 /// What the run wrote and counted.
 struct RunOutput {
-    shards: Vec<crate::shard::manifest::ShardEntry>,
-    objects: Vec<ObjectEntry>,
-    skipped_objects: Vec<SkippedObject>,
-    skipped_samples: Vec<SkippedSample>,
+    /// The record of every unit this process ran, by unit index.
+    records: BTreeMap<usize, UnitRecord>,
     times: StageTimes,
 }
 
@@ -205,18 +349,42 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
             skipped_objects.len()
         );
     }
-    Ok(Plan {
-        objects: planned,
+    let job = JobPlan::new(
+        serde_json::to_value(config)?,
+        planned
+            .iter()
+            .map(|p| PlannedObject {
+                id: p.source.id.clone(),
+                source: p.rel_source.clone(),
+                category: p.category.clone(),
+                split: p.split,
+                parts: p.model.parts.len(),
+            })
+            .collect(),
         skipped_objects,
+        config.poses,
+        config.shard_samples,
+    );
+    Ok(Plan {
+        job,
+        objects: planned,
         mesh_roots,
         parse_time,
     })
 }
 
-/// The run: per object in parallel batches, load meshes, draw poses, sample (clean, or noisy
-/// scans) and build the graph; write every batch's samples in plan order while the next one is
-/// computed; finish the shards.
-fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Result<RunOutput> {
+/// The run: the units given, in plan order, in batches of at least two objects per thread;
+/// a batch's objects are sampled in parallel (load meshes, draw poses, sample clean clouds or
+/// noisy scans, build the graphs) while the previous batch's units are written, each into its
+/// own shards and then its record (`units/<id>.json`, durable), so a crash loses only the units
+/// without a record.
+fn run_plan(
+    config: &GenerateConfig,
+    plan: &Plan,
+    units: &[usize],
+    digest: &str,
+    threads: usize,
+) -> anyhow::Result<RunOutput> {
     let sample_opts = SampleOptions {
         poses: config.poses,
         points: config.points,
@@ -231,31 +399,23 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
         save_depth: config.save_depth,
         ..Default::default()
     };
-    std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
-    let writers: BTreeMap<Split, SplitWriter> = [Split::Train, Split::Test]
-        .into_iter()
-        .map(|s| (s, SplitWriter::new(&config.out, s, shard_opts.clone())))
-        .collect();
-    let Plan {
-        objects: planned,
-        skipped_objects,
-        mesh_roots,
-        parse_time,
-    } = plan;
-    let total_samples = (planned.len() * config.poses) as u64;
+    let total_samples: u64 = units
+        .iter()
+        .map(|&u| (plan.job.units[u].count() * config.poses) as u64)
+        .sum();
     let progress = progress_bar(total_samples);
     let mut state = RunState {
-        writers,
-        objects: Vec::new(),
-        skipped_objects,
-        skipped_samples: Vec::new(),
+        out: &config.out,
+        shard_opts,
+        digest,
+        records: BTreeMap::new(),
         times: StageTimes {
-            parse: parse_time,
+            parse: plan.parse_time,
             ..Default::default()
         },
         progress: &progress,
-        objects_done: 0,
-        total_objects: planned.len(),
+        units_done: 0,
+        total_units: units.len(),
         poses: config.poses,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each object.
@@ -267,7 +427,7 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
         ..Default::default()
     };
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
-    if config.noisy {
+    if config.noisy && !units.is_empty() {
         let first = open_renderer(config.renderer);
         eprintln!(
             "khfarm: noisy scans: {} views, sensor {:?}, renderer {}",
@@ -277,12 +437,13 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
         );
         renderers.lock().unwrap().push(first);
     }
-    let compute = |chunk: &[Planned]| -> Vec<ObjectResult> {
-        chunk
+    let compute = |objects: &[usize]| -> Vec<ObjectResult> {
+        objects
             .par_iter()
-            .map(|p| {
+            .map(|&i| {
+                let p = &plan.objects[i];
                 let mut roots = vec![p.source.root.clone()];
-                roots.extend(mesh_roots.iter().cloned());
+                roots.extend(plan.mesh_roots.iter().cloned());
                 let clock = Instant::now();
                 let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
                 let load_meshes = clock.elapsed();
@@ -316,87 +477,84 @@ fn run_plan(config: &GenerateConfig, plan: Plan, threads: usize) -> anyhow::Resu
             })
             .collect()
     };
-    // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
-    // Saved depth is about 10 MB a sample: keep fewer objects in flight.
+    // Batches of whole units, at least `batch` objects each (saved depth is about 10 MB a
+    // sample: fewer objects in flight).
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let mut pending: Option<(&[Planned], Vec<ObjectResult>)> = None;
-    for chunk in planned.chunks(batch) {
+    let mut batches: Vec<Vec<usize>> = Vec::new();
+    for &u in units {
+        match batches.last_mut() {
+            Some(b) if b.iter().map(|&u| plan.job.units[u].count()).sum::<usize>() < batch => b.push(u),
+            _ => batches.push(vec![u]),
+        }
+    }
+    // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
+    let mut pending: Option<(&[usize], Vec<ObjectResult>)> = None;
+    for units in &batches {
+        let objects: Vec<usize> = units
+            .iter()
+            .flat_map(|&u| plan.job.units[u].objects.iter().copied())
+            .collect();
         let (written, results) = rayon::join(
-            || pending.take().map_or(Ok(()), |(c, r)| state.write_batch(c, r)),
-            || compute(chunk),
+            || pending.take().map_or(Ok(()), |(u, r)| state.write_units(plan, u, r)),
+            || compute(&objects),
         );
         written?;
-        pending = Some((chunk, results));
+        pending = Some((units, results));
     }
-    if let Some((c, r)) = pending.take() {
-        state.write_batch(c, r)?;
+    if let Some((u, r)) = pending.take() {
+        state.write_units(plan, u, r)?;
     }
-    let RunState {
-        writers,
-        objects,
-        skipped_objects,
-        skipped_samples,
-        mut times,
-        ..
-    } = state;
     progress.finish_and_clear();
-    let clock = Instant::now();
-    let mut shards = Vec::new();
-    for (_, writer) in writers {
-        shards.extend(writer.finish()?);
-    }
-    times.write += clock.elapsed();
     Ok(RunOutput {
-        shards,
-        objects,
-        skipped_objects,
-        skipped_samples,
-        times,
+        records: state.records,
+        times: state.times,
     })
 }
 
-/// The report: the manifest (written last, atomically), the summary lines and the outcome.
-fn report(config: &GenerateConfig, run: RunOutput, started: Instant, threads: usize) -> anyhow::Result<Outcome> {
-    let RunOutput {
-        shards,
-        objects,
-        mut skipped_objects,
-        skipped_samples,
-        times,
-    } = run;
-    remove_stale_shards(&config.out, &shards)?;
-    skipped_objects.sort_by(|a, b| a.id.cmp(&b.id));
-    let split_samples = |s: Split| shards.iter().filter(|x| x.split == s).map(|x| x.samples).sum::<u64>();
-    let totals = Totals {
-        objects: objects.len(),
-        train_objects: objects.iter().filter(|o| o.split == Split::Train).count(),
-        test_objects: objects.iter().filter(|o| o.split == Split::Test).count(),
-        train_samples: split_samples(Split::Train),
-        test_samples: split_samples(Split::Test),
-        rejected_draws: objects.iter().map(|o| o.rejected_draws).sum(),
-        graph_violations: objects.iter().map(|o| o.graph_violations).sum(),
-        skipped_objects: skipped_objects.len(),
-        skipped_samples: skipped_samples.len(),
-    };
-    let manifest = Manifest {
-        format: FORMAT.into(),
-        format_version: FORMAT_VERSION,
-        khfarm_version: env!("CARGO_PKG_VERSION").into(),
-        seed: config.seed,
-        config: serde_json::to_value(config)?,
-        totals: totals.clone(),
-        shards,
-        objects,
-        skipped_objects,
-        skipped_samples,
-    };
-    let manifest_path = config.out.join("manifest.json");
-    let mut text = serde_json::to_string_pretty(&manifest)?;
-    text.push('\n');
-    write_atomic(&manifest_path, text.as_bytes())
-        .with_context(|| format!("cannot write {}", manifest_path.display()))?;
-
+/// The report: when every unit of the plan has its record in OUT (this process's and any
+/// other's), the manifest (assembled from the records in plan order, written last,
+/// atomically), stale shards removed; else what is left to run. Then the summary lines and the
+/// outcome.
+fn report(
+    config: &GenerateConfig,
+    job: &JobPlan,
+    digest: &str,
+    run: RunOutput,
+    started: Instant,
+    threads: usize,
+) -> anyhow::Result<Outcome> {
+    let RunOutput { mut records, times } = run;
+    let ran_here = records.len();
+    let mut missing = Vec::new();
+    for (u, unit) in job.units.iter().enumerate() {
+        if let std::collections::btree_map::Entry::Vacant(e) = records.entry(u) {
+            match UnitRecord::read_finished(&config.out, &unit.id, digest) {
+                Some(r) => {
+                    e.insert(r);
+                }
+                None => missing.push(unit.id.as_str()),
+            }
+        }
+    }
     let secs = started.elapsed().as_secs_f64();
+    if !missing.is_empty() {
+        eprintln!(
+            "khfarm: {ran_here} work units written in {secs:.1} s ({threads} threads); {} of {} units are not in {} yet ({}{}): the manifest is written once every unit has run (`khfarm merge` gathers the parts of other machines)",
+            missing.len(),
+            job.units.len(),
+            config.out.display(),
+            missing.iter().take(3).copied().collect::<Vec<_>>().join(", "),
+            if missing.len() > 3 { ", ..." } else { "" }
+        );
+        let skipped = records
+            .values()
+            .any(|r| !r.skipped_objects.is_empty() || !r.skipped_samples.is_empty());
+        return Ok(if skipped { Outcome::Partial } else { Outcome::Success });
+    }
+    let records: Vec<UnitRecord> = records.into_values().collect();
+    let manifest_path = write_manifest(&config.out, job, &records)?;
+    let manifest = Manifest::read(&manifest_path)?;
+    let totals = manifest.totals;
     let samples = totals.train_samples + totals.test_samples;
     eprintln!(
         "khfarm: {} objects ({} train, {} test), {} samples ({} train, {} test) in {:.1} s ({:.1} samples/s, {} threads) -> {}",
@@ -417,7 +575,7 @@ fn report(config: &GenerateConfig, run: RunOutput, started: Instant, threads: us
     );
     if config.timings {
         let total: f64 = times.rows().iter().map(|r| r.1).sum();
-        eprintln!("khfarm: thread time by stage (all threads, summed):");
+        eprintln!("khfarm: thread time by stage (all threads, summed; units run by this process):");
         for (stage, secs) in times.rows() {
             eprintln!(
                 "  {stage:<36} {secs:>9.3} s {:>6.1}%  {:>8.3} ms/sample",
@@ -439,83 +597,168 @@ fn report(config: &GenerateConfig, run: RunOutput, started: Instant, threads: us
     })
 }
 
+/// Assembles `OUT/manifest.json` from every unit's record (plan order) and writes it
+/// atomically, after removing shards that no record names. Shared by `generate` and `merge`.
+pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyhow::Result<PathBuf> {
+    let (shards, mut objects, unit_skips, mut skipped_samples) = assemble(records);
+    // Objects in plan order (sorted by id), whichever split's unit holds them.
+    let order: std::collections::HashMap<&str, usize> = job
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| (o.id.as_str(), i))
+        .collect();
+    objects.sort_by_key(|o| order.get(o.id.as_str()).copied());
+    skipped_samples.sort_by_key(|s| (order.get(s.object.as_str()).copied(), s.pose));
+    remove_stale_shards(out, &shards, records)?;
+    let mut skipped_objects = job.skipped_objects.clone();
+    skipped_objects.extend(unit_skips);
+    skipped_objects.sort_by(|a, b| a.id.cmp(&b.id));
+    let split_samples = |s: Split| shards.iter().filter(|x| x.split == s).map(|x| x.samples).sum::<u64>();
+    let totals = Totals {
+        objects: objects.len(),
+        train_objects: objects.iter().filter(|o| o.split == Split::Train).count(),
+        test_objects: objects.iter().filter(|o| o.split == Split::Test).count(),
+        train_samples: split_samples(Split::Train),
+        test_samples: split_samples(Split::Test),
+        rejected_draws: objects.iter().map(|o| o.rejected_draws).sum(),
+        graph_violations: objects.iter().map(|o| o.graph_violations).sum(),
+        skipped_objects: skipped_objects.len(),
+        skipped_samples: skipped_samples.len(),
+    };
+    let manifest = Manifest {
+        format: FORMAT.into(),
+        format_version: FORMAT_VERSION,
+        khfarm_version: env!("CARGO_PKG_VERSION").into(),
+        seed: job.config.get("seed").and_then(|s| s.as_u64()).unwrap_or(0),
+        config: job.config.clone(),
+        totals,
+        shards,
+        objects,
+        skipped_objects,
+        skipped_samples,
+    };
+    let manifest_path = out.join("manifest.json");
+    let mut text = serde_json::to_string_pretty(&manifest)?;
+    text.push('\n');
+    write_atomic(&manifest_path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    Ok(manifest_path)
+}
+
 /// What the writing side of the run accumulates, in plan order.
 struct RunState<'a> {
-    writers: BTreeMap<Split, SplitWriter>,
-    objects: Vec<ObjectEntry>,
-    skipped_objects: Vec<SkippedObject>,
-    skipped_samples: Vec<SkippedSample>,
+    out: &'a Path,
+    shard_opts: ShardOptions,
+    digest: &'a str,
+    records: BTreeMap<usize, UnitRecord>,
     times: StageTimes,
     progress: &'a ProgressBar,
-    objects_done: usize,
-    total_objects: usize,
+    units_done: usize,
+    total_units: usize,
     poses: usize,
 }
 
 impl RunState<'_> {
-    fn write_batch(&mut self, chunk: &[Planned], results: Vec<ObjectResult>) -> anyhow::Result<()> {
-        for (p, result) in chunk.iter().zip(results) {
-            self.objects_done += 1;
-            match result {
-                Err(reason) => {
-                    self.progress
-                        .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
-                    self.skipped_objects.push(SkippedObject {
-                        id: p.source.id.clone(),
-                        source: p.rel_source.clone(),
-                        reason,
-                    });
-                }
-                Ok(mut result) => {
-                    let clock = Instant::now();
-                    let writer = self.writers.get_mut(&p.split).unwrap();
-                    for sample in &result.samples {
-                        writer
-                            .write(sample)
-                            .with_context(|| format!("writing {}", p.source.id))?;
-                    }
-                    result.times.write = clock.elapsed();
-                    self.times += result.times;
-                    for (pose, reason) in &result.skipped {
-                        self.skipped_samples.push(SkippedSample {
-                            object: p.source.id.clone(),
-                            pose: *pose,
-                            reason: reason.clone(),
-                        });
-                    }
-                    for m in &result.missing_tree_edges {
-                        self.progress.suspend(|| {
-                            eprintln!(
-                                "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
-                                p.source.id,
-                                m.parent_link,
-                                m.child_link,
-                                m.samples,
-                                result.samples.len(),
-                                m.reason
-                            )
-                        });
-                    }
-                    self.objects.push(ObjectEntry {
-                        id: p.source.id.clone(),
-                        category: p.category.clone(),
-                        source: p.rel_source.clone(),
-                        split: p.split,
-                        parts: p.model.parts.len(),
-                        samples: result.samples.len() as u64,
-                        rejected_draws: result.rejected_draws,
-                        graph_violations: result.graph_violations,
-                        missing_tree_edges: result.missing_tree_edges.clone(),
-                        touching_pairs_at_rest: result.touching_pairs_at_rest,
-                        checked_pairs: result.checked_pairs,
-                        filled_defaults: p.filled_defaults.clone(),
-                    });
-                }
+    /// Writes the shards and then the record of each unit of a batch; `results` holds the
+    /// units' objects in order.
+    fn write_units(&mut self, plan: &Plan, units: &[usize], results: Vec<ObjectResult>) -> anyhow::Result<()> {
+        let mut results = results.into_iter();
+        for &u in units {
+            let unit = &plan.job.units[u];
+            let mut writer =
+                SplitWriter::numbered_from(self.out, unit.split, self.shard_opts.clone(), unit.first_shard);
+            let mut record = UnitRecord {
+                unit: unit.id.clone(),
+                plan: self.digest.to_string(),
+                shards: Vec::new(),
+                objects: Vec::new(),
+                skipped_objects: Vec::new(),
+                skipped_samples: Vec::new(),
+            };
+            for &i in &unit.objects {
+                let result = results.next().expect("one result per object");
+                self.write_object(&plan.objects[i], result, &mut writer, &mut record)?;
             }
-            self.progress.inc(self.poses as u64);
+            let clock = Instant::now();
+            record.shards = writer
+                .finish()
+                .with_context(|| format!("writing work unit {}", unit.id))?;
+            record
+                .write(self.out)
+                .with_context(|| format!("cannot record work unit {} in {}", unit.id, self.out.display()))?;
+            self.times.write += clock.elapsed();
+            self.records.insert(u, record);
+            self.units_done += 1;
             self.progress
-                .set_message(format!("{}/{} objects", self.objects_done, self.total_objects));
+                .set_message(format!("{}/{} units", self.units_done, self.total_units));
         }
+        Ok(())
+    }
+
+    fn write_object(
+        &mut self,
+        p: &Planned,
+        result: ObjectResult,
+        writer: &mut SplitWriter,
+        record: &mut UnitRecord,
+    ) -> anyhow::Result<()> {
+        match result {
+            Err(reason) => {
+                self.progress
+                    .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
+                record.skipped_objects.push(SkippedObject {
+                    id: p.source.id.clone(),
+                    source: p.rel_source.clone(),
+                    reason,
+                });
+            }
+            Ok(mut result) => {
+                let clock = Instant::now();
+                for sample in &result.samples {
+                    writer
+                        .write(sample)
+                        .with_context(|| format!("writing {}", p.source.id))?;
+                }
+                result.times.write = clock.elapsed();
+                self.times += result.times;
+                for (pose, reason) in &result.skipped {
+                    record.skipped_samples.push(SkippedSample {
+                        object: p.source.id.clone(),
+                        pose: *pose,
+                        reason: reason.clone(),
+                    });
+                }
+                for m in &result.missing_tree_edges {
+                    self.progress.suspend(|| {
+                        eprintln!(
+                            "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
+                            p.source.id,
+                            m.parent_link,
+                            m.child_link,
+                            m.samples,
+                            result.samples.len(),
+                            m.reason
+                        )
+                    });
+                }
+                record.objects.push(ObjectEntry {
+                    id: p.source.id.clone(),
+                    category: p.category.clone(),
+                    source: p.rel_source.clone(),
+                    split: p.split,
+                    parts: p.model.parts.len(),
+                    samples: result.samples.len() as u64,
+                    rejected_draws: result.rejected_draws,
+                    graph_violations: result.graph_violations,
+                    missing_tree_edges: result.missing_tree_edges.clone(),
+                    touching_pairs_at_rest: result.touching_pairs_at_rest,
+                    checked_pairs: result.checked_pairs,
+                    filled_defaults: p.filled_defaults.clone(),
+                });
+            }
+        }
+        self.progress.inc(self.poses as u64);
         Ok(())
     }
 }
@@ -542,17 +785,29 @@ fn relative(path: &Path, root: &Path) -> String {
     format!("{root_name}/{}", rel.display())
 }
 
-/// Shards a previous run left behind that this run did not write.
-fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry]) -> anyhow::Result<()> {
-    for split in [Split::Train, Split::Test] {
-        let dir = out.join(split.name());
-        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+/// Shards a previous run left behind that this run did not write, and the temporary files of
+/// writes a crash interrupted (shards and unit records).
+fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry], records: &[UnitRecord]) -> anyhow::Result<()> {
+    let stale = |dir: &str, name: &str| {
+        let rel = format!("{dir}/{name}");
+        if dir == UNITS_DIR && !name.starts_with('.') {
+            return !records.iter().any(|r| format!("{}.json", r.unit) == name);
+        }
+        let old_shard = dir != UNITS_DIR
+            && name.starts_with("shard-")
+            && name.ends_with(".mcap")
+            && !shards.iter().any(|s| s.path == rel);
+        old_shard || (name.starts_with('.') && name.ends_with(".tmp"))
+    };
+    for dir in [Split::Train.name(), Split::Test.name(), UNITS_DIR] {
+        let Ok(entries) = std::fs::read_dir(out.join(dir)) else {
+            continue;
+        };
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().to_string();
-            let rel = format!("{}/{name}", split.name());
-            if name.starts_with("shard-") && name.ends_with(".mcap") && !shards.iter().any(|s| s.path == rel) {
+            if stale(dir, &name) {
                 std::fs::remove_file(e.path())
-                    .with_context(|| format!("cannot remove stale shard {}", e.path().display()))?;
+                    .with_context(|| format!("cannot remove stale file {}", e.path().display()))?;
             }
         }
     }

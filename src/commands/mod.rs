@@ -3,8 +3,10 @@
 pub mod eval;
 pub mod generate;
 pub mod inspect;
+pub mod merge;
 pub mod scan;
 pub mod train;
+pub mod verify;
 
 use crate::cli::{Cli, Command};
 
@@ -34,6 +36,8 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Scan(args) => scan::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Verify(args) => verify::run(&args),
+        Command::Merge(args) => merge::run(&args),
     }
 }
 

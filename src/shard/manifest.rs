@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::Split;
 
 pub const FORMAT: &str = "khfarm-shards";
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: a sample's log time counts within its shard (1: within its split).
+pub const FORMAT_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ShardEntry {

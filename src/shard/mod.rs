@@ -1,7 +1,8 @@
 //! The only MCAP code: sharded writers for samples, the message schemas, the manifest.
 //!
 //! Per sample, three messages at log time `index` seconds (`index` counts samples within the
-//! split, so times never come from the wall clock):
+//! shard, so times never come from the wall clock and a shard's bytes depend only on its own
+//! samples: a work unit writes its shards without knowing what other units wrote):
 //! - `/cloud`: `foxglove.PointCloud` (protobuf), fields x, y, z (FLOAT32), instance (UINT16),
 //!   motion (UINT8), 15 bytes a point, in the object (root link) frame;
 //! - `/kinematics`: JSON (schema `khfarm.Kinematics`, JSON Schema in `KINEMATICS_SCHEMA`);
@@ -85,24 +86,33 @@ struct OpenShard {
     first_sample: u64,
 }
 
-/// Writes one split's samples into `dir/shard-NNNNN.mcap`, in the order given.
+/// Writes samples of one split into `dir/shard-NNNNN.mcap`, in the order given, numbering
+/// shards from `first_shard` (a work unit's first planned shard).
 pub struct SplitWriter {
     out_root: PathBuf,
     split: Split,
     opts: ShardOptions,
     open: Option<OpenShard>,
     next_index: u64,
+    first_shard: u32,
     shards: Vec<ShardEntry>,
 }
 
 impl SplitWriter {
     pub fn new(out_root: &Path, split: Split, opts: ShardOptions) -> Self {
+        Self::numbered_from(out_root, split, opts, 0)
+    }
+
+    /// A writer whose first shard is `shard-{first_shard}`; its entries' `first_sample` count
+    /// from 0 (the manifest offsets them by the samples of the split's earlier units).
+    pub fn numbered_from(out_root: &Path, split: Split, opts: ShardOptions, first_shard: u32) -> Self {
         Self {
             out_root: out_root.to_path_buf(),
             split,
             opts,
             open: None,
             next_index: 0,
+            first_shard,
             shards: Vec::new(),
         }
     }
@@ -115,8 +125,8 @@ impl SplitWriter {
         if self.open.is_none() {
             self.open = Some(self.start_shard()?);
         }
-        let index = self.next_index;
         let shard = self.open.as_mut().unwrap();
+        let index = shard.samples as u64;
         let mcap_err = |source| ShardError::Mcap {
             path: shard.tmp.clone(),
             source,
@@ -176,7 +186,7 @@ impl SplitWriter {
             path: dir.clone(),
             source,
         })?;
-        let name = format!("shard-{:05}.mcap", self.shards.len());
+        let name = format!("shard-{:05}.mcap", self.first_shard as usize + self.shards.len());
         let path = dir.join(&name);
         let tmp = dir.join(format!(".{name}.tmp"));
         let file = File::create(&tmp).map_err(|source| ShardError::Io {

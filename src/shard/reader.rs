@@ -245,7 +245,11 @@ mod tests {
         }
         assert_eq!(read.len(), 3);
         for (i, (r, s)) in read.iter().zip(&samples).enumerate() {
-            assert_eq!(r.log_time, i as u64 * 1_000_000_000);
+            assert_eq!(
+                r.log_time,
+                (i % 2) as u64 * 1_000_000_000,
+                "log times count within a shard"
+            );
             assert_eq!(r.record, s.record);
             assert_eq!(r.cloud, s.cloud);
             assert_eq!(r.frames.len(), model.links.len() - 1);

@@ -5,8 +5,9 @@
 //! in order decompresses each chunk once; a random read costs a chunk (about 6 ms for the
 //! default 4 MiB chunks on the 2-core VM).
 //!
-//! Sample `i` of a split has log time `i` s (docs/FORMAT.md), which is how a sample is found in
-//! the chunk indexes without reading message indexes.
+//! Sample `k` of a shard has log time `k` s (format version 2; in version 1 it was the sample's
+//! index within the split, still read), which is how a sample is found in the chunk indexes
+//! without reading message indexes (docs/FORMAT.md).
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -36,6 +37,8 @@ struct ChunkSpan {
 struct ShardIndex {
     path: PathBuf,
     first: usize,
+    /// Split index of the sample at log time 0: `first` (format 2) or 0 (format 1).
+    time_origin: usize,
     samples: usize,
     topics: HashMap<u16, String>,
     chunks: Vec<ChunkSpan>,
@@ -123,13 +126,18 @@ impl SplitReader {
                 .into());
             }
             let summary = read_summary(&path)?;
+            let time_origin = if manifest.format_version >= 2 {
+                shard.first_sample as usize
+            } else {
+                0
+            };
             let topics = summary.channels.iter().map(|(&id, c)| (id, c.topic.clone())).collect();
             let mut chunks: Vec<ChunkSpan> = summary
                 .chunk_indexes
                 .iter()
                 .map(|c| ChunkSpan {
-                    first: (c.message_start_time / NS_PER_SAMPLE) as usize,
-                    last: (c.message_end_time / NS_PER_SAMPLE) as usize,
+                    first: time_origin + (c.message_start_time / NS_PER_SAMPLE) as usize,
+                    last: time_origin + (c.message_end_time / NS_PER_SAMPLE) as usize,
                     offset: c.chunk_start_offset,
                     length: c.chunk_length,
                 })
@@ -149,6 +157,7 @@ impl SplitReader {
             shards.push(ShardIndex {
                 path,
                 first,
+                time_origin,
                 samples,
                 topics,
                 chunks,
@@ -206,7 +215,7 @@ impl SplitReader {
         }
         let shard = self.shards.partition_point(|s| s.first + s.samples <= index);
         let s = &self.shards[shard];
-        let log_time = index as u64 * NS_PER_SAMPLE;
+        let log_time = (index - s.time_origin) as u64 * NS_PER_SAMPLE;
         let mut builder = SampleBuilder::default();
         let mut cache = self.last_chunk.lock().unwrap_or_else(|e| e.into_inner());
         for (k, _) in s
@@ -298,7 +307,7 @@ mod tests {
         }
         let shards = writer.finish().unwrap();
         let totals = serde_json::json!({ "objects": 1, "train_objects": 1, "test_objects": 0, "train_samples": 5, "test_samples": 0, "rejected_draws": 0, "graph_violations": 0, "skipped_objects": 0, "skipped_samples": 0 });
-        let manifest = serde_json::json!({ "format": "khfarm-shards", "format_version": 1, "khfarm_version": "test", "seed": 5, "config": {}, "totals": totals, "shards": shards, "objects": [], "skipped_objects": [], "skipped_samples": [] });
+        let manifest = serde_json::json!({ "format": "khfarm-shards", "format_version": 2, "khfarm_version": "test", "seed": 5, "config": {}, "totals": totals, "shards": shards, "objects": [], "skipped_objects": [], "skipped_samples": [] });
         std::fs::write(out.join("manifest.json"), serde_json::to_string(&manifest).unwrap()).unwrap();
         samples
     }
@@ -320,7 +329,8 @@ mod tests {
         );
         for i in [4, 0, 2, 3, 1, 2] {
             let got = data.get(i).unwrap();
-            assert_eq!(got.log_time, i as u64 * NS_PER_SAMPLE);
+            // Log times count within each shard (3 samples, then 2).
+            assert_eq!(got.log_time, (i % 3) as u64 * NS_PER_SAMPLE);
             assert_eq!(got.record, samples[i].record);
             assert_eq!(got.cloud, samples[i].cloud);
         }
