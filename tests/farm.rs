@@ -365,3 +365,125 @@ fn urls_are_not_folders() {
     assert_success(&run(generate_cmd(Path::new(&url), &cache, &[])), "file:// URL");
     assert!(local.join("manifest.json").exists());
 }
+
+/// The job the deploy files' tests run: the same small catalog job as above, as a job file.
+fn write_job_file(dir: &Path) -> PathBuf {
+    let job = dir.join("job.toml");
+    std::fs::write(&job, "objects = 10\nposes = 4\npoints = 600\nshard_samples = 8\n").unwrap();
+    job
+}
+
+fn merge_and_compare(parts: &[PathBuf], reference: &Path, merged: &Path, what: &str) {
+    let mut args = vec!["merge".to_string(), merged.display().to_string()];
+    args.extend(parts.iter().map(|p| p.display().to_string()));
+    let out = Command::new(khfarm_bin()).args(&args).output().unwrap();
+    assert_success(&out, &format!("merge of the {what} parts"));
+    assert_same_tree(reference, merged, what);
+}
+
+/// PATH with the khfarm under test first, as the deploy files call `khfarm`.
+fn path_with_khfarm() -> String {
+    format!(
+        "{}:{}",
+        khfarm_bin().parent().unwrap().display(),
+        std::env::var("PATH").unwrap_or_default()
+    )
+}
+
+// The shipped Kubernetes Indexed Job and Slurm array run here as their schedulers would run
+// them: the Job's container command (parsed from the YAML) once per completion index with
+// JOB_COMPLETION_INDEX, the sbatch script once per array task with Slurm's variables. Their
+// parts merge into the single-process output of the same job.
+#[test]
+fn deploy_files_run_the_commands_tested_here() {
+    let tmp = tempfile::tempdir().unwrap();
+    let job = write_job_file(tmp.path());
+    let reference = tmp.path().join("reference");
+    let out = khfarm(&[
+        "generate",
+        "--job",
+        job.to_str().unwrap(),
+        "--out",
+        reference.to_str().unwrap(),
+        "--cache",
+        tmp.path().join("cache").to_str().unwrap(),
+    ]);
+    assert_success(&out, "single process");
+
+    let yaml = repo_root().join("deploy/kubernetes/generate-indexed-job.yaml");
+    let parsed = Command::new("python3")
+        .args([
+            "-c",
+            "import json, sys, yaml; print(json.dumps(yaml.safe_load(open(sys.argv[1]))))",
+            yaml.to_str().unwrap(),
+        ])
+        .output()
+        .expect("python3 runs");
+    assert_success(&parsed, "PyYAML reads the Job");
+    let spec: serde_json::Value = serde_json::from_slice(&parsed.stdout).unwrap();
+    assert_eq!(spec["kind"], "Job");
+    assert_eq!(spec["spec"]["completionMode"], "Indexed");
+    let completions = spec["spec"]["completions"].as_u64().unwrap() as usize;
+    let container = &spec["spec"]["template"]["spec"]["containers"][0];
+    assert_eq!(container["command"], serde_json::json!(["/bin/sh", "-c"]));
+    let script = container["args"][0].as_str().unwrap().to_string();
+    assert!(
+        script.contains(&format!("--shard-count {completions}")),
+        "the shard count is the Job's completions: {script}"
+    );
+    let data = tmp.path().join("k8s");
+    let script = script
+        .replace("/jobs/job.toml", job.to_str().unwrap())
+        .replace("/data/", &format!("{}/", data.display()))
+        .replace("/tmp/urdf_cache", tmp.path().join("k8s-cache").to_str().unwrap());
+    for index in 0..completions {
+        let out = Command::new("/bin/sh")
+            .args(["-c", &script])
+            .env("PATH", path_with_khfarm())
+            .env("JOB_COMPLETION_INDEX", index.to_string())
+            .env_remove("SLURM_ARRAY_TASK_ID")
+            .output()
+            .unwrap();
+        assert_success(&out, &format!("the Job's pod {index}"));
+    }
+    // A retried pod finds its part and resumes it.
+    let out = Command::new("/bin/sh")
+        .args(["-c", &script])
+        .env("PATH", path_with_khfarm())
+        .env("JOB_COMPLETION_INDEX", "1")
+        .output()
+        .unwrap();
+    assert_success(&out, "a retried pod");
+    assert!(stderr(&out).contains("resuming"), "{}", stderr(&out));
+    let parts: Vec<PathBuf> = (0..completions).map(|i| data.join(format!("part-{i}"))).collect();
+    merge_and_compare(&parts, &reference, &tmp.path().join("k8s-merged"), "Kubernetes");
+
+    let sbatch = repo_root().join("deploy/slurm/generate.sbatch");
+    let text = std::fs::read_to_string(&sbatch).unwrap();
+    let array = text
+        .lines()
+        .find_map(|l| l.strip_prefix("#SBATCH --array="))
+        .expect("an array job");
+    let (lo, hi) = array.split_once('-').unwrap();
+    let (lo, hi): (usize, usize) = (lo.parse().unwrap(), hi.parse().unwrap());
+    let work = tmp.path().join("slurm");
+    std::fs::create_dir_all(&work).unwrap();
+    for task in lo..=hi {
+        let out = Command::new("bash")
+            .arg(&sbatch)
+            .current_dir(&work)
+            .env("PATH", path_with_khfarm())
+            .env("JOB", &job)
+            .env("TMPDIR", tmp.path())
+            .env("SLURM_ARRAY_TASK_ID", task.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", lo.to_string())
+            .env("SLURM_ARRAY_TASK_COUNT", (hi - lo + 1).to_string())
+            .env("SLURM_CPUS_PER_TASK", "2")
+            .env_remove("JOB_COMPLETION_INDEX")
+            .output()
+            .unwrap();
+        assert_success(&out, &format!("array task {task}"));
+    }
+    let parts: Vec<PathBuf> = (lo..=hi).map(|i| work.join(format!("part-{i}"))).collect();
+    merge_and_compare(&parts, &reference, &tmp.path().join("slurm-merged"), "Slurm");
+}
