@@ -487,3 +487,61 @@ fn deploy_files_run_the_commands_tested_here() {
     let parts: Vec<PathBuf> = (lo..=hi).map(|i| work.join(format!("part-{i}"))).collect();
     merge_and_compare(&parts, &reference, &tmp.path().join("slurm-merged"), "Slurm");
 }
+
+// A full disk ends the job with a clear one-line error (exit 1) and no manifest; once there is
+// space again, --resume completes it to the uninterrupted bytes. The disk is a small tmpfs
+// (needs root, as on the CI machine; elsewhere the test says it skipped).
+#[test]
+fn a_full_disk_is_an_error_and_resumes_once_there_is_space() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let reference = tmp.path().join("reference");
+    assert_success(&run(generate_cmd(&reference, &cache, &[])), "uninterrupted generate");
+    let bytes: usize = tree_bytes(&reference).iter().map(|(_, b)| b.len()).sum();
+    let disk = tmp.path().join("disk");
+    std::fs::create_dir_all(&disk).unwrap();
+    let mount = |opts: &str| {
+        Command::new("mount")
+            .args(["-t", "tmpfs", "-o", opts, "tmpfs", disk.to_str().unwrap()])
+            .output()
+    };
+    let size = format!("size={}k", (bytes / 2).div_ceil(4096) * 4);
+    match mount(&size) {
+        Ok(o) if o.status.success() => {}
+        other => {
+            let root = Command::new("id")
+                .arg("-u")
+                .output()
+                .map(|o| o.stdout == b"0\n")
+                .unwrap_or(false);
+            assert!(!root, "running as root but cannot mount a tmpfs: {other:?}");
+            eprintln!("SKIP: cannot mount a tmpfs without root");
+            return;
+        }
+    }
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(self.0).output();
+        }
+    }
+    let _unmount = Unmount(&disk);
+    let out_dir = disk.join("ds");
+    let out = run(generate_cmd(&out_dir, &cache, &[]));
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    let line = err.lines().find(|l| l.contains("error")).unwrap_or_default();
+    assert!(
+        line.contains("No space left on device") && line.contains(disk.to_str().unwrap()),
+        "{err}"
+    );
+    assert!(!out_dir.join("manifest.json").exists());
+    let remount = Command::new("mount")
+        .args(["-o", "remount,size=64m", disk.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_success(&remount, "remount with space");
+    let out = run(generate_cmd(&out_dir, &cache, &["--resume"]));
+    assert_success(&out, "resume once there is space");
+    assert_same_tree(&reference, &out_dir, "resumed after a full disk");
+}
