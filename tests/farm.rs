@@ -545,3 +545,16 @@ fn a_full_disk_is_an_error_and_resumes_once_there_is_space() {
     assert_success(&out, "resume once there is space");
     assert_same_tree(&reference, &out_dir, "resumed after a full disk");
 }
+
+// examples/torch_dataset.py splits shards over ranks and DataLoader workers so that every
+// sample comes once per epoch (checked with numpy and the MCAP packages, no torch).
+#[test]
+fn torch_dataset_yields_each_sample_once_per_epoch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("d");
+    assert_success(&run(generate_cmd(&dir, &tmp.path().join("cache"), &[])), "generate");
+    let Some(out) = python_oracle("tests/oracle/torch_split.py", &[dir.to_str().unwrap()]) else {
+        return;
+    };
+    assert_success(&out, "torch_split.py");
+}

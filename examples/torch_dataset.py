@@ -1,0 +1,125 @@
+#!/usr/bin/env python3
+"""A PyTorch IterableDataset over a khfarm dataset folder, with the public MCAP packages only.
+
+    pip install mcap mcap-protobuf-support numpy torch
+    from torch_dataset import KhfarmDataset
+    ds = KhfarmDataset("data/", split="train", seed=0)
+    for epoch in range(E):
+        ds.set_epoch(epoch)
+        for sample in torch.utils.data.DataLoader(ds, batch_size=None, num_workers=4): ...
+
+Shards are split across DataLoader workers and distributed ranks (torch.distributed, when
+initialised): each epoch the manifest's shards are shuffled with (seed, epoch), and worker w of
+rank r of R ranks x W workers takes every (R * W)-th shard from position r * W + w, so every
+sample is yielded exactly once per epoch over all of them; samples within a shard are shuffled
+with (seed, epoch, shard). Only the manifest's shards are read (verified against its sha256
+when `verify=True`), so a dataset that is still being written is never read half-way.
+
+Without torch the same class is a plain iterable (the splitting is `assign_shards`, tested
+with numpy alone); `rank`, `world_size`, `worker_id` and `num_workers` may be given explicitly.
+"""
+import hashlib
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from read_shards import iter_samples  # noqa: E402
+
+try:
+    import torch
+    from torch.utils.data import IterableDataset as _Base
+except ImportError:  # the splitting works (and is tested) without torch
+    torch = None
+    _Base = object
+
+
+def assign_shards(shards, seed, epoch, rank, world_size, worker_id, num_workers, shuffle=True):
+    """The shards (manifest entries) one worker of one rank reads in this epoch, in order.
+
+    Every shard goes to exactly one (rank, worker) pair; the same arguments give the same
+    answer on every machine."""
+    if not (0 <= rank < world_size and 0 <= worker_id < num_workers):
+        raise ValueError(f"rank {rank} of {world_size}, worker {worker_id} of {num_workers}")
+    order = np.arange(len(shards))
+    if shuffle:
+        order = np.random.default_rng([seed, epoch]).permutation(len(shards))
+    slot, slots = rank * num_workers + worker_id, world_size * num_workers
+    return [shards[i] for i in order[slot::slots]]
+
+
+def sample_order(n, seed, epoch, shard_index, shuffle=True):
+    """The order in which a shard's n samples are yielded."""
+    if not shuffle:
+        return np.arange(n)
+    return np.random.default_rng([seed, epoch, shard_index]).permutation(n)
+
+
+class KhfarmDataset(_Base):
+    """Yields dicts: points (N, 3) float32 metres in the object frame, instance (N,) uint16 part
+    ids, motion (N,) uint8, kinematics (the /kinematics record), shard and index in shard."""
+
+    def __init__(self, root, split="train", seed=0, shuffle=True, verify=False,
+                 rank=None, world_size=None, worker_id=None, num_workers=None):
+        self.root = root
+        self.split = split
+        self.seed = seed
+        self.shuffle = shuffle
+        self.verify = verify
+        self.epoch = 0
+        self._fixed = (rank, world_size, worker_id, num_workers)
+        with open(os.path.join(root, "manifest.json")) as f:
+            manifest = json.load(f)
+        self.shards = [s for s in manifest["shards"] if s["split"] == split]
+        self.index = {s["path"]: i for i, s in enumerate(self.shards)}
+
+    def set_epoch(self, epoch):
+        self.epoch = epoch
+
+    def __len__(self):
+        return sum(s["samples"] for s in self.shards)
+
+    def _placement(self):
+        rank, world_size, worker_id, num_workers = self._fixed
+        if torch is not None:
+            info = torch.utils.data.get_worker_info()
+            if worker_id is None and info is not None:
+                worker_id, num_workers = info.id, info.num_workers
+            dist = torch.distributed
+            if rank is None and dist.is_available() and dist.is_initialized():
+                rank, world_size = dist.get_rank(), dist.get_world_size()
+        return (rank or 0, world_size or 1, worker_id or 0, num_workers or 1)
+
+    def shards_for_me(self):
+        rank, world_size, worker_id, num_workers = self._placement()
+        return assign_shards(self.shards, self.seed, self.epoch, rank, world_size, worker_id,
+                             num_workers, self.shuffle)
+
+    def __iter__(self):
+        for shard in self.shards_for_me():
+            path = os.path.join(self.root, shard["path"])
+            if self.verify:
+                with open(path, "rb") as f:
+                    if hashlib.sha256(f.read()).hexdigest() != shard["sha256"]:
+                        raise ValueError(f"{path}: sha256 does not match the manifest")
+            samples = list(iter_samples(path))
+            if len(samples) != shard["samples"]:
+                raise ValueError(f"{path}: {len(samples)} samples, the manifest says {shard['samples']}")
+            for k in sample_order(len(samples), self.seed, self.epoch, self.index[shard["path"]], self.shuffle):
+                _, cloud, kin, _ = samples[k]
+                yield {
+                    "points": np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1),
+                    "instance": cloud["instance"],
+                    "motion": cloud["motion"],
+                    "kinematics": kin,
+                    "shard": shard["path"],
+                    "index_in_shard": int(k),
+                }
+
+
+if __name__ == "__main__":
+    ds = KhfarmDataset(sys.argv[1], split=sys.argv[2] if len(sys.argv) > 2 else "train")
+    n = sum(1 for _ in ds)
+    print(f"{n} samples of {len(ds)} in {len(ds.shards)} shards")
