@@ -66,9 +66,14 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     let frames = render_with_projectors(&scene, &cameras, &sensor, &mut renderer)?;
     let render_ms = clock.elapsed().as_secs_f64() * 1e3;
     eprintln!(
-        "khfarm: rendered {} frames ({} views and their projector views) in {render_ms:.1} ms ({:.1} ms per frame)",
+        "khfarm: rendered {} frames ({} views{}) in {render_ms:.1} ms ({:.1} ms per frame)",
         frames.len(),
         cameras.len(),
+        if sensor.uses_projector() {
+            " and their projector views"
+        } else {
+            ""
+        },
         render_ms / frames.len() as f64
     );
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;

@@ -70,7 +70,8 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
         .collect()
 }
 
-/// Renders `cameras` and their projector views in one submission.
+/// Renders `cameras` and, when the sensor model uses them, their projector views, in one
+/// submission.
 pub fn render_with_projectors(
     scene: &PosedScene,
     cameras: &[Camera],
@@ -78,7 +79,9 @@ pub fn render_with_projectors(
     renderer: &mut Renderer,
 ) -> Result<Vec<Frame>, crate::render::RenderError> {
     let mut all = cameras.to_vec();
-    all.extend(cameras.iter().map(|c| sensor.projector(c)));
+    if sensor.uses_projector() {
+        all.extend(cameras.iter().map(|c| sensor.projector(c)));
+    }
     renderer.render(scene, &all)
 }
 
@@ -91,7 +94,9 @@ pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel
         .enumerate()
         .map(|(v, cam)| {
             let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
-            (sensor.simulate(&clean[v], &projector[v], &mut rng), *cam)
+            // Without projector views (a sensor that does not use them) simulate ignores it.
+            let projector = projector.get(v).unwrap_or(&clean[v]);
+            (sensor.simulate(&clean[v], projector, &mut rng), *cam)
         })
         .collect()
 }
@@ -183,4 +188,34 @@ pub fn scan_pose(
         unseen_parts,
     };
     Ok((cloud, info, floor, views))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::raycast::RaycastRenderer;
+    use crate::sensor::SensorKind;
+
+    // Projector views are rendered only for a sensor that reads them (the Kinect's shadows);
+    // without them, a sensor that does not use them simulates the same frames.
+    #[test]
+    fn projector_views_only_for_sensors_that_use_them() {
+        let mut scene = PosedScene::default();
+        scene.add_floor(0.0, 5.0);
+        let opts = ScanOptions {
+            views: 3,
+            ..Default::default()
+        };
+        let cameras = rig([0.0, 0.0, 0.3], &opts, 1);
+        let mut renderer = Renderer::Raycast(RaycastRenderer);
+        let kinect = SensorModel::of_kind(SensorKind::Kinect);
+        let none = SensorModel::of_kind(SensorKind::None);
+        assert_eq!(render_with_projectors(&scene, &cameras, &kinect, &mut renderer).unwrap().len(), 6);
+        let frames = render_with_projectors(&scene, &cameras, &none, &mut renderer).unwrap();
+        assert_eq!(frames.len(), 3, "no projector views for --sensor none");
+        let views = simulate_views(&frames, &cameras, &none, 4);
+        for (v, (frame, _)) in views.iter().enumerate() {
+            assert_eq!(frame.depth_m, frames[v].depth_m, "view {v} is its clean frame");
+        }
+    }
 }

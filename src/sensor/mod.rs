@@ -96,6 +96,15 @@ impl SensorModel {
         self.intrinsics.fx * self.baseline_m
     }
 
+    /// Whether `simulate` reads the projector's frame (the Kinect's shadows); a sensor that does
+    /// not needs no projector views rendered.
+    pub fn uses_projector(&self) -> bool {
+        match self.kind {
+            SensorKind::Kinect => true,
+            SensorKind::None => false,
+        }
+    }
+
     /// The projector as a camera: the sensor camera moved by the baseline along its x axis.
     pub fn projector(&self, camera: &Camera) -> Camera {
         camera.shifted_x(self.baseline_m)
