@@ -4,6 +4,7 @@
 
 use anyhow::{bail, Context};
 use parry3d::na::{Point3, Vector3};
+use rayon::prelude::*;
 
 use super::inspect::{joint_values, load};
 use super::Outcome;
@@ -78,23 +79,32 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     );
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let views = simulate_views(&frames, &cameras, &sensor, args.seed);
-    let mut empty_views = Vec::new();
-    let mut view_json = Vec::new();
-    for (v, (frame, cam)) in views.iter().enumerate() {
-        let seen = object_pixels(frame);
-        if seen == 0 {
-            empty_views.push(v);
-        }
-        write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
-        write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
-        write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
-        view_json.push(serde_json::json!({
-            "view": v,
-            "world_from_camera": iso_to_rows(&cam.world_from_camera),
-            "valid_pixels": frame.valid_pixels(),
-            "object_pixels": seen,
-        }));
-    }
+    // Each view's files are encoded and written in parallel (each file's bytes depend only on
+    // its view).
+    let written: Vec<(usize, serde_json::Value)> = views
+        .par_iter()
+        .enumerate()
+        .map(|(v, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
+            let seen = object_pixels(frame);
+            write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
+            write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
+            write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
+            let json = serde_json::json!({
+                "view": v,
+                "world_from_camera": iso_to_rows(&cam.world_from_camera),
+                "valid_pixels": frame.valid_pixels(),
+                "object_pixels": seen,
+            });
+            Ok((seen, json))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let empty_views: Vec<usize> = written
+        .iter()
+        .enumerate()
+        .filter(|(_, (seen, _))| *seen == 0)
+        .map(|(v, _)| v)
+        .collect();
+    let view_json: Vec<serde_json::Value> = written.into_iter().map(|(_, j)| j).collect();
     let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
     let min_part_points = crate::dataset::SampleOptions::default().min_part_points;
     let (cloud, observed, _) = fuse_views(

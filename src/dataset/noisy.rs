@@ -4,6 +4,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::pose::derive_seed;
@@ -89,8 +90,10 @@ pub fn render_with_projectors(
 /// (`seed`, 1, v).
 pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel, seed: u64) -> Vec<(Frame, Camera)> {
     let (clean, projector) = frames.split_at(cameras.len());
+    // Views in parallel: each has its own seeded generator, so the frames do not depend on
+    // the thread count.
     cameras
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(v, cam)| {
             let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
@@ -210,7 +213,12 @@ mod tests {
         let mut renderer = Renderer::Raycast(RaycastRenderer);
         let kinect = SensorModel::of_kind(SensorKind::Kinect);
         let none = SensorModel::of_kind(SensorKind::None);
-        assert_eq!(render_with_projectors(&scene, &cameras, &kinect, &mut renderer).unwrap().len(), 6);
+        assert_eq!(
+            render_with_projectors(&scene, &cameras, &kinect, &mut renderer)
+                .unwrap()
+                .len(),
+            6
+        );
         let frames = render_with_projectors(&scene, &cameras, &none, &mut renderer).unwrap();
         assert_eq!(frames.len(), 3, "no projector views for --sensor none");
         let views = simulate_views(&frames, &cameras, &none, 4);
