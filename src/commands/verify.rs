@@ -307,41 +307,18 @@ fn tree_problems(r: &KinematicsRecord) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{object_samples, Cloud, ObjectInfo, SampleOptions};
-    use crate::kinematics::KinematicModel;
+    use crate::dataset::{catalog_object_samples, SampleOptions};
 
     /// A clean sample of a catalog storage-furniture object, as `read_shard` returns it.
     fn stored_sample() -> StoredSample {
         let tmp = tempfile::tempdir().unwrap();
-        let root = crate::catalog::write_catalog(
-            tmp.path(),
-            &crate::catalog::CatalogOptions {
-                objects: 1,
-                seed: 4,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-        .root;
-        let obj = &crate::urdf::object::discover(&root).unwrap()[0];
-        let model =
-            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
-        let geometry =
-            crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
-        let info = ObjectInfo {
-            id: &obj.id,
-            category: "StorageFurniture",
-            source: "x/mobility.urdf",
-            split: Split::Train,
-        };
         let opts = SampleOptions {
             poses: 1,
             points: 500,
             ..Default::default()
         };
-        let sample = object_samples(&model, &geometry, &info, &opts, Cloud::Clean)
-            .samples
-            .remove(0);
+        let (_, mut samples) = catalog_object_samples(tmp.path(), 1, 4, 0, &opts);
+        let sample = samples.remove(0);
         StoredSample {
             log_time: 0,
             record: sample.record,

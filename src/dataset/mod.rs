@@ -257,6 +257,40 @@ pub enum Cloud<'a> {
     },
 }
 
+/// Test fixture: clean samples of object `index` of a procedural catalog of `objects` objects
+/// (seed `catalog_seed`) written under `dir`, with its model; category "StorageFurniture" and
+/// source "x/mobility.urdf" in the records.
+#[cfg(test)]
+pub fn catalog_object_samples(
+    dir: &std::path::Path,
+    objects: usize,
+    catalog_seed: u64,
+    index: usize,
+    opts: &SampleOptions,
+) -> (KinematicModel, Vec<Sample>) {
+    let root = crate::catalog::write_catalog(
+        dir,
+        &crate::catalog::CatalogOptions {
+            objects,
+            seed: catalog_seed,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+    .root;
+    let obj = &crate::urdf::object::discover(&root).unwrap()[index];
+    let model = KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
+    let geometry = crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
+    let info = ObjectInfo {
+        id: &obj.id,
+        category: "StorageFurniture",
+        source: "x/mobility.urdf",
+        split: Split::Train,
+    };
+    let samples = object_samples(&model, &geometry, &info, opts, Cloud::Clean).samples;
+    (model, samples)
+}
+
 /// Every pose of one object: pose draws with interpenetration re-draws (shared by clean and
 /// noisy data, so both pair up), then the cloud, the part graph and the record.
 pub fn object_samples(

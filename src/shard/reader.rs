@@ -188,8 +188,7 @@ fn decode_cloud(data: &[u8]) -> Result<LabelledCloud, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{object_samples, Cloud, ObjectInfo, SampleOptions, Split};
-    use crate::kinematics::KinematicModel;
+    use crate::dataset::{catalog_object_samples, SampleOptions, Split};
     use crate::shard::{ShardOptions, SplitWriter};
 
     // Round trip: samples of a catalog object written into two shards read back equal, in order,
@@ -197,33 +196,12 @@ mod tests {
     #[test]
     fn shards_read_back_what_was_written() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = crate::catalog::write_catalog(
-            tmp.path(),
-            &crate::catalog::CatalogOptions {
-                objects: 3,
-                seed: 2,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-        .root;
-        let obj = &crate::urdf::object::discover(&root).unwrap()[2];
-        let model =
-            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
-        let geometry =
-            crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
-        let info = ObjectInfo {
-            id: &obj.id,
-            category: "StorageFurniture",
-            source: "x/mobility.urdf",
-            split: Split::Train,
-        };
         let opts = SampleOptions {
             poses: 3,
             points: 700,
             ..Default::default()
         };
-        let samples = object_samples(&model, &geometry, &info, &opts, Cloud::Clean).samples;
+        let (model, samples) = catalog_object_samples(tmp.path(), 3, 2, 2, &opts);
         assert_eq!(samples.len(), 3);
         let out = tmp.path().join("out");
         let mut writer = SplitWriter::new(

@@ -252,46 +252,18 @@ impl SplitReader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{object_samples, Cloud, ObjectInfo, SampleOptions};
-    use crate::kinematics::KinematicModel;
+    use crate::dataset::SampleOptions;
     use crate::shard::{ShardOptions, SplitWriter};
 
     /// Five samples of a catalog object in shards of 3 and 2 samples, with 64 KiB chunks (so
     /// that a sample's messages straddle chunks), and the manifest that names them.
     fn dataset(dir: &Path) -> Vec<crate::dataset::Sample> {
-        let root = crate::catalog::write_catalog(
-            dir,
-            &crate::catalog::CatalogOptions {
-                objects: 3,
-                seed: 5,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-        .root;
-        let obj = &crate::urdf::object::discover(&root).unwrap()[0];
-        let model =
-            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
-        let geometry =
-            crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
-        let info = ObjectInfo {
-            id: &obj.id,
-            category: "StorageFurniture",
-            source: "x/mobility.urdf",
-            split: Split::Train,
+        let opts = SampleOptions {
+            poses: 5,
+            points: 3000,
+            ..Default::default()
         };
-        let samples = object_samples(
-            &model,
-            &geometry,
-            &info,
-            &SampleOptions {
-                poses: 5,
-                points: 3000,
-                ..Default::default()
-            },
-            Cloud::Clean,
-        )
-        .samples;
+        let (_, samples) = crate::dataset::catalog_object_samples(dir, 3, 5, 0, &opts);
         let out = dir.join("data");
         let mut writer = SplitWriter::new(
             &out,
