@@ -7,7 +7,7 @@ usage: bench/render_throughput.py [--data ../shared/data/partnet-mobility] [--vi
 needs: pip install open3d-cpu yourdfpy trimesh (and Debian's libusb-1.0-0 for open3d)
 
 Per object: `khfarm scan --views V --distance 3 --sensor none` with --renderer wgpu and raycast
-(frames = V views + V projector views, scene upload or BVH build included, from khfarm's own
+(frames = the V views; projector views only for a sensor that reads them; scene upload or BVH build included, from khfarm's own
 "rendered N frames in X ms" line); Open3D: the same URDF posed by yourdfpy at scan.json's joint
 values, plus the same floor quad, scene build + cast_rays for the same 2V cameras.
 """
@@ -35,7 +35,7 @@ def khfarm_scan(binary, obj, views, renderer, out):
     return int(m.group(1)), float(m.group(2)) / 1e3, used
 
 
-def open3d_frames(obj, scan_dir):
+def open3d_frames(obj, scan_dir, with_projectors):
     scan = json.load(open(os.path.join(scan_dir, "scan.json")))
     urdf = os.path.join(obj, "mobility.urdf")
     robot = yourdfpy.URDF.load(urdf, load_meshes=True, build_collision_scene_graph=False, load_collision_meshes=False)
@@ -54,7 +54,7 @@ def open3d_frames(obj, scan_dir):
     extrinsics = []
     for v in scan["views"]:
         world_from_camera = np.array(v["world_from_camera"])
-        for shift in (0.0, baseline):
+        for shift in (0.0, baseline) if with_projectors else (0.0,):
             w = world_from_camera.copy()
             w[:3, 3] += w[:3, 0] * shift
             extrinsics.append(np.linalg.inv(w))
@@ -77,7 +77,7 @@ def main():
     ap.add_argument("--khfarm", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(here, "..", "target")), "release", "khfarm"))
     ap.add_argument("--objects", default="10101,148,179,40147,45213,46108,7128,12085")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores; 640x480 depth, {args.views} views + {args.views} projector views per object, all cores for every renderer")
+    print(f"machine: {os.cpu_count()} cores; 640x480 depth, the frames khfarm scan renders for {args.views} views (--sensor none: no projector views), all cores for every renderer")
     print("| object | triangles | khfarm wgpu (ms/frame) | khfarm raycast (ms/frame) | Open3D RaycastingScene (ms/frame) | wgpu / Open3D speed-up |")
     print("|---|---|---|---|---|---|")
     tot = {"wgpu": [0, 0.0], "raycast": [0, 0.0], "o3d": [0, 0.0]}
@@ -93,7 +93,8 @@ def main():
                 row[r] = secs / n
                 tot[r][0] += n
                 tot[r][1] += secs
-            n, secs, tris, _ = open3d_frames(obj, os.path.join(tmp, "wgpu"))
+            # The same frames khfarm rendered: --sensor none renders no projector views.
+            n, secs, tris, _ = open3d_frames(obj, os.path.join(tmp, "wgpu"), with_projectors=n == 2 * args.views)
             row["o3d"] = secs / n
             tot["o3d"][0] += n
             tot["o3d"][1] += secs
