@@ -330,7 +330,8 @@ pub fn fuse<R: Rng>(
     rng: &mut R,
 ) -> (LabelledCloud, usize, usize) {
     let mut points: Vec<([f32; 3], u16)> = Vec::new();
-    let mut seen_voxels = std::collections::HashSet::new();
+    // Membership only (points keep pixel order), so the hasher does not change the output.
+    let mut seen_voxels = rustc_hash::FxHashSet::default();
     for (frame, camera) in views {
         let k = camera.intrinsics;
         for j in 0..frame.height {
