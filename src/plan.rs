@@ -8,7 +8,6 @@
 //! were run.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -205,29 +204,11 @@ pub fn unit_record_path(out: &Path, unit: &str) -> PathBuf {
     out.join(UNITS_DIR).join(format!("{unit}.json"))
 }
 
-/// Writes `path` durably: a temporary file, fsynced, renamed over `path`, then the folder
-/// fsynced, so that after a crash the file is either absent or whole.
-pub fn write_durable(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir)?;
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default()
-    ));
-    {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    std::fs::File::open(dir)?.sync_all()
-}
-
 impl UnitRecord {
     pub fn write(&self, out: &Path) -> std::io::Result<()> {
         let mut text = serde_json::to_string_pretty(self).expect("records serialise");
         text.push('\n');
-        write_durable(&unit_record_path(out, &self.unit), text.as_bytes())
+        crate::shard::write_atomic(&unit_record_path(out, &self.unit), text.as_bytes())
     }
 
     /// The record of `unit` in `out` when it belongs to the plan with `digest` and every shard
@@ -240,8 +221,10 @@ impl UnitRecord {
             return None;
         }
         for s in &record.shards {
-            let bytes = std::fs::read(out.join(&s.path)).ok()?;
-            if bytes.len() as u64 != s.bytes || crate::shard::hex(&Sha256::digest(&bytes)) != s.sha256 {
+            let path = out.join(&s.path);
+            if std::fs::metadata(&path).ok()?.len() != s.bytes
+                || crate::shard::split::file_sha256(&path).ok()? != s.sha256
+            {
                 return None;
             }
         }

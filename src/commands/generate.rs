@@ -25,7 +25,7 @@ use crate::dataset::{
 };
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
-use crate::plan::{assemble, write_durable, JobPlan, PlanError, PlannedObject, UnitRecord, PLAN_FILE, UNITS_DIR};
+use crate::plan::{assemble, JobPlan, PlanError, PlannedObject, UnitRecord, PLAN_FILE, UNITS_DIR};
 use crate::render::{open as open_renderer, Renderer};
 use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
@@ -92,7 +92,7 @@ fn generate(config: &GenerateConfig, resume: bool, shard: ShardSelection, thread
     }
     let to_run: Vec<usize> = selected.iter().copied().filter(|u| !finished.contains_key(u)).collect();
     let run = run_plan(config, &plan, &to_run, &digest, threads)?;
-    report(config, &plan.job, &digest, run, started, threads)
+    report(config, &plan.job, &digest, run, finished, started, threads)
 }
 
 /// Which of N processes this is (`--shard-index`/`--shard-count`, else a Kubernetes Indexed
@@ -206,7 +206,7 @@ fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyho
             .into());
         }
     } else {
-        write_durable(&path, &job.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+        write_atomic(&path, &job.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(job.digest())
 }
@@ -520,11 +520,15 @@ fn report(
     job: &JobPlan,
     digest: &str,
     run: RunOutput,
+    finished: BTreeMap<usize, UnitRecord>,
     started: Instant,
     threads: usize,
 ) -> anyhow::Result<Outcome> {
     let RunOutput { mut records, times } = run;
     let ran_here = records.len();
+    // Units a resume found finished were checked already; the others' records may have been
+    // written by other processes sharing OUT.
+    records.extend(finished);
     let mut missing = Vec::new();
     for (u, unit) in job.units.iter().enumerate() {
         if let std::collections::btree_map::Entry::Vacant(e) = records.entry(u) {
@@ -552,9 +556,7 @@ fn report(
         return Ok(if skipped { Outcome::Partial } else { Outcome::Success });
     }
     let records: Vec<UnitRecord> = records.into_values().collect();
-    let manifest_path = write_manifest(&config.out, job, &records)?;
-    let manifest = Manifest::read(&manifest_path)?;
-    let totals = manifest.totals;
+    let (manifest_path, totals) = write_manifest(&config.out, job, &records)?;
     let samples = totals.train_samples + totals.test_samples;
     eprintln!(
         "khfarm: {} objects ({} train, {} test), {} samples ({} train, {} test) in {:.1} s ({:.1} samples/s, {} threads) -> {}",
@@ -598,8 +600,9 @@ fn report(
 }
 
 /// Assembles `OUT/manifest.json` from every unit's record (plan order) and writes it
-/// atomically, after removing shards that no record names. Shared by `generate` and `merge`.
-pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyhow::Result<PathBuf> {
+/// atomically, after removing shards that no record names; returns its path and totals.
+/// Shared by `generate` and `merge`.
+pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyhow::Result<(PathBuf, Totals)> {
     let (shards, mut objects, unit_skips, mut skipped_samples) = assemble(records);
     // Objects in plan order (sorted by id), whichever split's unit holds them.
     let order: std::collections::HashMap<&str, usize> = job
@@ -632,7 +635,7 @@ pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyh
         khfarm_version: env!("CARGO_PKG_VERSION").into(),
         seed: job.config.get("seed").and_then(|s| s.as_u64()).unwrap_or(0),
         config: job.config.clone(),
-        totals,
+        totals: totals.clone(),
         shards,
         objects,
         skipped_objects,
@@ -643,7 +646,7 @@ pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyh
     text.push('\n');
     write_atomic(&manifest_path, text.as_bytes())
         .with_context(|| format!("cannot write {}", manifest_path.display()))?;
-    Ok(manifest_path)
+    Ok((manifest_path, totals))
 }
 
 /// What the writing side of the run accumulates, in plan order.

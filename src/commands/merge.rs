@@ -9,7 +9,8 @@ use anyhow::Context;
 
 use super::{Outcome, UsageError};
 use crate::cli::MergeArgs;
-use crate::plan::{write_durable, JobPlan, UnitRecord, PLAN_FILE};
+use crate::plan::{JobPlan, UnitRecord, PLAN_FILE};
+use crate::shard::write_atomic;
 
 pub fn run(args: &MergeArgs) -> anyhow::Result<Outcome> {
     let mut plans = Vec::new();
@@ -49,7 +50,7 @@ pub fn run(args: &MergeArgs) -> anyhow::Result<Outcome> {
             .into());
         }
     } else {
-        write_durable(&out_plan, &job.to_json()).with_context(|| format!("cannot write {}", out_plan.display()))?;
+        write_atomic(&out_plan, &job.to_json()).with_context(|| format!("cannot write {}", out_plan.display()))?;
     }
     let digest = job.digest();
     let mut records = Vec::new();
@@ -77,7 +78,7 @@ pub fn run(args: &MergeArgs) -> anyhow::Result<Outcome> {
             if missing.len() > 5 { ", ..." } else { "" }
         );
     }
-    let manifest = super::generate::write_manifest(&args.out, job, &records)?;
+    let (manifest, _) = super::generate::write_manifest(&args.out, job, &records)?;
     let skipped = records
         .iter()
         .any(|r| !r.skipped_objects.is_empty() || !r.skipped_samples.is_empty())
@@ -104,7 +105,7 @@ fn copy_unit(from: &Path, to: &Path, record: &UnitRecord) -> anyhow::Result<()> 
         let bytes = std::fs::read(from.join(&s.path))
             .with_context(|| format!("cannot read {}", from.join(&s.path).display()))?;
         let dest = to.join(&s.path);
-        write_durable(&dest, &bytes).with_context(|| format!("cannot write {}", dest.display()))?;
+        write_atomic(&dest, &bytes).with_context(|| format!("cannot write {}", dest.display()))?;
     }
     record
         .write(to)

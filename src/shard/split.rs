@@ -66,7 +66,7 @@ fn io_error(path: &Path) -> impl Fn(std::io::Error) -> ReadError + '_ {
 }
 
 /// sha256 of a file, read 1 MiB at a time.
-fn file_sha256(path: &Path) -> Result<String, ReadError> {
+pub fn file_sha256(path: &Path) -> Result<String, ReadError> {
     let mut file = File::open(path).map_err(io_error(path))?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
