@@ -8,8 +8,6 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use sha2::{Digest, Sha256};
-
 use super::Outcome;
 use crate::cli::VerifyArgs;
 use crate::dataset::{KinematicsRecord, Split};
@@ -62,8 +60,8 @@ pub fn verify(dir: &Path) -> anyhow::Result<Vec<String>> {
     let mut split_samples = [0u64; 2];
     for entry in &manifest.shards {
         let path = dir.join(&entry.path);
-        let bytes = match std::fs::read(&path) {
-            Ok(b) => b,
+        let size = match std::fs::metadata(&path) {
+            Ok(m) => m.len(),
             Err(e) => {
                 problems.push(format!(
                     "{}: listed in manifest.json but cannot be read: {e}",
@@ -72,25 +70,15 @@ pub fn verify(dir: &Path) -> anyhow::Result<Vec<String>> {
                 continue;
             }
         };
-        if bytes.len() as u64 != entry.bytes {
+        if size != entry.bytes {
             problems.push(format!(
-                "{}: {} bytes, manifest.json says {} (truncated or rewritten)",
-                entry.path,
-                bytes.len(),
-                entry.bytes
+                "{}: {size} bytes, manifest.json says {} (truncated or rewritten)",
+                entry.path, entry.bytes
             ));
             continue;
         }
-        let sha = crate::shard::hex(&Sha256::digest(&bytes));
-        if sha != entry.sha256 {
-            problems.push(format!(
-                "{}: sha256 {sha} does not match manifest.json's {}",
-                entry.path, entry.sha256
-            ));
-            continue;
-        }
-        drop(bytes);
-        let samples = match read_shard(&path, None) {
+        // One read: the sha256 is checked on the bytes that are then decoded.
+        let samples = match read_shard(&path, Some(&entry.sha256)) {
             Ok(s) => s,
             Err(e) => {
                 problems.push(format!("{}: {e}", entry.path));
