@@ -115,6 +115,7 @@ fn graph_dataset(
     encoder: &PointNetEncoder,
     ae: &AeConfig,
     seed: u64,
+    rotations: usize,
     device: &crate::learn::backend::Device,
 ) -> anyhow::Result<(DiskDataset<GnnExample>, usize)> {
     const ENCODE_BLOCK: usize = 64;
@@ -123,7 +124,7 @@ fn graph_dataset(
     let mut block = Vec::with_capacity(ENCODE_BLOCK);
     let mut nodes = 0;
     let mut flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
-        for example in encode(encoder, std::mem::take(block), ae.latent, device) {
+        for example in encode(encoder, std::mem::take(block), ae.latent, rotations, device) {
             nodes += example.nodes();
             writer.push(&example)?;
         }
@@ -263,7 +264,14 @@ fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<(
         return Ok(());
     }
     let clock = std::time::Instant::now();
-    let (examples, nodes) = graph_dataset(args, &encoder, &ae, opts.seed, &device)?;
+    let (examples, nodes) = graph_dataset(
+        args,
+        &encoder,
+        &ae,
+        opts.seed,
+        if opts.augment { opts.rotations } else { 1 },
+        &device,
+    )?;
     eprintln!(
         "khfarm: encoded {} graphs ({} parts) in {:.1} s",
         examples.len(),
@@ -281,7 +289,11 @@ fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<(
         opts.epochs,
         opts.batch,
         opts.lr,
-        if opts.augment { ", augmented" } else { "" }
+        match (opts.augment, opts.rotations) {
+            (false, _) => String::new(),
+            (true, r) if r > 1 => format!(", augmented at {r} rotations"),
+            (true, _) => ", augmented (layout only)".into(),
+        }
     );
     let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
     let logs = train_gnn(&examples, &config, opts, &args.out, &device, |e, s, l| {

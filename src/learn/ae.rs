@@ -11,6 +11,7 @@ use burn::tensor::{Device, Tensor};
 use burn::data::dataset::Dataset;
 
 use super::checkpoint::{append_line, seeded, Checkpoint};
+use super::graph_data::rotated_about_z;
 
 /// Sizes of the autoencoder (`[ae.model]` of a train config file). Every field documents its
 /// default.
@@ -138,6 +139,12 @@ pub struct AeTrainOptions {
     /// orientation changes). Default: 3.
     #[config(default = 3)]
     pub poses_per_object: u32,
+    /// Rotate every training part about the z (up) axis by a random angle, seeded per part
+    /// and epoch, so that the encoder knows a part's shape whichever way it faces (real
+    /// objects face another way than the catalog's: README, "Why real objects fail").
+    /// Default: true.
+    #[config(default = true)]
+    pub rotate: bool,
 }
 
 impl Default for AeTrainOptions {
@@ -210,7 +217,12 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
         let clock = std::time::Instant::now();
         let (mut sum, mut steps) = (0.0, 0);
         for chunk in super::data::epoch_order(parts.len(), opts.seed, &[], epoch).chunks(opts.batch.max(1)) {
-            let items = chunk.iter().map(|&i| parts.get(i)).collect::<Result<Vec<_>, E>>()?;
+            let mut items = chunk.iter().map(|&i| parts.get(i)).collect::<Result<Vec<_>, E>>()?;
+            if opts.rotate {
+                for (item, &i) in items.iter_mut().zip(chunk) {
+                    *item = rotated_about_z(item, part_angle(opts.seed, epoch, i));
+                }
+            }
             anyhow::ensure!(
                 items.iter().all(|p| p.len() == config.points),
                 "a training part does not have {} points",
@@ -238,6 +250,13 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
         logs.push(log);
     }
     Ok(logs)
+}
+
+/// The seeded rotation of training part `i` in `epoch` (radians, uniform in [0, 2 pi)).
+fn part_angle(seed: u64, epoch: usize, i: usize) -> f32 {
+    use rand::{Rng, SeedableRng};
+    let seed = crate::kinematics::pose::derive_seed(seed, &[0x6165, 0x726f74, epoch as u64, i as u64]);
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed).random_range(0.0..std::f32::consts::TAU)
 }
 
 /// The trained autoencoder's encoder and configuration, on `device`.
@@ -336,6 +355,7 @@ mod tests {
             lr: 0.05,
             seed: 0,
             poses_per_object: 1,
+            rotate: false,
         };
         let parts = burn::data::dataset::InMemDataset::new(parts);
         let logs = train_ae(

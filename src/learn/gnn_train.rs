@@ -22,7 +22,7 @@ use super::gnn::{
     bce_with_logits, cross_entropy, root_loss, root_probabilities, GnnConfig, GraphBatch, KinematicGnn, GEOMETRY,
     MOTION_CLASSES,
 };
-use super::graph_data::{GraphExample, NodeInput};
+use super::graph_data::{rotated_about_z, GraphExample, NodeInput};
 use super::hierarchy::{mst_hierarchy, Tree};
 use super::metrics::GraphPrediction;
 use crate::kinematics::pose::derive_seed;
@@ -31,7 +31,11 @@ use crate::kinematics::pose::derive_seed;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GnnExample {
     pub category: String,
+    /// Each node's latent, of its points as they are (nodes x latent).
     pub latents: Vec<f32>,
+    /// For training with `rotations` R > 1: the latents of each node's points rotated about z
+    /// by 2 pi k / R, k = 1..R (R - 1 blocks of nodes x latent); empty otherwise.
+    pub rotated_latents: Vec<Vec<f32>>,
     pub geometry: Vec<[f32; GEOMETRY]>,
     pub edges: Vec<(usize, usize)>,
     pub edge_in_tree: Vec<bool>,
@@ -72,31 +76,53 @@ pub fn normalised_geometry(nodes: &[NodeInput]) -> Vec<[f32; GEOMETRY]> {
         .collect()
 }
 
-/// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time.
+/// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time;
+/// with `rotations` R > 1 also each node's points rotated about z by 2 pi k / R, k = 1..R
+/// (`GnnExample::rotated_latents`, what the layout augmentation turns the graph by).
 pub fn encode(
     encoder: &PointNetEncoder,
     examples: Vec<GraphExample>,
     latent: usize,
+    rotations: usize,
     device: &Device,
 ) -> Vec<GnnExample> {
     // 128 parts of 256 points: the widest activation (256 features) is 32 MiB.
     const CHUNK: usize = 128;
     let parts: Vec<&NodeInput> = examples.iter().flat_map(|e| &e.nodes).collect();
-    let mut latents: Vec<f32> = Vec::with_capacity(parts.len() * latent);
-    for chunk in parts.chunks(CHUNK) {
-        let n = chunk[0].points.len();
-        let flat: Vec<f32> = chunk.iter().flat_map(|p| p.points.iter().flatten().copied()).collect();
-        let x = Tensor::<3>::from_data(TensorData::new(flat, [chunk.len(), n, 3]), device);
-        latents.extend(encoder.forward(x).into_data().try_to_vec::<f32>().expect("f32 latents"));
-    }
+    let encode_all = |angle: f32| -> Vec<f32> {
+        let mut latents: Vec<f32> = Vec::with_capacity(parts.len() * latent);
+        for chunk in parts.chunks(CHUNK) {
+            let n = chunk[0].points.len();
+            let flat: Vec<f32> = chunk
+                .iter()
+                .flat_map(|p| {
+                    if angle == 0.0 {
+                        p.points.clone()
+                    } else {
+                        rotated_about_z(&p.points, angle)
+                    }
+                })
+                .flatten()
+                .collect();
+            let x = Tensor::<3>::from_data(TensorData::new(flat, [chunk.len(), n, 3]), device);
+            latents.extend(encoder.forward(x).into_data().try_to_vec::<f32>().expect("f32 latents"));
+        }
+        latents
+    };
+    let latents = encode_all(0.0);
+    let rotated: Vec<Vec<f32>> = (1..rotations.max(1))
+        .map(|k| encode_all(rotation_angle(k, rotations)))
+        .collect();
     let mut offset = 0;
     examples
         .into_iter()
         .map(|e| {
             let n = e.nodes.len();
+            let block = |l: &[f32]| l[offset * latent..(offset + n) * latent].to_vec();
             let out = GnnExample {
                 category: e.category,
-                latents: latents[offset * latent..(offset + n) * latent].to_vec(),
+                latents: block(&latents),
+                rotated_latents: rotated.iter().map(|l| block(l)).collect(),
                 geometry: normalised_geometry(&e.nodes),
                 edges: e.edges,
                 edge_in_tree: e.edge_in_tree,
@@ -110,14 +136,13 @@ pub fn encode(
         .collect()
 }
 
-/// Rotation about z by a uniform angle and per-axis scale in [0.9, 1.1] of a layout.
-fn augment(geometry: &[[f32; GEOMETRY]], rng: &mut ChaCha8Rng) -> Vec<[f32; GEOMETRY]> {
-    let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
-    let s: [f32; 3] = [
-        rng.random_range(0.9..1.1),
-        rng.random_range(0.9..1.1),
-        rng.random_range(0.9..1.1),
-    ];
+/// The k-th of `rotations` angles about z: 2 pi k / rotations.
+fn rotation_angle(k: usize, rotations: usize) -> f32 {
+    std::f32::consts::TAU * k as f32 / rotations as f32
+}
+
+/// A layout rotated about z by `angle` and scaled per axis by `s`.
+fn transform(geometry: &[[f32; GEOMETRY]], angle: f32, s: [f32; 3]) -> Vec<[f32; GEOMETRY]> {
     let (sin, cos) = angle.sin_cos();
     geometry
         .iter()
@@ -130,10 +155,30 @@ fn augment(geometry: &[[f32; GEOMETRY]], rng: &mut ChaCha8Rng) -> Vec<[f32; GEOM
         .collect()
 }
 
-/// `example` with its layout augmented from `seed` (one seed per example and epoch, so a
-/// graph's augmentation does not depend on the batch it falls in).
+/// `example` augmented from `seed` (one seed per example and epoch, so a graph's augmentation
+/// does not depend on the batch it falls in): its layout rotated about z and scaled per axis
+/// in [0.9, 1.1]. With rotated latents (R - 1 of them) the angle is one of the R encoded
+/// ones, 2 pi k / R, and the nodes' latents are those of their points turned the same way;
+/// without, the angle is uniform and only the layout turns.
 pub fn augmented(mut example: GnnExample, seed: u64) -> GnnExample {
-    example.geometry = augment(&example.geometry, &mut ChaCha8Rng::seed_from_u64(seed));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let rotations = example.rotated_latents.len() + 1;
+    let angle = if rotations > 1 {
+        let k = rng.random_range(0..rotations);
+        if k > 0 {
+            example.latents = std::mem::take(&mut example.rotated_latents[k - 1]);
+        }
+        rotation_angle(k, rotations)
+    } else {
+        rng.random_range(0.0..std::f32::consts::TAU)
+    };
+    example.rotated_latents = Vec::new();
+    let s: [f32; 3] = [
+        rng.random_range(0.9..1.1),
+        rng.random_range(0.9..1.1),
+        rng.random_range(0.9..1.1),
+    ];
+    example.geometry = transform(&example.geometry, angle, s);
     example
 }
 
@@ -251,6 +296,12 @@ pub struct GnnTrainOptions {
     /// differ from the catalog's).
     #[config(default = true)]
     pub augment: bool,
+    /// With `augment`: how many rotations about z each node's points are encoded at (2 pi k /
+    /// R, k = 0..R), the layout turning with them, so that a node's latent faces the way its
+    /// part does; 1 turns only the layout, by a uniform angle, over the latents of the parts as
+    /// they are. Default: 8 (README, "Why real objects fail").
+    #[config(default = 8)]
+    pub rotations: usize,
     /// Seed of batches and augmentation. Default: 0.
     #[config(default = 0)]
     pub seed: u64,
@@ -443,6 +494,7 @@ mod tests {
         GnnExample {
             category: "Test".into(),
             latents: (0..nodes * latent).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            rotated_latents: Vec::new(),
             geometry: (0..nodes)
                 .map(|_| [0; GEOMETRY].map(|_| rng.random_range(-1.0..1.0)))
                 .collect(),
@@ -452,6 +504,82 @@ mod tests {
             motion: (0..nodes).map(|_| rng.random_range(0..4u8)).collect(),
             tree,
         }
+    }
+
+    // With R rotated latent blocks, the augmentation turns the layout by the angle of the
+    // block it takes: node latents v = k come with a layout turned by 2 pi k / R.
+    #[test]
+    fn augmentation_turns_the_layout_with_the_latents_it_picks() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut example = random_example(&mut rng, 1, 1);
+        example.geometry = vec![[1.0, 0.0, 0.5, 0.2, 0.1, 0.3]];
+        example.latents = vec![0.0];
+        example.rotated_latents = vec![vec![1.0], vec![2.0], vec![3.0]];
+        let mut seen = [false; 4];
+        for seed in 0..64 {
+            let a = augmented(example.clone(), seed);
+            assert!(a.rotated_latents.is_empty());
+            let k = a.latents[0] as usize;
+            seen[k] = true;
+            let angle = std::f32::consts::FRAC_PI_2 * k as f32;
+            let g = a.geometry[0];
+            // Per-axis scale in [0.9, 1.1]: the direction is the rotated (1, 0) up to it.
+            let (x, y) = (angle.cos(), angle.sin());
+            assert!(
+                (g[0] - x).abs() <= 0.1 + 1e-5 && (g[1] - y).abs() <= 0.1 + 1e-5,
+                "k {k}: {g:?}"
+            );
+            // A quarter turn swaps the box's x and y extents.
+            let (ex, ey) = if k.is_multiple_of(2) { (0.2, 0.1) } else { (0.1, 0.2) };
+            assert!(
+                (g[3] / ex - 1.0).abs() <= 0.1 + 1e-4 && (g[4] / ey - 1.0).abs() <= 0.1 + 1e-4,
+                "k {k}: {g:?}"
+            );
+        }
+        assert_eq!(seen, [true; 4], "every rotation is drawn");
+    }
+
+    // The k-th rotated latents are the encoder's latents of the points turned by 2 pi k / R.
+    #[test]
+    fn rotated_latents_encode_the_turned_points() {
+        use crate::learn::graph_data::NodeInput;
+        let device = Device::flex();
+        let encoder = seeded(&device, 3, || PointNetEncoder::new(8, &device));
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let points: Vec<[f32; 3]> = (0..32)
+            .map(|_| [0; 3].map(|_| rng.random_range(-0.5f32..0.5)))
+            .collect();
+        let graph = |points: Vec<[f32; 3]>| GraphExample {
+            object_id: "o".into(),
+            pose_index: 0,
+            category: "Test".into(),
+            data_type: "clean".into(),
+            nodes: vec![NodeInput {
+                part: 0,
+                points,
+                centroid: [0.0; 3],
+                extent: [1.0; 3],
+            }],
+            edges: Vec::new(),
+            edge_in_tree: Vec::new(),
+            edge_first_is_parent: Vec::new(),
+            motion: vec![0],
+            tree: Tree {
+                root: 0,
+                parent: vec![None],
+            },
+        };
+        let four = encode(&encoder, vec![graph(points.clone())], 8, 4, &device);
+        assert_eq!(four[0].rotated_latents.len(), 3);
+        let turned = rotated_about_z(&points, std::f32::consts::PI);
+        let one = encode(&encoder, vec![graph(turned)], 8, 1, &device);
+        assert!(one[0].rotated_latents.is_empty());
+        let (a, b) = (&four[0].rotated_latents[1], &one[0].latents);
+        assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5), "{a:?} vs {b:?}");
+        assert!(
+            four[0].latents.iter().zip(b).any(|(x, y)| (x - y).abs() > 1e-4),
+            "a turn changes the latents"
+        );
     }
 
     // Overfitting a handful of graphs: the loss falls by more than 90% and the predicted
@@ -471,6 +599,7 @@ mod tests {
             batch: 4,
             lr: 3e-3,
             augment: false,
+            rotations: 1,
             seed: 1,
         };
         let logs = train_gnn(
@@ -517,6 +646,7 @@ mod tests {
             batch: 2,
             lr: 1e-3,
             augment: true,
+            rotations: 1,
             seed: 9,
         };
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());

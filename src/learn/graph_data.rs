@@ -115,6 +115,16 @@ pub fn nodes_from_cloud(
     (nodes, node_of)
 }
 
+/// `points` rotated about the z (up) axis by `angle` radians (counter-clockwise seen from +z,
+/// the sense of the graph network's layout augmentation).
+pub fn rotated_about_z(points: &[[f32; 3]], angle: f32) -> Vec<[f32; 3]> {
+    let (sin, cos) = angle.sin_cos();
+    points
+        .iter()
+        .map(|p| [cos * p[0] - sin * p[1], sin * p[0] + cos * p[1], p[2]])
+        .collect()
+}
+
 /// Builds the example; points are drawn per part with replacement, seeded by `seed`.
 pub fn graph_example(sample: &StoredSample, points_per_part: usize, seed: u64) -> GraphExample {
     let record = &sample.record;
@@ -274,6 +284,15 @@ mod tests {
         assert_eq!(ex.edges, vec![(0, 1), (1, 2), (0, 2)]);
         assert_eq!(ex.edge_in_tree, vec![true, false, true]);
         assert_eq!(ex.edge_first_is_parent, vec![true, false, true]);
+    }
+
+    #[test]
+    fn rotation_about_z_turns_x_into_y_and_keeps_z() {
+        let r = rotated_about_z(&[[1.0, 0.0, 0.5], [0.0, 2.0, -1.0]], std::f32::consts::FRAC_PI_2);
+        let want = [[0.0, 1.0, 0.5], [-2.0, 0.0, -1.0]];
+        for (a, b) in r.iter().zip(&want) {
+            assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6), "{r:?}");
+        }
     }
 
     #[test]
