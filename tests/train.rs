@@ -254,3 +254,95 @@ fn train_config_file_errors_name_the_key_and_exit_2() {
         assert!(!run.join("config.json").exists());
     }
 }
+
+/// Copies the folder `from` to `to` (an object folder of the corpus: files and subfolders).
+fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+// The real-objects pipeline of the README ("Real objects: the corpus") in a small
+// configuration on four corpus objects (two cabinets, two tables): generate with a test object
+// per category, train every stage, evaluate. The report names PartNet-Mobility's categories,
+// holds exactly the test objects' samples, and scores them end to end.
+#[test]
+fn real_objects_end_to_end_on_corpus_objects() {
+    let Some(shared) = shared_data() else { return };
+    let corpus = shared.join("partnet-mobility-corpus");
+    let tmp = tempfile::tempdir().unwrap();
+    let input = tmp.path().join("objects");
+    std::fs::create_dir(&input).unwrap();
+    for id in ["45963", "46456", "20453", "20555"] {
+        copy_tree(&corpus.join(id), &input.join(id));
+    }
+    let (data, run) = (tmp.path().join("d"), tmp.path().join("run"));
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--input",
+            input.to_str().unwrap(),
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--test-fraction",
+            "0.5",
+            "--out",
+            data.to_str().unwrap(),
+        ]),
+        "generate",
+    );
+    let config = tmp.path().join("small.toml");
+    std::fs::write(
+        &config,
+        "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\nrotations = 4\n\
+         [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n",
+    )
+    .unwrap();
+    let out = khfarm(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--epochs",
+        "1",
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert_success(&out, "train");
+    assert!(stderr(&out).contains("augmented at 4 rotations"), "{}", stderr(&out));
+    let json = tmp.path().join("eval.json");
+    let out = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert_success(&out, "eval");
+    let report = read_json(&json);
+    for table in ["gt_segmentation", "segmentation", "predicted_segmentation"] {
+        let mut cats: Vec<&String> = report[table].as_object().unwrap().keys().collect();
+        cats.sort();
+        assert_eq!(cats, ["Overall", "StorageFurniture", "Table"], "{table}");
+    }
+    // One test object per category, two poses each.
+    for cat in ["StorageFurniture", "Table"] {
+        assert_eq!(report["gt_segmentation"][cat]["samples"], 2, "{cat}");
+        let f1 = report["predicted_segmentation"][cat]["tree_f1"].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&f1), "{cat}: {f1}");
+    }
+    let map = report["segmentation"]["Overall"]["map_50"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&map), "{map}");
+}
