@@ -85,6 +85,38 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     assert!(stderr(&bad).contains("manifest.json"), "{}", stderr(&bad));
 }
 
+/// `train --stage all --epochs 1` from `data` into `run` with small networks and batches (a
+/// config file written into `dir`; `gnn_train` adds lines to its `[gnn.train]` table).
+fn train_small(
+    data: &std::path::Path,
+    run: &std::path::Path,
+    dir: &std::path::Path,
+    gnn_train: &str,
+) -> std::process::Output {
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\n{gnn_train}\
+             [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n"
+        ),
+    )
+    .unwrap();
+    khfarm(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--stage",
+        "all",
+        "--epochs",
+        "1",
+        "--config",
+        config.to_str().unwrap(),
+    ])
+}
+
 // The whole learning half at the process boundary: generate a tiny set, train one short epoch
 // of every stage, evaluate. The tables are printed in the paper's layouts, the JSON report and
 // the dumped predictions agree (E_root recomputed here from the dump, the mAP by
@@ -110,26 +142,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
         ]),
         "generate",
     );
-    let config = tmp.path().join("small.toml");
-    std::fs::write(
-        &config,
-        "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\n\
-         [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n",
-    )
-    .unwrap();
-    let out = khfarm(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--stage",
-        "all",
-        "--epochs",
-        "1",
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let out = train_small(&data, &run, tmp.path(), "");
     assert_success(&out, "train --stage all");
     for stage in ["ae", "gnn", "seg"] {
         assert!(run.join(stage).join("model.bpk").is_file(), "{stage} checkpoint");
@@ -300,24 +313,7 @@ fn real_objects_end_to_end_on_corpus_objects() {
         ]),
         "generate",
     );
-    let config = tmp.path().join("small.toml");
-    std::fs::write(
-        &config,
-        "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\nrotations = 4\n\
-         [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n",
-    )
-    .unwrap();
-    let out = khfarm(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--epochs",
-        "1",
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let out = train_small(&data, &run, tmp.path(), "rotations = 4\n");
     assert_success(&out, "train");
     assert!(stderr(&out).contains("augmented at 4 rotations"), "{}", stderr(&out));
     let json = tmp.path().join("eval.json");
