@@ -53,7 +53,8 @@ def iter_samples(path, with_views=False):
         return out
 
     entry = None
-    with open(path, "rb") as f:
+    # A path, or an open binary file (e.g. io.BytesIO of an object fetched from a bucket).
+    with (open(path, "rb") if isinstance(path, (str, bytes, os.PathLike)) else path) as f:
         reader = make_reader(f, decoder_factories=[factory])
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             if entry is not None and message.log_time != entry["t"]:

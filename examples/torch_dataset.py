@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """A PyTorch IterableDataset over a khfarm dataset folder, with the public MCAP packages only.
 
-    pip install mcap mcap-protobuf-support numpy torch
+    pip install mcap mcap-protobuf-support numpy torch   # + boto3 or fsspec/s3fs for buckets
     from torch_dataset import KhfarmDataset
-    ds = KhfarmDataset("data/", split="train", seed=0)
+    ds = KhfarmDataset("data/", split="train", seed=0)   # or "s3://bucket/prefix"
     for epoch in range(E):
         ds.set_epoch(epoch)
         for sample in torch.utils.data.DataLoader(ds, batch_size=None, num_workers=4): ...
@@ -15,10 +15,17 @@ sample is yielded exactly once per epoch over all of them; samples within a shar
 with (seed, epoch, shard). Only the manifest's shards are read (verified against its sha256
 when `verify=True`), so a dataset that is still being written is never read half-way.
 
+A root that is a URL (`s3://bucket/prefix`, or any fsspec URL: gs://, az://, ...) is read
+through fsspec when it is installed, else (s3:// only) through boto3, which takes its endpoint
+and credentials from the environment (AWS_ENDPOINT_URL for an S3-compatible server). Each shard
+is fetched whole, once per epoch, into memory; the manifest is what a finished `khfarm generate
+--out s3://...` uploads last, so a dataset still being written is never read.
+
 Without torch the same class is a plain iterable (the splitting is `assign_shards`, tested
 with numpy alone); `rank`, `world_size`, `worker_id` and `num_workers` may be given explicitly.
 """
 import hashlib
+import io
 import json
 import os
 import sys
@@ -34,6 +41,27 @@ try:
 except ImportError:  # the splitting works (and is tested) without torch
     torch = None
     _Base = object
+
+
+def read_bytes(root, rel):
+    """The bytes of `rel` under `root`: a folder or a bucket URL."""
+    if "://" not in root or root.startswith("file://"):
+        base = root[len("file://"):] if root.startswith("file://") else root
+        with open(os.path.join(base, rel), "rb") as f:
+            return f.read()
+    url = root.rstrip("/") + "/" + rel
+    try:
+        import fsspec
+    except ImportError:
+        fsspec = None
+    if fsspec is not None:
+        with fsspec.open(url, "rb") as f:
+            return f.read()
+    if not url.startswith("s3://"):
+        raise ValueError(f"{url}: install fsspec (with its filesystem for this scheme) to read it")
+    import boto3
+    bucket, _, key = url[len("s3://"):].partition("/")
+    return boto3.client("s3").get_object(Bucket=bucket, Key=key)["Body"].read()
 
 
 def assign_shards(shards, seed, epoch, rank, world_size, worker_id, num_workers, shuffle=True):
@@ -70,8 +98,7 @@ class KhfarmDataset(_Base):
         self.verify = verify
         self.epoch = 0
         self._fixed = (rank, world_size, worker_id, num_workers)
-        with open(os.path.join(root, "manifest.json")) as f:
-            manifest = json.load(f)
+        manifest = json.loads(read_bytes(root, "manifest.json"))
         self.shards = [s for s in manifest["shards"] if s["split"] == split]
         self.index = {s["path"]: i for i, s in enumerate(self.shards)}
 
@@ -99,12 +126,11 @@ class KhfarmDataset(_Base):
 
     def __iter__(self):
         for shard in self.shards_for_me():
-            path = os.path.join(self.root, shard["path"])
-            if self.verify:
-                with open(path, "rb") as f:
-                    if hashlib.sha256(f.read()).hexdigest() != shard["sha256"]:
-                        raise ValueError(f"{path}: sha256 does not match the manifest")
-            samples = list(iter_samples(path))
+            path = self.root.rstrip("/") + "/" + shard["path"]
+            data = read_bytes(self.root, shard["path"])
+            if self.verify and hashlib.sha256(data).hexdigest() != shard["sha256"]:
+                raise ValueError(f"{path}: sha256 does not match the manifest")
+            samples = list(iter_samples(io.BytesIO(data)))
             if len(samples) != shard["samples"]:
                 raise ValueError(f"{path}: {len(samples)} samples, the manifest says {shard['samples']}")
             for k in sample_order(len(samples), self.seed, self.epoch, self.index[shard["path"]], self.shuffle):

@@ -55,8 +55,12 @@ pub struct GenerateConfig {
     pub name: String,
     /// Inputs as given; empty means the embedded catalog.
     pub input: Vec<PathBuf>,
+    /// The output folder: the dataset itself, or the staging folder of `remote`.
     #[serde(skip)]
     pub out: PathBuf,
+    /// `--out` was an object-storage URL: where the staged units are uploaded.
+    #[serde(skip)]
+    pub remote: Option<crate::store::RemoteUrl>,
     pub categories: Vec<String>,
     pub objects: Option<usize>,
     pub poses: usize,
@@ -88,29 +92,6 @@ pub struct GenerateConfig {
 
 pub const DEFAULT_CATALOG_OBJECTS: usize = 30;
 
-/// An output location as a local folder: `file://` URLs become their path; any other URL
-/// (`s3://`, `gs://`, `az://`, `http://`, ...) is refused rather than taken for a folder name.
-pub fn local_path(out: PathBuf) -> anyhow::Result<PathBuf> {
-    let text = out.to_string_lossy();
-    let Some((scheme, rest)) = text.split_once("://") else {
-        return Ok(out);
-    };
-    let valid_scheme = !scheme.is_empty()
-        && scheme.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
-        && scheme.chars().all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c));
-    if !valid_scheme {
-        return Ok(out);
-    }
-    match scheme {
-        "file" if rest.starts_with('/') => Ok(PathBuf::from(rest)),
-        "file" => bail!("--out {text}: a file:// URL needs an absolute path (file:///data/ds)"),
-        "s3" | "gs" | "az" | "abfs" | "http" | "https" => bail!(
-            "--out {text}: this khfarm writes to local folders only; object storage is not supported yet (write locally, then copy with your storage's tools)"
-        ),
-        _ => bail!("--out {text}: unknown URL scheme '{scheme}://' (a local folder or file:// URL is expected)"),
-    }
-}
-
 impl GenerateConfig {
     pub fn resolve(args: &GenerateArgs) -> anyhow::Result<Self> {
         let job = match &args.job {
@@ -123,6 +104,11 @@ impl GenerateConfig {
             job.input.unwrap_or_default()
         };
         let catalog = input.is_empty();
+        let given_out = args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data"));
+        let (out, remote) = match crate::store::parse_location("--out", &given_out)? {
+            crate::store::Location::Local(dir) => (dir, None),
+            crate::store::Location::Remote(url) => (crate::store::staging_folder(&url), Some(url)),
+        };
         let config = Self {
             name: job.name.unwrap_or_else(|| {
                 if input.is_empty() {
@@ -132,7 +118,8 @@ impl GenerateConfig {
                 }
             }),
             input,
-            out: local_path(args.out.clone().or(job.out).unwrap_or_else(|| PathBuf::from("data")))?,
+            out,
+            remote,
             categories: args
                 .categories
                 .clone()

@@ -14,4 +14,5 @@ pub mod render;
 pub mod scene;
 pub mod sensor;
 pub mod shard;
+pub mod store;
 pub mod urdf;

@@ -232,6 +232,37 @@ impl UnitRecord {
     }
 }
 
+impl UnitRecord {
+    /// The record of `unit` in the bucket when it belongs to the plan with `digest` and every
+    /// shard it names is in `listing` with its recorded size (a record is uploaded only after
+    /// its shards, whole); `None` otherwise.
+    pub fn read_finished_remote(
+        remote: &crate::store::Remote,
+        listing: &[crate::store::Listed],
+        unit: &str,
+        digest: &str,
+    ) -> Result<Option<Self>, crate::store::StoreError> {
+        let rel = format!("{UNITS_DIR}/{unit}.json");
+        if !listing.iter().any(|o| o.rel == rel) {
+            return Ok(None);
+        }
+        let Some(text) = remote.get(&rel)? else {
+            return Ok(None);
+        };
+        let Ok(record) = serde_json::from_slice::<Self>(&text) else {
+            return Ok(None);
+        };
+        if record.plan != digest || record.unit != unit {
+            return Ok(None);
+        }
+        let whole = record
+            .shards
+            .iter()
+            .all(|s| listing.iter().any(|o| o.rel == s.path && o.bytes == s.bytes));
+        Ok(whole.then_some(record))
+    }
+}
+
 /// The manifest's shard and object lists from every unit's record, in plan order, with each
 /// shard's `first_sample` offset to its index within the split.
 pub fn assemble(

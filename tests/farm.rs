@@ -345,21 +345,47 @@ fn three_shards_merge_into_the_single_process_bytes() {
     );
 }
 
-// A URL is never taken for a folder: object storage is refused in one line (exit 2) and no
-// folder named after the URL appears; file:// URLs are local folders.
+// A URL is never taken for a folder: a bucket without credentials, a URL without a bucket or
+// with an unknown scheme is refused in one line (exit 2) and no folder named after the URL
+// appears; file:// URLs are local folders. (tests/store.rs writes to a real S3 server.)
 #[test]
 fn urls_are_not_folders() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
-    for url in ["s3://bucket/ds", "gs://bucket/ds", "ftp://host/ds"] {
+    for url in [
+        "s3://bucket/ds",
+        "gs://bucket/ds",
+        "az://container/ds",
+        "ftp://host/ds",
+        "s3:///ds",
+        "https://host/ds",
+    ] {
         let mut cmd = generate_cmd(Path::new(url), &cache, &[]);
-        cmd.current_dir(tmp.path());
+        cmd.current_dir(tmp.path()).env("KHFARM_CACHE", tmp.path().join("kc"));
+        for key in [
+            "AWS_ACCESS_KEY_ID",
+            "AWS_WEB_IDENTITY_TOKEN_FILE",
+            "AWS_CONTAINER_CREDENTIALS_RELATIVE_URI",
+            "AWS_CONTAINER_CREDENTIALS_FULL_URI",
+            "AWS_SKIP_SIGNATURE",
+            "AWS_IMDS_CREDENTIALS",
+            "GOOGLE_SERVICE_ACCOUNT",
+            "GOOGLE_SERVICE_ACCOUNT_PATH",
+            "GOOGLE_SERVICE_ACCOUNT_KEY",
+            "GOOGLE_APPLICATION_CREDENTIALS",
+            "GOOGLE_SKIP_SIGNATURE",
+            "AZURE_STORAGE_ACCOUNT_NAME",
+            "AZURE_STORAGE_USE_EMULATOR",
+        ] {
+            cmd.env_remove(key);
+        }
         let out = run(cmd);
         assert_eq!(out.status.code(), Some(2), "{url}: {}", stderr(&out));
         assert!(stderr(&out).contains(url), "{}", stderr(&out));
         assert_eq!(stderr(&out).trim().lines().count(), 1, "{}", stderr(&out));
     }
     assert!(!tmp.path().join("s3:").exists() && !tmp.path().join("gs:").exists());
+    assert!(!tmp.path().join("kc").exists(), "nothing staged for a refused URL");
     let local = tmp.path().join("local");
     let url = format!("file://{}", local.display());
     assert_success(&run(generate_cmd(Path::new(&url), &cache, &[])), "file:// URL");

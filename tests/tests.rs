@@ -9,4 +9,5 @@ mod farm;
 mod generate;
 mod inspect;
 mod scan;
+mod store;
 mod train;

@@ -67,7 +67,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let (encoder, ae) = load_encoder(&args.run, &device)?;
     let (net, gnn) = load_gnn(&args.run, &device)?;
     let split = if args.train_split { Split::Train } else { Split::Test };
-    let data = crate::learn::data::ShardDataset::open(&args.data, split)?;
+    let data_dir = crate::store::local_dataset("--data", &args.data).map_err(super::store_error)?;
+    let data = crate::learn::data::ShardDataset::open(&data_dir, split)?;
     anyhow::ensure!(
         !data.is_empty(),
         "{}: the {split:?} split holds no sample",

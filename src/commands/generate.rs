@@ -9,14 +9,14 @@
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rayon::prelude::*;
 
-use super::{Outcome, UsageError};
+use super::{store_error, Outcome, UsageError};
 use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
 use crate::dataset::noisy::ScanOptions;
@@ -31,6 +31,7 @@ use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
 use crate::shard::manifest::{Manifest, ObjectEntry, SkippedObject, SkippedSample, Totals, FORMAT, FORMAT_VERSION};
 use crate::shard::{write_atomic, ShardOptions, SplitWriter};
+use crate::store::{Remote, UploadBatch, Uploader};
 use crate::urdf::mesh::MeshLimits;
 use crate::urdf::object::{category, discover, ObjectSource};
 
@@ -62,14 +63,15 @@ pub fn run(args: &GenerateArgs) -> anyhow::Result<Outcome> {
 
 fn generate(config: &GenerateConfig, resume: bool, shard: ShardSelection, threads: usize) -> anyhow::Result<Outcome> {
     let started = Instant::now();
+    let remote = match &config.remote {
+        Some(url) => Some(Arc::new(Remote::open(url).map_err(store_error)?)),
+        None => None,
+    };
     let plan = plan(config)?;
-    let digest = prepare_output(config, &plan.job, resume)?;
+    let digest = prepare_output(config, &plan.job, resume, remote.as_deref())?;
     let selected = plan.job.units_of_shard(shard.index, shard.count);
     let finished: BTreeMap<usize, UnitRecord> = if resume {
-        selected
-            .iter()
-            .filter_map(|&u| UnitRecord::read_finished(&config.out, &plan.job.units[u].id, &digest).map(|r| (u, r)))
-            .collect()
+        finished_units(config, remote.as_deref(), &plan.job, &selected, &digest)?
     } else {
         BTreeMap::new()
     };
@@ -85,14 +87,71 @@ fn generate(config: &GenerateConfig, resume: bool, shard: ShardSelection, thread
     if resume {
         eprintln!(
             "khfarm: resuming {}: {} of {} work units already finished",
-            config.out.display(),
+            output_name(config),
             finished.len(),
             selected.len()
         );
     }
     let to_run: Vec<usize> = selected.iter().copied().filter(|u| !finished.contains_key(u)).collect();
-    let run = run_plan(config, &plan, &to_run, &digest, threads)?;
-    report(config, &plan.job, &digest, run, finished, started, threads)
+    let uploader = remote.clone().map(|r| Uploader::start(r, config.out.clone()));
+    let mut run = run_plan(config, &plan, &to_run, &digest, threads, uploader)?;
+    if let Some(uploader) = run.uploader.take() {
+        let stats = uploader.finish().map_err(store_error)?;
+        eprintln!(
+            "khfarm: uploaded {} files ({:.1} MB) to {} in {:.1} s of upload time",
+            stats.files,
+            stats.bytes as f64 / 1e6,
+            output_name(config),
+            stats.busy.as_secs_f64()
+        );
+    }
+    report(
+        config,
+        remote.as_deref(),
+        &plan.job,
+        &digest,
+        run,
+        finished,
+        started,
+        threads,
+    )
+}
+
+/// The output as the user named it: the folder, or the URL of a staged output.
+fn output_name(config: &GenerateConfig) -> String {
+    match &config.remote {
+        Some(url) => url.to_string(),
+        None => config.out.display().to_string(),
+    }
+}
+
+/// The records of the `selected` units that a previous run finished: in OUT, or for a URL in
+/// the bucket (a record there is uploaded after its shards; each shard's size is checked
+/// against the listing, and the record is copied into the staging folder).
+fn finished_units(
+    config: &GenerateConfig,
+    remote: Option<&Remote>,
+    job: &JobPlan,
+    selected: &[usize],
+    digest: &str,
+) -> anyhow::Result<BTreeMap<usize, UnitRecord>> {
+    let Some(remote) = remote else {
+        return Ok(selected
+            .iter()
+            .filter_map(|&u| UnitRecord::read_finished(&config.out, &job.units[u].id, digest).map(|r| (u, r)))
+            .collect());
+    };
+    let listing = remote.list().map_err(store_error)?;
+    let mut found = BTreeMap::new();
+    for &u in selected {
+        if let Some(record) = UnitRecord::read_finished_remote(remote, &listing, &job.units[u].id, digest)? {
+            record
+                .write(&config.out)
+                .with_context(|| format!("cannot stage the record of {} in {}", record.unit, config.out.display()))?;
+            found.insert(u, record);
+        }
+    }
+    Ok(found)
 }
 
 /// Which of N processes this is (`--shard-index`/`--shard-count`, else a Kubernetes Indexed
@@ -172,16 +231,36 @@ impl ShardSelection {
 /// Writes `OUT/plan.json` (a new run), or checks that it is this job's (a resume: refused,
 /// naming the setting, when the configuration or the objects found differ). Returns the plan's
 /// digest, which every unit record carries.
-fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyhow::Result<String> {
+fn prepare_output(
+    config: &GenerateConfig,
+    job: &JobPlan,
+    resume: bool,
+    remote: Option<&Remote>,
+) -> anyhow::Result<String> {
     std::fs::create_dir_all(&config.out).with_context(|| format!("cannot create {}", config.out.display()))?;
     let path = config.out.join(PLAN_FILE);
     if resume {
+        if let Some(remote) = remote {
+            // The bucket's plan is the one to resume; the staging folder may be new.
+            match remote.get(PLAN_FILE).map_err(store_error)? {
+                Some(bytes) => {
+                    write_atomic(&path, &bytes).with_context(|| format!("cannot write {}", path.display()))?
+                }
+                None => {
+                    return Err(UsageError::new(format!(
+                        "nothing to resume in {}: it has no {PLAN_FILE} (run without --resume)",
+                        remote.url
+                    ))
+                    .into())
+                }
+            }
+        }
         let stored = match JobPlan::read(&path) {
             Ok(p) => p,
             Err(PlanError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
                 return Err(UsageError::new(format!(
                     "nothing to resume in {}: it has no {PLAN_FILE} (run without --resume)",
-                    config.out.display()
+                    output_name(config)
                 ))
                 .into())
             }
@@ -190,7 +269,7 @@ fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyho
         if let Some((key, was, now)) = stored.config_difference(job) {
             return Err(UsageError::new(format!(
                 "cannot resume {}: setting '{key}' was {was} in its {PLAN_FILE}, is {now} now",
-                config.out.display()
+                output_name(config)
             ))
             .into());
         }
@@ -199,7 +278,7 @@ fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyho
             let now: Vec<&str> = job.objects.iter().map(|o| o.id.as_str()).collect();
             return Err(UsageError::new(format!(
                 "cannot resume {}: the objects found now ({} ) differ from its {PLAN_FILE}'s ({}): the inputs changed",
-                config.out.display(),
+                output_name(config),
                 now.len(),
                 was.len()
             ))
@@ -207,6 +286,11 @@ fn prepare_output(config: &GenerateConfig, job: &JobPlan, resume: bool) -> anyho
         }
     } else {
         write_atomic(&path, &job.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+        if let Some(remote) = remote {
+            // A new run: an old manifest must not make the prefix look finished meanwhile.
+            remote.delete("manifest.json").map_err(store_error)?;
+            remote.put(PLAN_FILE, &job.to_json()).map_err(store_error)?;
+        }
     }
     Ok(job.digest())
 }
@@ -232,6 +316,8 @@ struct RunOutput {
     /// The record of every unit this process ran, by unit index.
     records: BTreeMap<usize, UnitRecord>,
     times: StageTimes,
+    /// The uploads still in flight (an output URL).
+    uploader: Option<Uploader>,
 }
 
 /// The plan: every object found (the catalog written first when there is no input), parsed
@@ -384,6 +470,7 @@ fn run_plan(
     units: &[usize],
     digest: &str,
     threads: usize,
+    uploader: Option<Uploader>,
 ) -> anyhow::Result<RunOutput> {
     let sample_opts = SampleOptions {
         poses: config.poses,
@@ -417,6 +504,7 @@ fn run_plan(
         units_done: 0,
         total_units: units.len(),
         poses: config.poses,
+        uploader,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each object.
     let scan_opts = ScanOptions {
@@ -508,6 +596,7 @@ fn run_plan(
     Ok(RunOutput {
         records: state.records,
         times: state.times,
+        uploader: state.uploader,
     })
 }
 
@@ -515,8 +604,10 @@ fn run_plan(
 /// other's), the manifest (assembled from the records in plan order, written last,
 /// atomically), stale shards removed; else what is left to run. Then the summary lines and the
 /// outcome.
+#[allow(clippy::too_many_arguments)]
 fn report(
     config: &GenerateConfig,
+    remote: Option<&Remote>,
     job: &JobPlan,
     digest: &str,
     run: RunOutput,
@@ -524,29 +615,25 @@ fn report(
     started: Instant,
     threads: usize,
 ) -> anyhow::Result<Outcome> {
-    let RunOutput { mut records, times } = run;
+    let RunOutput { mut records, times, .. } = run;
     let ran_here = records.len();
     // Units a resume found finished were checked already; the others' records may have been
-    // written by other processes sharing OUT.
+    // written by other processes sharing OUT (or the bucket).
     records.extend(finished);
-    let mut missing = Vec::new();
-    for (u, unit) in job.units.iter().enumerate() {
-        if let std::collections::btree_map::Entry::Vacant(e) = records.entry(u) {
-            match UnitRecord::read_finished(&config.out, &unit.id, digest) {
-                Some(r) => {
-                    e.insert(r);
-                }
-                None => missing.push(unit.id.as_str()),
-            }
-        }
-    }
+    let others: Vec<usize> = (0..job.units.len()).filter(|u| !records.contains_key(u)).collect();
+    records.extend(finished_units(config, remote, job, &others, digest)?);
+    let missing: Vec<&str> = others
+        .iter()
+        .filter(|u| !records.contains_key(u))
+        .map(|&u| job.units[u].id.as_str())
+        .collect();
     let secs = started.elapsed().as_secs_f64();
     if !missing.is_empty() {
         eprintln!(
             "khfarm: {ran_here} work units written in {secs:.1} s ({threads} threads); {} of {} units are not in {} yet ({}{}): the manifest is written once every unit has run (`khfarm merge` gathers the parts of other machines)",
             missing.len(),
             job.units.len(),
-            config.out.display(),
+            output_name(config),
             missing.iter().take(3).copied().collect::<Vec<_>>().join(", "),
             if missing.len() > 3 { ", ..." } else { "" }
         );
@@ -557,6 +644,13 @@ fn report(
     }
     let records: Vec<UnitRecord> = records.into_values().collect();
     let (manifest_path, totals) = write_manifest(&config.out, job, &records)?;
+    let manifest_name = match remote {
+        Some(remote) => {
+            publish_manifest(remote, &config.out, &records)?;
+            remote.url.join("manifest.json")
+        }
+        None => manifest_path.display().to_string(),
+    };
     let samples = totals.train_samples + totals.test_samples;
     eprintln!(
         "khfarm: {} objects ({} train, {} test), {} samples ({} train, {} test) in {:.1} s ({:.1} samples/s, {} threads) -> {}",
@@ -569,7 +663,7 @@ fn report(
         secs,
         samples as f64 / secs.max(1e-9),
         threads,
-        manifest_path.display()
+        manifest_name
     );
     eprintln!(
         "khfarm: {} pose draws rejected for interpenetration, {} tree edges missing from part graphs, {} objects and {} samples skipped",
@@ -589,7 +683,7 @@ fn report(
     if samples == 0 {
         bail!(
             "no sample was written: every object or pose was skipped (reasons in {})",
-            manifest_path.display()
+            manifest_name
         );
     }
     Ok(if totals.skipped_objects + totals.skipped_samples > 0 {
@@ -649,6 +743,30 @@ pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyh
     Ok((manifest_path, totals))
 }
 
+/// The last step of an output URL: objects under the prefix that no record names (a shard of
+/// an earlier run, the record of a unit no longer planned) are deleted, then the manifest
+/// written in the staging folder is uploaded.
+fn publish_manifest(remote: &Remote, staging: &Path, records: &[UnitRecord]) -> anyhow::Result<()> {
+    let keep: std::collections::BTreeSet<String> = records
+        .iter()
+        .flat_map(|r| {
+            r.shards
+                .iter()
+                .map(|s| s.path.clone())
+                .chain(std::iter::once(format!("{UNITS_DIR}/{}.json", r.unit)))
+        })
+        .chain([PLAN_FILE.to_string(), "manifest.json".to_string()])
+        .collect();
+    for old in remote.list().map_err(store_error)? {
+        if !keep.contains(&old.rel) {
+            remote.delete(&old.rel).map_err(store_error)?;
+        }
+    }
+    remote
+        .put_file("manifest.json", &staging.join("manifest.json"))
+        .map_err(store_error)
+}
+
 /// What the writing side of the run accumulates, in plan order.
 struct RunState<'a> {
     out: &'a Path,
@@ -660,6 +778,8 @@ struct RunState<'a> {
     units_done: usize,
     total_units: usize,
     poses: usize,
+    /// Takes each finished unit to the bucket (an output URL).
+    uploader: Option<Uploader>,
 }
 
 impl RunState<'_> {
@@ -690,6 +810,14 @@ impl RunState<'_> {
             record
                 .write(self.out)
                 .with_context(|| format!("cannot record work unit {} in {}", unit.id, self.out.display()))?;
+            if let Some(uploader) = &mut self.uploader {
+                let shards: Vec<String> = record.shards.iter().map(|s| s.path.clone()).collect();
+                let mut files = shards.clone();
+                files.push(format!("{UNITS_DIR}/{}.json", unit.id));
+                uploader
+                    .send(UploadBatch { files, remove: shards })
+                    .map_err(store_error)?;
+            }
             self.times.write += clock.elapsed();
             self.records.insert(u, record);
             self.units_done += 1;

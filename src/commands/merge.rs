@@ -3,16 +3,45 @@
 //! (which may be one of the parts) with the manifest assembled exactly as a single process
 //! assembles it: the same bytes. Parts of different jobs are refused.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use super::{Outcome, UsageError};
+use super::{store_error, Outcome, UsageError};
 use crate::cli::MergeArgs;
 use crate::plan::{JobPlan, UnitRecord, PLAN_FILE};
 use crate::shard::write_atomic;
 
 pub fn run(args: &MergeArgs) -> anyhow::Result<Outcome> {
+    // Parts in buckets are mirrored; an OUT URL is merged in its staging folder, then uploaded
+    // (the manifest last).
+    let parts: Vec<PathBuf> = args
+        .parts
+        .iter()
+        .map(|p| crate::store::local_dataset("merge", p).map_err(store_error))
+        .collect::<anyhow::Result<_>>()?;
+    let (out, remote) = match crate::store::parse_location("merge", &args.out).map_err(store_error)? {
+        crate::store::Location::Local(dir) => (dir, None),
+        crate::store::Location::Remote(url) => {
+            let remote = crate::store::Remote::open(&url).map_err(store_error)?;
+            let staging = crate::store::staging_folder(&url);
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging).with_context(|| format!("cannot clear {}", staging.display()))?;
+            }
+            (staging, Some(remote))
+        }
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let local = MergeArgs { out, parts };
+    let outcome = merge(&local)?;
+    if let Some(remote) = remote {
+        remote.upload_dataset(&local.out).map_err(store_error)?;
+        eprintln!("khfarm: uploaded -> {}", remote.url.join("manifest.json"));
+    }
+    Ok(outcome)
+}
+
+fn merge(args: &MergeArgs) -> anyhow::Result<Outcome> {
     let mut plans = Vec::new();
     for part in &args.parts {
         let path = part.join(PLAN_FILE);

@@ -69,6 +69,14 @@ impl std::fmt::Display for UsageError {
 
 impl std::error::Error for UsageError {}
 
+/// A store error as the command's error: a bad URL or missing credentials exit 2, the rest 1.
+pub fn store_error(err: crate::store::StoreError) -> anyhow::Error {
+    match err {
+        crate::store::StoreError::Usage(m) => UsageError::new(m).into(),
+        other => other.into(),
+    }
+}
+
 impl From<crate::learn::train_config::ConfigFileError> for UsageError {
     fn from(err: crate::learn::train_config::ConfigFileError) -> Self {
         Self(err.to_string())

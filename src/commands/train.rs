@@ -34,6 +34,21 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
         Stage::Seg => &[Stage::Seg],
     };
     let config = resolve(args)?;
+    // Datasets in buckets are mirrored into the cache; the run's config keeps the URLs.
+    let mirrored = TrainArgs {
+        data: args
+            .data
+            .iter()
+            .map(|d| crate::store::local_dataset("--data", d).map_err(super::store_error))
+            .collect::<anyhow::Result<_>>()?,
+        out: args.out.clone(),
+        stage: args.stage,
+        config: args.config.clone(),
+        epochs: args.epochs,
+        seed: args.seed,
+        backend: args.backend,
+    };
+    let args = &mirrored;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // Every data folder is checked before any stage prepares or trains.
     for dir in &args.data {

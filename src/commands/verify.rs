@@ -18,7 +18,8 @@ use crate::shard::reader::{read_shard, StoredSample};
 const LIMIT_SLACK: f64 = 1e-9;
 
 pub fn run(args: &VerifyArgs) -> anyhow::Result<Outcome> {
-    let problems = verify(&args.dir)?;
+    let dir = crate::store::local_dataset("verify", &args.dir).map_err(super::store_error)?;
+    let problems = verify(&dir)?;
     if problems.is_empty() {
         return Ok(Outcome::Success);
     }

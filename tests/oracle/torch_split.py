@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Checks examples/torch_dataset.py's splitting without torch (numpy and the MCAP packages).
 
-    python3 tests/oracle/torch_split.py DATASET_DIR
+    python3 tests/oracle/torch_split.py DATASET_DIR_OR_S3_URL
 
 For 1 x 1, 2 x 3 and 3 x 2 (ranks x workers): over all (rank, worker) pairs each sample of
 the train split is yielded exactly once per epoch; the same seed gives the same order, another
@@ -29,7 +29,7 @@ def epoch_keys(root, seed, epoch, ranks, workers):
 
 def main():
     root = sys.argv[1]
-    manifest = json.load(open(os.path.join(root, "manifest.json")))
+    manifest = json.loads(torch_dataset.read_bytes(root, "manifest.json"))
     expected = sorted(
         (o["id"], p) for o in manifest["objects"] if o["split"] == "train" for p in range(o["samples"])
     )
