@@ -86,6 +86,7 @@ def main():
             return time.perf_counter() - start
 
         folder = os.path.join(tmp, "folder")
+        timed([args.khfarm, "generate", "--out", os.path.join(tmp, "warm-up"), *job])  # meshes into the page cache
         t_folder = timed([args.khfarm, "generate", "--out", folder, *job])
         t_bucket = timed([args.khfarm, "generate", "--out", "s3://bench/generated", *job])
         t_upload = timed([args.khfarm, "merge", "s3://bench/uploaded", folder])
