@@ -693,14 +693,6 @@ impl Drop for Uploader {
     }
 }
 
-/// The store of a location, `None` for a local folder.
-pub fn open_remote(location: &Location) -> Result<Option<Arc<Remote>>, StoreError> {
-    match location {
-        Location::Local(_) => Ok(None),
-        Location::Remote(url) => Remote::open(url).map(|r| Some(Arc::new(r))),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
