@@ -43,16 +43,6 @@ fn run(mut cmd: Command) -> std::process::Output {
     cmd.output().expect("khfarm runs")
 }
 
-/// Asserts that two dataset folders hold the same files with the same bytes.
-fn assert_same_tree(expected: &Path, got: &Path, what: &str) {
-    let (a, b) = (tree_bytes(expected), tree_bytes(got));
-    let names = |t: &[(String, Vec<u8>)]| t.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
-    assert_eq!(names(&a), names(&b), "{what}: different files");
-    for ((p, x), (_, y)) in a.iter().zip(&b) {
-        assert!(x == y, "{what}: {p} differs");
-    }
-}
-
 fn unit_records(out: &Path) -> usize {
     std::fs::read_dir(out.join("units"))
         .map(|d| {

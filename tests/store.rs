@@ -240,15 +240,6 @@ fn job(out: &str, cache: &Path, khfarm_cache: &Path, port: u16, extra: &[&str]) 
     cmd
 }
 
-fn assert_same_tree(expected: &Path, got: &Path, what: &str) {
-    let (a, b) = (tree_bytes(expected), tree_bytes(got));
-    let names = |t: &[(String, Vec<u8>)]| t.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
-    assert_eq!(names(&a), names(&b), "{what}: different files");
-    for ((p, x), (_, y)) in a.iter().zip(&b) {
-        assert!(x == y, "{what}: {p} differs");
-    }
-}
-
 fn reference(tmp: &Path) -> PathBuf {
     let dir = tmp.join("reference");
     let out = job(dir.to_str().unwrap(), &tmp.join("urdf"), &tmp.join("kc-ref"), 1, &[])

@@ -67,6 +67,16 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// Asserts that two dataset folders hold the same files with the same bytes.
+pub fn assert_same_tree(expected: &Path, got: &Path, what: &str) {
+    let (a, b) = (tree_bytes(expected), tree_bytes(got));
+    let names = |t: &[(String, Vec<u8>)]| t.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&a), names(&b), "{what}: different files");
+    for ((p, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{what}: {p} differs");
+    }
+}
+
 /// Every file under `dir`, relative path to bytes, sorted.
 pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
