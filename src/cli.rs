@@ -29,6 +29,8 @@ pub enum Command {
     Verify(VerifyArgs),
     /// Gather the work units of a job's shards (`generate --shard-index`) into one dataset.
     Merge(MergeArgs),
+    /// One point cloud to a simulatable URDF: parts, tree, joint axes, pivots and limits.
+    Infer(InferArgs),
 }
 
 /// Training stages.
@@ -248,6 +250,42 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE")]
     pub dump_predictions: Option<PathBuf>,
     /// Seed of the per-part point draws given to the node encoder
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// burn backend (GPU ones only when built with their cargo feature)
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: crate::learn::backend::Backend,
+}
+
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// A PLY or PCD file of x, y, z in metres (what `khfarm scan` writes as fused.ply)
+    #[arg(value_name = "CLOUD", conflicts_with = "data")]
+    pub cloud: Option<PathBuf>,
+    /// A dataset folder: infer from its stored sample `--sample` instead of a file
+    #[arg(long, value_name = "DIR", requires = "sample")]
+    pub data: Option<PathBuf>,
+    /// The stored sample, as OBJECT_ID:POSE
+    #[arg(long, value_name = "OBJECT_ID:POSE", requires = "data")]
+    pub sample: Option<String>,
+    /// A run folder written by `khfarm train` with all three stages
+    #[arg(long, value_name = "RUN_DIR", required_unless_present = "truth_structure")]
+    pub run: Option<PathBuf>,
+    /// With --data: the sample's true parts, tree and motion types instead of the networks'
+    /// (only the joints are estimated), to check the joint estimator and the URDF alone
+    #[arg(long, requires = "data", conflicts_with = "run")]
+    pub truth_structure: bool,
+    /// Output folder: object.urdf, meshes/, prediction.json
+    #[arg(long, value_name = "OUT_DIR")]
+    pub out: PathBuf,
+    /// Which way is up in CLOUD
+    #[arg(long, value_enum, default_value = "z-up")]
+    pub frame: crate::infer::cloud::UpAxis,
+    /// Load the URDF into rapier3d and drive every joint through its limits; exit 1 when a
+    /// joint leaves its axis, its pivot, or goes into its parent
+    #[arg(long)]
+    pub simulate: bool,
+    /// Seed of the segmentation network's point draw and the encoder's per-part draws
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// burn backend (GPU ones only when built with their cargo feature)

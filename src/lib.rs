@@ -5,6 +5,7 @@ pub mod catalog;
 pub mod cli;
 pub mod commands;
 pub mod dataset;
+pub mod infer;
 pub mod job;
 pub mod kinematics;
 pub mod learn;

@@ -7,6 +7,7 @@ mod util;
 mod bad_input;
 mod farm;
 mod generate;
+mod infer;
 mod inspect;
 mod scan;
 mod store;

@@ -85,38 +85,6 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     assert!(stderr(&bad).contains("manifest.json"), "{}", stderr(&bad));
 }
 
-/// `train --stage all --epochs 1` from `data` into `run` with small networks and batches (a
-/// config file written into `dir`; `gnn_train` adds lines to its `[gnn.train]` table).
-fn train_small(
-    data: &std::path::Path,
-    run: &std::path::Path,
-    dir: &std::path::Path,
-    gnn_train: &str,
-) -> std::process::Output {
-    let config = dir.join("small.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\n{gnn_train}\
-             [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n"
-        ),
-    )
-    .unwrap();
-    khfarm(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--stage",
-        "all",
-        "--epochs",
-        "1",
-        "--config",
-        config.to_str().unwrap(),
-    ])
-}
-
 // The whole learning half at the process boundary: generate a tiny set, train one short epoch
 // of every stage, evaluate. The tables are printed in the paper's layouts, the JSON report and
 // the dumped predictions agree (E_root recomputed here from the dump, the mAP by

@@ -114,3 +114,35 @@ pub fn rendered_by_wgpu(dir: &Path) -> bool {
     eprintln!("SKIP: no Vulkan adapter, the scan used {renderer}");
     false
 }
+
+/// `train --stage all --epochs 1` from `data` into `run` with small networks and batches (a
+/// config file written into `dir`; `gnn_train` adds lines to its `[gnn.train]` table).
+pub fn train_small(
+    data: &std::path::Path,
+    run: &std::path::Path,
+    dir: &std::path::Path,
+    gnn_train: &str,
+) -> std::process::Output {
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[ae.model]\npoints = 64\n[ae.train]\nbatch = 4\n[gnn.train]\nbatch = 4\n{gnn_train}\
+             [seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n"
+        ),
+    )
+    .unwrap();
+    khfarm(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--stage",
+        "all",
+        "--epochs",
+        "1",
+        "--config",
+        config.to_str().unwrap(),
+    ])
+}

@@ -10,6 +10,7 @@ use anyhow::Context;
 use super::Outcome;
 use crate::cli::EvalArgs;
 use crate::dataset::Split;
+use crate::infer::metrics::{format_joints, JointRow, JointTable};
 use crate::learn::ae::load_encoder;
 use crate::learn::gnn_train::{encode, load_gnn, predict, GnnExample};
 use crate::learn::graph_data::GraphExample;
@@ -44,6 +45,10 @@ pub struct EvalReport {
     pub segmentation: Option<BTreeMap<String, SegmentationRow>>,
     /// End to end: the graph network on the predicted parts.
     pub predicted_segmentation: Option<BTreeMap<String, StructureRow>>,
+    /// Joints (`infer`'s geometric estimates) over matched tree edges, with ground-truth and
+    /// with predicted segmentation.
+    pub joints_gt_segmentation: BTreeMap<String, JointRow>,
+    pub joints_predicted_segmentation: Option<BTreeMap<String, JointRow>>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -96,6 +101,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         None => None,
     };
     let mut gt = StructureTable::default();
+    let mut gt_joints = JointTable::default();
     let mut e2e = EndToEndTotals::default();
     let mut data_type: Option<String> = None;
     let indices: Vec<usize> = (0..data.len()).collect();
@@ -135,8 +141,18 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             .collect();
         let examples = encode(&encoder, graphs, ae.latent, 1, &device);
         let predictions = predict(&net, &examples, gnn.latent, 32, &device);
-        for ((example, prediction), (object, pose, parts)) in examples.iter().zip(&predictions).zip(&ids) {
+        for (((example, prediction), (object, pose, parts)), sample) in
+            examples.iter().zip(&predictions).zip(&ids).zip(&samples)
+        {
             gt.add(example, prediction);
+            gt_joints.add(
+                &sample.record,
+                &sample.cloud.points,
+                &sample.cloud.part,
+                parts,
+                &prediction.tree.parent,
+                &prediction.motion,
+            );
             if let Some(d) = dumps.as_mut() {
                 d.ground_truth(&dump_line(object, *pose, parts, example, prediction, &kind))?;
             }
@@ -163,6 +179,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         gt_segmentation: gt.rows(&data_type, true),
         segmentation: None,
         predicted_segmentation: None,
+        joints_gt_segmentation: gt_joints.rows(),
+        joints_predicted_segmentation: None,
     };
     print!(
         "{}",
@@ -170,6 +188,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             &report.gt_segmentation,
             &data_type,
             "Kinematic structure with ground-truth segmentation (paper's Table II layout; percent)"
+        )
+    );
+    println!();
+    print!(
+        "{}",
+        format_joints(
+            &report.joints_gt_segmentation,
+            "Joints over matched tree edges, ground-truth segmentation (infer's geometric estimates; axis error sign-free)"
         )
     );
     if seg.is_some() {
@@ -192,8 +218,18 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         print!("{}", format_segmentation(&seg_rows, &data_type));
         println!();
         print!("{}", format_structure(&structure_rows, &data_type, "Kinematic structure end to end, from predicted segmentation (percent; the paper reports no such table)"));
+        let joint_rows = e2e.joints.rows();
+        println!();
+        print!(
+            "{}",
+            format_joints(
+                &joint_rows,
+                "Joints over matched tree edges, end to end from predicted segmentation"
+            )
+        );
         report.segmentation = Some(seg_rows);
         report.predicted_segmentation = Some(structure_rows);
+        report.joints_predicted_segmentation = Some(joint_rows);
     }
     if let Some(path) = &args.json {
         crate::shard::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
@@ -439,6 +475,7 @@ struct GraphNet<'a> {
 struct EndToEndTotals {
     ap: BTreeMap<String, crate::learn::metrics::SegmentationAp>,
     structure: StructureTable,
+    joints: JointTable,
 }
 
 /// The whole method on each test sample: segment the cloud (the seg stage's point count,
@@ -457,9 +494,7 @@ fn end_to_end(
     totals: &mut EndToEndTotals,
     mut dumps: Option<&mut DumpWriter>,
 ) -> anyhow::Result<()> {
-    use crate::dataset::graph::{connect_components, proximity_pairs};
-    use crate::learn::graph_data::{graph_example, nodes_from_cloud};
-    use crate::learn::hierarchy::Tree;
+    use crate::learn::graph_data::graph_example;
     use crate::learn::matching::max_weight_assignment;
     use crate::learn::metrics::{iou, SegmentationSample};
     use crate::learn::seg::{seg_sample, seg_seed, segment};
@@ -539,23 +574,14 @@ fn end_to_end(
                 labels[i as usize] = k as u16;
             }
         }
-        let (nodes, node_of) = nodes_from_cloud(&sample.cloud.points, &labels, parts.len(), ae.points, ex_seed);
-        let assigned: Vec<usize> = (0..n).filter(|&i| labels[i] != u16::MAX).collect();
-        let labelled = LabelledCloud {
-            points: assigned.iter().map(|&i| sample.cloud.points[i]).collect(),
-            part: assigned.iter().map(|&i| labels[i]).collect(),
-            motion: vec![0; assigned.len()],
-        };
-        let pairs = connect_components(
-            &labelled,
+        let (nodes, _, edges) = crate::infer::part_graph(
+            &sample.cloud.points,
+            &labels,
             parts.len(),
-            &proximity_pairs(&labelled, parts.len(), sample.record.graph_threshold_m),
+            ae.points,
+            ex_seed,
+            sample.record.graph_threshold_m,
         );
-        let edges: Vec<(usize, usize)> = pairs
-            .iter()
-            .filter_map(|&(a, b)| Some((node_of[a as usize]?, node_of[b as usize]?)))
-            .collect();
-        let n_nodes = nodes.len();
         let matching = {
             let weights: Vec<Vec<f64>> = nodes
                 .iter()
@@ -574,21 +600,11 @@ fn end_to_end(
         };
         matchings.push(matching);
         // Labels of the predicted graph are unknown (and unused by prediction).
-        pred_graphs.push(GraphExample {
-            object_id: sample.record.object_id.clone(),
-            pose_index: sample.record.pose_index,
-            category: sample.record.category.clone(),
-            data_type: sample.record.data_type.clone(),
-            nodes,
-            edge_in_tree: vec![false; edges.len()],
-            edge_first_is_parent: vec![false; edges.len()],
-            edges,
-            motion: vec![0; n_nodes],
-            tree: Tree {
-                root: 0,
-                parent: (0..n_nodes).map(|i| (i > 0).then_some(0)).collect(),
-            },
-        });
+        let mut graph = crate::infer::unlabelled_graph(&sample.record.category, nodes, edges);
+        graph.object_id = sample.record.object_id.clone();
+        graph.pose_index = sample.record.pose_index;
+        graph.data_type = sample.record.data_type.clone();
+        pred_graphs.push(graph);
         truth_parts.push(truth.nodes.iter().map(|n| n.part).collect::<Vec<u16>>());
         truth_graphs.push(truth);
     }
@@ -629,6 +645,31 @@ fn end_to_end(
         totals.structure.each(&truth.category, |errors| {
             errors.add_matched(&truth_graph, p, &e.edges, matching)
         });
+        // Joints: each predicted part labelled with its matched true part's id (unmatched
+        // parts with ids no true part has), node k being predicted part k.
+        let gt_id: Vec<u16> = (0..parts.len())
+            .map(|k| {
+                matching
+                    .get(k)
+                    .copied()
+                    .flatten()
+                    .map_or(u16::MAX - 1 - k as u16, |t| truth_part_ids[t])
+            })
+            .collect();
+        let mut labels = vec![u16::MAX; sample.cloud.points.len()];
+        for (k, part) in parts.iter().enumerate() {
+            for &i in &part.points {
+                labels[i as usize] = gt_id[k];
+            }
+        }
+        totals.joints.add(
+            &sample.record,
+            &sample.cloud.points,
+            &labels,
+            &gt_id,
+            &p.tree.parent,
+            &p.motion,
+        );
         if let Some(d) = dumps.as_deref_mut() {
             d.end_to_end(&serde_json::json!({
                 "object_id": sample.record.object_id,

@@ -2,6 +2,7 @@
 
 pub mod eval;
 pub mod generate;
+pub mod infer;
 pub mod inspect;
 pub mod merge;
 pub mod scan;
@@ -38,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Eval(args) => eval::run(&args),
         Command::Verify(args) => verify::run(&args),
         Command::Merge(args) => merge::run(&args),
+        Command::Infer(args) => infer::run(&args),
     }
 }
 

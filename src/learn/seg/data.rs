@@ -77,7 +77,7 @@ pub(super) fn gathered(points: &[[f32; 3]], part: &[u16], motion: &[u8], parts: 
 
 /// `n` indices into `total` points in a seeded random order: each point at most once when
 /// there are enough, else every point and then repeats of the same order.
-pub(super) fn draw_indices(total: usize, n: usize, seed: u64) -> Vec<usize> {
+pub fn draw_indices(total: usize, n: usize, seed: u64) -> Vec<usize> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);

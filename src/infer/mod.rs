@@ -1,0 +1,359 @@
+//! From one point cloud to a kinematic model: segmentation, the part graph, the graph network
+//! and its tree (the method), then a joint for every tree edge (`joint`), a URDF with a mesh
+//! per part (`urdf_out`), and its check in rapier3d (`simulate`).
+//!
+//! ```text
+//! cloud (object frame, z up, m) ──► seg points drawn (seeded) ──► SegNet ──► parts
+//!   ──► labels of every point (nearest segmented point) ──► part graph (proximity, connected)
+//!   ──► encoder + KinematicGnn ──► motion types, root, p_exist ──► MST tree
+//!   ──► per tree edge: joint::estimate_joint(parent points, child points, motion)
+//!   ──► Prediction ──► object.urdf + meshes/ (urdf_out) ──► rapier check (simulate)
+//! ```
+
+pub mod cloud;
+pub mod joint;
+pub mod metrics;
+pub mod simulate;
+pub mod urdf_out;
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::dataset::graph::{connect_components, proximity_pairs};
+use crate::learn::backend::Device;
+use crate::learn::graph_data::{nodes_from_cloud, GraphExample, NodeInput};
+use crate::learn::hierarchy::Tree;
+use crate::scene::LabelledCloud;
+use joint::{estimate_joint, JointEstimate};
+
+/// Masks with fewer points or a lower confidence are not parts (as `eval` scores them).
+pub const MIN_PART_POINTS: usize = 8;
+pub const MIN_CONFIDENCE: f32 = 0.1;
+/// The part graph's proximity threshold as a fraction of the cloud's bounding-box diagonal
+/// (`generate`'s default `graph_threshold`).
+pub const GRAPH_THRESHOLD_REL: f64 = 0.05;
+
+/// A run folder's trained stages, loaded once.
+pub struct Models {
+    pub encoder: crate::learn::ae::PointNetEncoder,
+    pub ae: crate::learn::ae::AeConfig,
+    pub net: crate::learn::gnn::KinematicGnn,
+    pub gnn: crate::learn::gnn::GnnConfig,
+    pub seg: crate::learn::seg::SegNet,
+    pub seg_config: crate::learn::seg::SegConfig,
+}
+
+impl Models {
+    pub fn load(run: &Path, device: &Device) -> anyhow::Result<Self> {
+        let (encoder, ae) = crate::learn::ae::load_encoder(run, device)?;
+        let (net, gnn) = crate::learn::gnn_train::load_gnn(run, device)?;
+        anyhow::ensure!(
+            run.join("seg").join("state.json").exists(),
+            "{}: no trained `seg` stage (train it with `khfarm train --stage seg`)",
+            run.display()
+        );
+        let (seg, seg_config) = crate::learn::seg::load_seg(run, device)?;
+        Ok(Self {
+            encoder,
+            ae,
+            net,
+            gnn,
+            seg,
+            seg_config,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PartSummary {
+    pub id: usize,
+    pub points: usize,
+    /// The segmentation network's confidence x maskness.
+    pub score: f32,
+    /// The graph network's motion type (0 static, 1 rotating, 2 translating, 3 both), and the
+    /// segmentation network's vote.
+    pub motion: u8,
+    pub motion_name: &'static str,
+    pub seg_motion: u8,
+    pub centroid_m: [f32; 3],
+    pub extent_m: [f32; 3],
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EdgeProbability {
+    pub a: usize,
+    pub b: usize,
+    pub p_exist: f64,
+    pub p_a_parent: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PredictedJoint {
+    pub parent: usize,
+    pub child: usize,
+    /// The graph network's probability that this edge exists (the MST's weight is -ln of it),
+    /// and that its direction is right.
+    pub p_exist: f64,
+    pub p_direction: f64,
+    /// `None`: the child is static (a fixed joint).
+    pub estimate: Option<JointEstimate>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Prediction {
+    pub parts: Vec<PartSummary>,
+    /// Per input point, its part (every point gets one: the part of its nearest segmented point).
+    pub labels: Vec<u16>,
+    pub root: usize,
+    pub parent: Vec<Option<usize>>,
+    pub edges: Vec<EdgeProbability>,
+    pub joints: Vec<PredictedJoint>,
+}
+
+pub fn motion_name(m: u8) -> &'static str {
+    ["static", "rotating", "translating", "rotating+translating"][(m as usize).min(3)]
+}
+
+/// A part graph: nodes, the node of each label (`None` without points), candidate edges.
+pub type PartGraph = (Vec<NodeInput>, Vec<Option<usize>>, Vec<(usize, usize)>);
+
+/// Nodes and candidate edges of the part graph over labelled points: a node per label with
+/// points (`node_of`), pairs of parts closer than `threshold_m`, completed to connectivity.
+pub fn part_graph(
+    points: &[[f32; 3]],
+    labels: &[u16],
+    parts: usize,
+    points_per_part: usize,
+    seed: u64,
+    threshold_m: f64,
+) -> PartGraph {
+    let (nodes, node_of) = nodes_from_cloud(points, labels, parts, points_per_part, seed);
+    let assigned: Vec<usize> = (0..points.len()).filter(|&i| (labels[i] as usize) < parts).collect();
+    let labelled = LabelledCloud {
+        points: assigned.iter().map(|&i| points[i]).collect(),
+        part: assigned.iter().map(|&i| labels[i]).collect(),
+        motion: vec![0; assigned.len()],
+    };
+    let pairs = connect_components(&labelled, parts, &proximity_pairs(&labelled, parts, threshold_m));
+    let edges = pairs
+        .iter()
+        .filter_map(|&(a, b)| Some((node_of[a as usize]?, node_of[b as usize]?)))
+        .collect();
+    (nodes, node_of, edges)
+}
+
+/// A graph over predicted parts, for the graph network (its labels are unknown and unused).
+pub fn unlabelled_graph(category: &str, nodes: Vec<NodeInput>, edges: Vec<(usize, usize)>) -> GraphExample {
+    let n = nodes.len();
+    GraphExample {
+        object_id: String::new(),
+        pose_index: 0,
+        category: category.into(),
+        data_type: String::new(),
+        nodes,
+        edge_in_tree: vec![false; edges.len()],
+        edge_first_is_parent: vec![false; edges.len()],
+        edges,
+        motion: vec![0; n],
+        tree: Tree {
+            root: 0,
+            parent: (0..n).map(|i| (i > 0).then_some(0)).collect(),
+        },
+    }
+}
+
+fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    (0..3).map(|k| ((hi[k] - lo[k]) as f64).powi(2)).sum::<f64>().sqrt()
+}
+
+/// The whole method and the joints on one cloud (object frame, z up, metres).
+pub fn infer_cloud(models: &Models, points: &[[f32; 3]], seed: u64, device: &Device) -> anyhow::Result<Prediction> {
+    let n = points.len();
+    let idx = crate::learn::seg::draw_indices(n, models.seg_config.points, seed);
+    let mut drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
+    crate::learn::seg::normalise(&mut drawn);
+    let seg_parts = crate::learn::seg::segment(
+        &models.seg,
+        &[drawn.as_slice()],
+        &models.seg_config,
+        1,
+        MIN_PART_POINTS,
+        MIN_CONFIDENCE,
+        device,
+    )
+    .remove(0);
+    anyhow::ensure!(
+        !seg_parts.is_empty(),
+        "the segmentation network found no part in the cloud"
+    );
+    // Every input point takes the part of its nearest segmented (drawn) point.
+    let mut drawn_label = vec![u16::MAX; idx.len()];
+    for (k, p) in seg_parts.iter().enumerate() {
+        for &i in &p.points {
+            drawn_label[i as usize] = k as u16;
+        }
+    }
+    let labelled: Vec<usize> = (0..idx.len()).filter(|&i| drawn_label[i] != u16::MAX).collect();
+    let labels: Vec<u16> = points
+        .iter()
+        .map(|p| {
+            let nearest = labelled
+                .iter()
+                .min_by(|&&a, &&b| dist2(p, &points[idx[a]]).total_cmp(&dist2(p, &points[idx[b]])))
+                .expect("at least one part");
+            drawn_label[*nearest]
+        })
+        .collect();
+    let parts = seg_parts.len();
+    let threshold_m = GRAPH_THRESHOLD_REL * bbox_diagonal(points);
+    let (nodes, node_of, edges) = part_graph(points, &labels, parts, models.ae.points, seed, threshold_m);
+    // Every part has points (labels come from parts), so nodes and parts coincide.
+    debug_assert!(node_of.iter().enumerate().all(|(k, n)| *n == Some(k)));
+    let summaries: Vec<(usize, [f32; 3], [f32; 3])> = nodes
+        .iter()
+        .map(|nd| (nd.part as usize, nd.centroid, nd.extent))
+        .collect();
+    let graph = unlabelled_graph("", nodes, edges);
+    let examples = crate::learn::gnn_train::encode(&models.encoder, vec![graph], models.ae.latent, 1, device);
+    let p = crate::learn::gnn_train::predict(&models.net, &examples, models.gnn.latent, 1, device).remove(0);
+    let e = &examples[0];
+    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
+    for (q, &l) in points.iter().zip(&labels) {
+        members[l as usize].push(*q);
+    }
+    let edge_of = |a: usize, b: usize| e.edges.iter().position(|&(x, y)| (x, y) == (a, b) || (x, y) == (b, a));
+    let joints = p
+        .tree
+        .edges()
+        .into_iter()
+        .map(|(parent, child)| {
+            let (p_exist, p_direction) = match edge_of(parent, child) {
+                Some(k) => {
+                    let first_is_parent = e.edges[k].0 == parent;
+                    (
+                        p.p_exist[k],
+                        if first_is_parent {
+                            p.p_a_parent[k]
+                        } else {
+                            1.0 - p.p_a_parent[k]
+                        },
+                    )
+                }
+                None => (crate::learn::hierarchy::P_MIN, 0.5),
+            };
+            PredictedJoint {
+                parent,
+                child,
+                p_exist,
+                p_direction,
+                estimate: estimate_joint(&members[parent], &members[child], p.motion[child]),
+            }
+        })
+        .collect();
+    Ok(Prediction {
+        parts: summaries
+            .iter()
+            .map(|&(k, centroid_m, extent_m)| PartSummary {
+                id: k,
+                points: members[k].len(),
+                score: seg_parts[k].score,
+                motion: p.motion[k],
+                motion_name: motion_name(p.motion[k]),
+                seg_motion: seg_parts[k].motion,
+                centroid_m,
+                extent_m,
+            })
+            .collect(),
+        labels,
+        root: p.root,
+        parent: p.tree.parent.clone(),
+        edges: e
+            .edges
+            .iter()
+            .zip(p.p_exist.iter().zip(&p.p_a_parent))
+            .map(|(&(a, b), (&pe, &pd))| EdgeProbability {
+                a,
+                b,
+                p_exist: pe,
+                p_a_parent: pd,
+            })
+            .collect(),
+        joints,
+    })
+}
+
+/// The true structure of a stored sample (its parts, tree and motion types) with the joints
+/// estimated from its points: what the joint estimator does when nothing before it errs.
+pub fn prediction_from_truth(
+    record: &crate::dataset::KinematicsRecord,
+    points: &[[f32; 3]],
+    part: &[u16],
+) -> Prediction {
+    let parts = record.parts.len();
+    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
+    for (q, &l) in points.iter().zip(part) {
+        if (l as usize) < parts {
+            members[l as usize].push(*q);
+        }
+    }
+    let summary = |k: usize| {
+        let pts = &members[k];
+        let (mut lo, mut hi, mut sum) = ([f32::MAX; 3], [f32::MIN; 3], [0f64; 3]);
+        for q in pts {
+            for c in 0..3 {
+                lo[c] = lo[c].min(q[c]);
+                hi[c] = hi[c].max(q[c]);
+                sum[c] += q[c] as f64;
+            }
+        }
+        let n = pts.len().max(1) as f64;
+        let motion = record.parts[k].motion;
+        PartSummary {
+            id: k,
+            points: pts.len(),
+            score: 1.0,
+            motion,
+            motion_name: motion_name(motion),
+            seg_motion: motion,
+            centroid_m: sum.map(|s| (s / n) as f32),
+            extent_m: if pts.is_empty() {
+                [0.0; 3]
+            } else {
+                [0, 1, 2].map(|c| hi[c] - lo[c])
+            },
+        }
+    };
+    let parent: Vec<Option<usize>> = record.parts.iter().map(|p| p.parent.map(|x| x as usize)).collect();
+    let joints = record
+        .parts
+        .iter()
+        .filter_map(|p| Some((p.parent? as usize, p.id as usize, p.motion)))
+        .map(|(parent, child, motion)| PredictedJoint {
+            parent,
+            child,
+            p_exist: 1.0,
+            p_direction: 1.0,
+            estimate: estimate_joint(&members[parent], &members[child], motion),
+        })
+        .collect();
+    Prediction {
+        parts: (0..parts).map(summary).collect(),
+        labels: part.to_vec(),
+        root: record.root as usize,
+        parent,
+        edges: Vec::new(),
+        joints,
+    }
+}
+
+fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}

@@ -1,0 +1,288 @@
+//! The simulation check of an inferred URDF: loaded into rapier3d with impulse joints
+//! (rapier3d-urdf, root fixed, no gravity, no contacts between the object's own links; impulse
+//! joints rather than a multibody, whose reduced coordinates could not drift off a pivot, and
+//! whose motors panic in rapier 0.31's constraint solver), each moving joint in
+//! turn is driven by a position motor to its lower and then its upper limit (a quarter turn for
+//! continuous joints) while the others hold at zero. A joint passes when its child reached the
+//! target along the predicted axis (and not about or along anything else), stayed on its pivot,
+//! and never went deeper into its parent's mesh than at rest plus a tolerance (parry contact
+//! depth between the two links' meshes). NaN poses, a drift off the pivot or a missed target
+//! are failures, not warnings.
+
+use std::path::Path;
+
+use parry3d::na::{Isometry3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfRobot};
+
+/// Simulation step (s) and steps per target.
+const DT: f32 = 1.0 / 120.0;
+const STEPS: usize = 480;
+/// Contact depth is sampled every this many steps.
+const SAMPLE_EVERY: usize = 24;
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct JointCheck {
+    pub joint: String,
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// The targets driven to, and the joint value reached at each (rad or m).
+    pub targets: [f64; 2],
+    pub reached: [f64; 2],
+    /// Angle (degrees) between the predicted axis and the child's observed motion: its rotation
+    /// axis (rotating joints) or its translation (prismatic).
+    pub motion_axis_error_deg: f64,
+    /// Largest motion about or along what the joint should keep fixed: translation off the
+    /// pivot (m, rotating joints) or rotation (degrees, prismatic).
+    pub drift: f64,
+    /// Deepest contact of child into parent during the sweep, and at rest (m).
+    pub penetration_m: f64,
+    pub rest_penetration_m: f64,
+    pub passed: bool,
+    /// Why it failed, when it did.
+    pub reason: Option<String>,
+}
+
+/// Runs the check on `urdf` (meshes beside it); `tolerance_m` bounds the drift off the pivot
+/// and the extra contact depth.
+pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointCheck>> {
+    let robot = urdf_rs::read_file(urdf).map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
+    let mut checks = Vec::new();
+    for (j, joint) in robot.joints.iter().enumerate() {
+        let kind = match joint.joint_type {
+            urdf_rs::JointType::Revolute => "revolute",
+            urdf_rs::JointType::Continuous => "continuous",
+            urdf_rs::JointType::Prismatic => "prismatic",
+            _ => continue,
+        };
+        let targets = match joint.joint_type {
+            urdf_rs::JointType::Continuous => [-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2],
+            _ => [joint.limit.lower, joint.limit.upper],
+        };
+        checks.push(check_joint(urdf, &robot, j, kind, targets, tolerance_m)?);
+    }
+    Ok(checks)
+}
+
+struct World {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    joints_set: ImpulseJointSet,
+    links: Vec<(RigidBodyHandle, Vec<ColliderHandle>)>,
+    joints: Vec<ImpulseJointHandle>,
+}
+
+fn load(urdf: &Path) -> anyhow::Result<World> {
+    let options = UrdfLoaderOptions {
+        create_colliders_from_collision_shapes: true,
+        apply_imported_mass_props: true,
+        make_roots_fixed: true,
+        ..Default::default()
+    };
+    let (robot, _) = UrdfRobot::from_file(urdf, options, None)
+        .map_err(|e| anyhow::anyhow!("{}: rapier3d-urdf: {e}", urdf.display()))?;
+    let mut bodies = RigidBodySet::new();
+    let mut colliders = ColliderSet::new();
+    let mut joints_set = ImpulseJointSet::new();
+    let handles = robot.insert_using_impulse_joints(&mut bodies, &mut colliders, &mut joints_set);
+    // The object's links may overlap (voxel shells of touching parts): no contacts among them.
+    for (_, collider) in colliders.iter_mut() {
+        collider.set_collision_groups(InteractionGroups::none());
+    }
+    Ok(World {
+        links: handles.links.into_iter().map(|l| (l.body, l.colliders)).collect(),
+        joints: handles.joints.into_iter().map(|j| j.joint).collect(),
+        bodies,
+        colliders,
+        joints_set,
+    })
+}
+
+fn link_index(robot: &urdf_rs::Robot, name: &str) -> anyhow::Result<usize> {
+    robot
+        .links
+        .iter()
+        .position(|l| l.name == name)
+        .ok_or_else(|| anyhow::anyhow!("joint names link '{name}', which the URDF does not have"))
+}
+
+fn check_joint(
+    urdf: &Path,
+    robot: &urdf_rs::Robot,
+    j: usize,
+    kind: &str,
+    targets: [f64; 2],
+    tolerance_m: f64,
+) -> anyhow::Result<JointCheck> {
+    let joint = &robot.joints[j];
+    let parent = link_index(robot, &joint.parent.link)?;
+    let child = link_index(robot, &joint.child.link)?;
+    let mut world = load(urdf)?;
+    let axis_local = Vector3::new(
+        joint.axis.xyz[0] as f32,
+        joint.axis.xyz[1] as f32,
+        joint.axis.xyz[2] as f32,
+    )
+    .normalize();
+    let rotating = kind != "prismatic";
+    let relative = |w: &World| -> Isometry3<f32> {
+        let p = w.bodies[w.links[parent].0].position();
+        let c = w.bodies[w.links[child].0].position();
+        p.inverse() * c
+    };
+    let depth = |w: &World| -> f32 { penetration(w, parent, child) };
+    let rest = relative(&world);
+    let rest_depth = depth(&world);
+    let mut pipeline = PhysicsPipeline::new();
+    let params = IntegrationParameters {
+        dt: DT,
+        ..Default::default()
+    };
+    let (mut islands, mut broad, mut narrow) = (IslandManager::new(), DefaultBroadPhase::new(), NarrowPhase::new());
+    let (mut multibodies, mut ccd) = (MultibodyJointSet::new(), CCDSolver::new());
+    let mut reached = [0.0f64; 2];
+    let mut deepest = rest_depth;
+    let mut axis_error = 0.0f64;
+    let mut drift = 0.0f64;
+    for (t, &target) in targets.iter().enumerate() {
+        // Every moving joint holds at 0 but this one, which goes to the target.
+        for (k, handle) in world.joints.iter().enumerate() {
+            let Some(l) = world.joints_set.get_mut(*handle, true) else {
+                continue;
+            };
+            let axis = match robot.joints[k].joint_type {
+                urdf_rs::JointType::Prismatic => JointAxis::LinX,
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointAxis::AngX,
+                _ => continue,
+            };
+            let goal = if k == j { target as f32 } else { 0.0 };
+            l.data.set_motor_position(axis, goal, 200.0, 30.0);
+            l.data.set_motor_max_force(axis, f32::MAX);
+        }
+        for step in 0..STEPS {
+            pipeline.step(
+                &Vector3::zeros(),
+                &params,
+                &mut islands,
+                &mut broad,
+                &mut narrow,
+                &mut world.bodies,
+                &mut world.colliders,
+                &mut world.joints_set,
+                &mut multibodies,
+                &mut ccd,
+                &(),
+                &(),
+            );
+            if step % SAMPLE_EVERY == SAMPLE_EVERY - 1 {
+                deepest = deepest.max(depth(&world));
+            }
+        }
+        let delta = rest.inverse() * relative(&world);
+        if !delta
+            .translation
+            .vector
+            .iter()
+            .chain(delta.rotation.coords.iter())
+            .all(|c| c.is_finite())
+        {
+            return Ok(failed(
+                joint,
+                kind,
+                targets,
+                "the simulation produced a non-finite pose",
+            ));
+        }
+        if rotating {
+            let (angle, err) = rotation_about(&delta.rotation, &axis_local);
+            reached[t] = angle;
+            if angle.abs() > 0.05 {
+                axis_error = axis_error.max(err);
+            }
+            drift = drift.max(delta.translation.vector.norm() as f64);
+        } else {
+            let v = delta.translation.vector;
+            reached[t] = v.dot(&axis_local) as f64;
+            if v.norm() > 1e-4 {
+                axis_error = axis_error.max((v.dot(&axis_local).abs() / v.norm()).min(1.0).acos().to_degrees() as f64);
+            }
+            drift = drift.max(delta.rotation.angle().to_degrees() as f64);
+        }
+    }
+    let mut reason = None;
+    let span = (targets[1] - targets[0]).abs().max(1e-6);
+    for t in 0..2 {
+        if (reached[t] - targets[t]).abs() > 0.1 * span + 1e-3 {
+            reason = Some(format!("reached {:.4} of target {:.4}", reached[t], targets[t]));
+        }
+    }
+    if axis_error > 5.0 {
+        reason = Some(format!("moved {axis_error:.1} degrees off its axis"));
+    }
+    if (rotating && drift > tolerance_m) || (!rotating && drift > 2.0) {
+        reason = Some(format!(
+            "drifted {drift:.4} {} off its joint",
+            if rotating { "m" } else { "degrees" }
+        ));
+    }
+    if (deepest - rest_depth) as f64 > tolerance_m {
+        reason = Some(format!(
+            "went {:.4} m into its parent ({:.4} m at rest)",
+            deepest, rest_depth
+        ));
+    }
+    Ok(JointCheck {
+        joint: joint.name.clone(),
+        kind: kind.into(),
+        targets,
+        reached,
+        motion_axis_error_deg: axis_error,
+        drift,
+        penetration_m: deepest as f64,
+        rest_penetration_m: rest_depth as f64,
+        passed: reason.is_none(),
+        reason,
+    })
+}
+
+fn failed(joint: &urdf_rs::Joint, kind: &str, targets: [f64; 2], reason: &str) -> JointCheck {
+    JointCheck {
+        joint: joint.name.clone(),
+        kind: kind.into(),
+        targets,
+        reached: [f64::NAN; 2],
+        motion_axis_error_deg: f64::NAN,
+        drift: f64::NAN,
+        penetration_m: f64::NAN,
+        rest_penetration_m: f64::NAN,
+        passed: false,
+        reason: Some(reason.into()),
+    }
+}
+
+/// The signed angle of `r` about `axis` (rad), and the angle (degrees) between `r`'s own axis
+/// and `axis`.
+fn rotation_about(r: &UnitQuaternion<f32>, axis: &Vector3<f32>) -> (f64, f64) {
+    match r.axis_angle() {
+        None => (0.0, 0.0),
+        Some((a, angle)) => {
+            let c = a.dot(axis);
+            let signed = if c < 0.0 { -angle } else { angle };
+            (signed as f64, (c.abs().min(1.0)).acos().to_degrees() as f64)
+        }
+    }
+}
+
+/// Deepest contact between the two links' triangle meshes at their current poses (m).
+fn penetration(w: &World, a: usize, b: usize) -> f32 {
+    let mut deepest = 0.0f32;
+    for &ca in &w.links[a].1 {
+        for &cb in &w.links[b].1 {
+            let (ca, cb) = (&w.colliders[ca], &w.colliders[cb]);
+            if let (Some(ma), Some(mb)) = (ca.shape().as_trimesh(), cb.shape().as_trimesh()) {
+                deepest = deepest.max(crate::scene::mesh_penetration_m(ma, ca.position(), mb, cb.position()));
+            }
+        }
+    }
+    deepest
+}

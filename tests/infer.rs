@@ -1,0 +1,240 @@
+//! `khfarm infer` at the process boundary: a cloud to a URDF that urdf-rs (through `inspect`),
+//! yourdfpy (tests/oracle/urdf_yourdfpy.py) and rapier3d-urdf (`--simulate`) load.
+
+use std::path::Path;
+
+use crate::util::*;
+
+fn generate(out: &Path, extra: &[&str]) {
+    let mut args = vec!["generate", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    assert_success(&khfarm(&args), "generate");
+}
+
+fn first_object(data: &Path) -> String {
+    let manifest = read_json(&data.join("manifest.json"));
+    manifest["objects"][0]["id"].as_str().unwrap().to_string()
+}
+
+/// `infer --truth-structure --simulate` on sample `OBJECT:0` of `data` into `out`; asserts
+/// success, the three loaders, and returns prediction.json.
+fn infer_truth(data: &Path, out: &Path) -> serde_json::Value {
+    let sample = format!("{}:0", first_object(data));
+    let run = khfarm(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--sample",
+        &sample,
+        "--truth-structure",
+        "--simulate",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_success(&run, "infer --truth-structure --simulate");
+    assert!(stderr(&run).contains("moving joints passed"), "{}", stderr(&run));
+    let prediction = read_json(&out.join("prediction.json"));
+    let sim = &prediction["simulation"]["joints"];
+    assert!(sim.as_array().unwrap().iter().all(|j| j["passed"] == true), "{sim:#}");
+    // urdf-rs, through khfarm's own URDF loader.
+    let inspect = khfarm(&["inspect", "--json", out.join("object.urdf").to_str().unwrap()]);
+    assert_success(&inspect, "inspect object.urdf");
+    if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[out.to_str().unwrap()]) {
+        assert_success(&oracle, "urdf_yourdfpy.py");
+    }
+    prediction
+}
+
+// The catalog's storage furniture with its true parts, tree and motion types: every joint the
+// estimator gives has the true type and an axis within 5 degrees, every rotating joint's pivot
+// line passes within 5 cm of the true hinge; the URDF loads in urdf-rs, yourdfpy (whose forward
+// kinematics moves each child as the joint says) and rapier3d, where every joint reaches both
+// limits along its axis without leaving its pivot or going into its parent.
+#[test]
+fn catalog_storage_furniture_to_a_urdf_that_simulates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    generate(
+        &data,
+        &[
+            "--objects",
+            "2",
+            "--categories",
+            "StorageFurniture",
+            "--poses",
+            "1",
+            "--points",
+            "4000",
+            "--test-fraction",
+            "0",
+            "--cache",
+            tmp.path().join("c").to_str().unwrap(),
+        ],
+    );
+    let prediction = infer_truth(&data, &tmp.path().join("o"));
+    let truth = prediction["truth"].as_array().unwrap();
+    assert!(!truth.is_empty(), "{prediction:#}");
+    for j in truth {
+        assert_eq!(j["type_right"], true, "{j}");
+        assert!(j["axis_error_deg"].as_f64().unwrap() < 5.0, "{j}");
+        if let Some(d) = j["pivot_distance_m"].as_f64() {
+            assert!(d < 0.05, "{j}");
+        }
+    }
+}
+
+// One real PartNet-Mobility object (a cabinet with doors and drawers) from ../shared/data.
+#[test]
+fn a_real_cabinet_to_a_urdf_that_simulates() {
+    let Some(shared) = shared_data() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    let object = shared.join("partnet-mobility/45213");
+    generate(
+        &data,
+        &[
+            "--input",
+            object.to_str().unwrap(),
+            "--poses",
+            "1",
+            "--points",
+            "6000",
+            "--test-fraction",
+            "0",
+        ],
+    );
+    let prediction = infer_truth(&data, &tmp.path().join("o"));
+    assert!(
+        prediction["prediction"]["joints"].as_array().unwrap().len() >= 2,
+        "{prediction:#}"
+    );
+}
+
+// The networks' path from a PLY file (what `scan` writes), and bad input: an empty cloud, a
+// non-finite point, a PLY without z, a malformed --sample, a run folder without its seg stage.
+#[test]
+fn a_scanned_cloud_through_the_networks_and_bad_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
+    generate(
+        &data,
+        &[
+            "--objects",
+            "6",
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--cache",
+            cache.to_str().unwrap(),
+        ],
+    );
+    assert_success(&train_small(&data, &run, tmp.path(), ""), "train --stage all");
+    // A cloud as `scan` writes it: x, y, z and labels, binary.
+    let target = cache.join("procedural/seed-0/storage-00000");
+    assert!(target.is_dir(), "no catalog object at {}", target.display());
+    let scan_dir = tmp.path().join("scan");
+    assert_success(
+        &khfarm(&[
+            "scan",
+            target.to_str().unwrap(),
+            "--out",
+            scan_dir.to_str().unwrap(),
+            "--views",
+            "2",
+            "--sensor",
+            "none",
+            "--renderer",
+            "raycast",
+            "--points",
+            "2000",
+        ]),
+        "scan",
+    );
+    let out = tmp.path().join("o");
+    let infer = khfarm(&[
+        "infer",
+        scan_dir.join("fused.ply").to_str().unwrap(),
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_success(&infer, "infer fused.ply");
+    let prediction = read_json(&out.join("prediction.json"));
+    let parts = prediction["prediction"]["parts"].as_array().unwrap().len();
+    assert!(parts >= 1);
+    assert_eq!(
+        prediction["prediction"]["labels"].as_array().unwrap().len(),
+        prediction["points"].as_u64().unwrap() as usize
+    );
+    assert_eq!(
+        prediction["prediction"]["joints"].as_array().unwrap().len(),
+        parts - 1,
+        "one joint per tree edge"
+    );
+    if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[out.to_str().unwrap()]) {
+        assert_success(&oracle, "urdf_yourdfpy.py on the networks' prediction");
+    }
+
+    let header = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\n{z}end_header\n";
+    let cases = [
+        (
+            "empty.ply",
+            header.replace("{n}", "0").replace("{z}", "property float z\n"),
+            "holds no point",
+        ),
+        (
+            "nan.ply",
+            header.replace("{n}", "2").replace("{z}", "property float z\n") + "0 0 0\n1 nan 0\n",
+            "point 1 is not finite",
+        ),
+        (
+            "noz.ply",
+            header.replace("{n}", "1").replace("{z}", "") + "0 0\n",
+            "lacks an x, y or z",
+        ),
+    ];
+    for (name, text, expected) in cases {
+        let path = tmp.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        let bad = khfarm(&[
+            "infer",
+            path.to_str().unwrap(),
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(bad.status.code(), Some(1), "{name}: {}", stderr(&bad));
+        let err = stderr(&bad);
+        assert!(
+            err.contains(expected) && err.contains(name) && err.lines().count() == 1,
+            "{name}: {err}"
+        );
+    }
+    let bad = khfarm(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--sample",
+        "no-pose",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    assert!(stderr(&bad).contains("OBJECT_ID:POSE"), "{}", stderr(&bad));
+    std::fs::remove_dir_all(run.join("seg")).unwrap();
+    let bad = khfarm(&[
+        "infer",
+        scan_dir.join("fused.ply").to_str().unwrap(),
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(stderr(&bad).contains("no trained `seg` stage"), "{}", stderr(&bad));
+}
