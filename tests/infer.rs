@@ -42,7 +42,60 @@ fn infer_truth(data: &Path, out: &Path) -> serde_json::Value {
     if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[out.to_str().unwrap()]) {
         assert_success(&oracle, "urdf_yourdfpy.py");
     }
+    let moving = prediction["prediction"]["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|j| !j["estimate"].is_null())
+        .count();
+    rerun_sees_the_prediction(out, moving);
     prediction
+}
+
+/// `rerun mcap convert` (PyPI rerun-sdk) turns prediction.mcap into a recording in which the
+/// cloud is coloured points and every moving joint a frame; skipped without the `rerun` command
+/// unless KHFARM_REQUIRE_ORACLES is set (scripts/test installs it).
+fn rerun_sees_the_prediction(out: &Path, moving_joints: usize) {
+    let rrd = out.join("prediction.rrd");
+    let convert = std::process::Command::new("rerun")
+        .args([
+            "mcap",
+            "convert",
+            out.join("prediction.mcap").to_str().unwrap(),
+            "-o",
+            rrd.to_str().unwrap(),
+        ])
+        .output();
+    let Ok(convert) = convert else {
+        assert!(
+            std::env::var_os("KHFARM_REQUIRE_ORACLES").is_none(),
+            "the rerun command (PyPI rerun-sdk) is missing"
+        );
+        eprintln!("SKIP: rerun (PyPI rerun-sdk) is not installed");
+        return;
+    };
+    assert_success(&convert, "rerun mcap convert");
+    let print = std::process::Command::new("rerun")
+        .args(["rrd", "print", rrd.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_success(&print, "rerun rrd print");
+    let text = String::from_utf8_lossy(&print.stdout);
+    let chunk = |entity: &str| {
+        text.lines()
+            .find(|l| l.contains(&format!("- {entity} - data columns: [")) && !l.contains("McapChannel"))
+            .map(str::to_string)
+    };
+    let cloud = chunk("/prediction/cloud").unwrap_or_else(|| panic!("no /prediction/cloud points in\n{text}"));
+    assert!(
+        cloud.contains("Points3D:positions") && cloud.contains("Points3D:colors"),
+        "{cloud}"
+    );
+    let frames = chunk("/prediction/joint_frames").unwrap_or_else(|| panic!("no /prediction/joint_frames in\n{text}"));
+    assert!(
+        frames.contains("Transform3D:translation") && frames.contains(&format!("with {moving_joints} rows")),
+        "{frames}"
+    );
 }
 
 // The catalog's storage furniture with its true parts, tree and motion types: every joint the

@@ -52,6 +52,26 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
     };
     let voxel_m = (VOXEL_REL * diag).max(1e-4);
     let files = crate::infer::urdf_out::write_urdf(&args.out, &points, &prediction, voxel_m)?;
+    let drawn: Vec<crate::shard::prediction::DrawnJoint> = prediction
+        .joints
+        .iter()
+        .filter_map(|j| {
+            let e = j.estimate.as_ref()?;
+            Some(crate::shard::prediction::DrawnJoint {
+                name: format!("joint_{}", j.child),
+                label: format!("joint_{} {} (part {} -> {})", j.child, e.kind.name(), j.parent, j.child),
+                pivot_m: e.pivot_m,
+                axis: e.axis,
+            })
+        })
+        .collect();
+    crate::shard::prediction::write_prediction_mcap(
+        &args.out.join("prediction.mcap"),
+        &points,
+        &prediction.labels,
+        &drawn,
+        0.25 * diag,
+    )?;
     let simulation = if args.simulate {
         let tolerance_m = 1.5 * voxel_m;
         let checks = crate::infer::simulate::check_urdf(std::path::Path::new(&files.urdf), tolerance_m)?;
@@ -103,7 +123,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         );
     }
     eprintln!(
-        "khfarm: {} parts, {} joints -> {} (prediction.json, meshes/)",
+        "khfarm: {} parts, {} joints -> {} (prediction.json, prediction.mcap, meshes/)",
         prediction.parts.len(),
         prediction.joints.len(),
         files.urdf

@@ -12,6 +12,7 @@
 //! so the bytes depend on the inputs alone.
 
 pub mod manifest;
+pub mod prediction;
 pub mod reader;
 pub mod split;
 
