@@ -165,6 +165,8 @@ fn joint_errors(
                 "type_right": e.kind.name() == crate::infer::metrics::truth_kind(&truth.joint_type),
                 "axis": axis,
                 "origin": origin,
+                "limits": truth.limits,
+                "value": truth.joints.last().map(|j| j.value),
                 "axis_error_deg": axis_angle_deg(e.axis, axis),
                 "pivot_distance_m": e.kind.rotates().then(|| pivot_distance_m(e.pivot_m, e.axis, origin, axis, c)),
             }))

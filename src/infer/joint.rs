@@ -33,6 +33,12 @@ pub const BOTH: u8 = 3;
 
 /// A rotating child whose largest extent is under this fraction of its parent's is a knob.
 const KNOB_FRACTION: f64 = 0.25;
+/// A child is round about its axis of symmetry when the two spreads across that axis differ by
+/// less than this fraction.
+const MAX_UNLIKE: f64 = 0.15;
+/// A rotating child touching its parent over less than this fraction of its extent along every
+/// in-plane direction turns on a pin (in its plane), not on a hinge.
+const PIN_FRACTION: f64 = 0.3;
 /// Contact distance, as a fraction of the two parts' joint bounding-box diagonal.
 const CONTACT_FRACTION: f64 = 0.03;
 
@@ -99,7 +105,8 @@ pub struct JointEstimate {
     /// `PrismaticContinuous`, of the prismatic one.
     pub limits: Option<[f64; 2]>,
     pub limit_source: LimitSource,
-    /// Child points within the contact distance of the parent, and that distance (m).
+    /// Child points within the contact distance of the parent (or, when none is, of the
+    /// nearest child point's distance plus it), and that distance (m).
     pub contact_points: usize,
     pub contact_m: f64,
 }
@@ -121,13 +128,31 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
         (hi - lo).norm().max(1e-9)
     };
     let contact_m = CONTACT_FRACTION * diag;
-    let touching = touching_points(&parent, &child, contact_m);
-    let contact_points = touching.iter().filter(|&&t| t).count();
+    let mut touching = touching_points(&parent, &child, contact_m);
+    let mut contact_points = touching.iter().filter(|&&t| t).count();
+    if contact_points == 0 {
+        // Apart (a gap at the joint, or a part seen from one side only): the child's points
+        // nearest the parent stand in for the contact.
+        let gap: Vec<f64> = child
+            .iter()
+            .map(|q| {
+                parent
+                    .iter()
+                    .map(|p| (p - q).norm_squared())
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt()
+            })
+            .collect();
+        let nearest = gap.iter().copied().fold(f64::INFINITY, f64::min);
+        touching = gap.iter().map(|&g| g <= nearest + contact_m).collect();
+        contact_points = touching.iter().filter(|&&t| t).count();
+    }
     let child_centre = frame_point(&frame, &cbox.centre());
     let parent_centre = frame_point(&frame, &pbox.centre());
     let (kind, axis, pivot, limits, limit_source) = match motion {
         TRANSLATING => {
-            let (axis, protrude) = slide_direction(&frame, &pbox, &cbox);
+            let small = (cbox.hi - cbox.lo).max() < KNOB_FRACTION * (pbox.hi - pbox.lo).max();
+            let (axis, protrude) = slide_direction(&frame, &pbox, &cbox, !small);
             let k = frame.iter().position(|f| f.dot(&axis).abs() > 0.999).unwrap_or(0);
             let depth = cbox.hi[k] - cbox.lo[k];
             let out = protrude.max(0.0).min(depth);
@@ -140,7 +165,15 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
             )
         }
         BOTH => {
-            let axis = outward(symmetry_axis(&child), &child_centre, &parent_centre);
+            // A screw cap or a swivelling seat: its axis of symmetry when it has a clear one,
+            // else the vertical (gravity), about which seats and caps turn.
+            let (sym, unlike) = symmetry(&child);
+            let axis = if unlike < MAX_UNLIKE {
+                snap(sym, &frame)
+            } else {
+                Vector3::z()
+            };
+            let axis = outward(axis, &child_centre, &parent_centre);
             let k = principal_extent(&child, &axis);
             (
                 JointKind::PrismaticContinuous,
@@ -154,7 +187,15 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
             let parent_size = (pbox.hi - pbox.lo).max();
             let child_size = (cbox.hi - cbox.lo).max();
             if child_size < KNOB_FRACTION * parent_size {
-                let axis = outward(snap(symmetry_axis(&child), &frame), &child_centre, &parent_centre);
+                // Round (a knob, a wheel): its axis of symmetry; else (a caster's fork) the
+                // vertical.
+                let (sym, unlike) = symmetry(&child);
+                let axis = if unlike < MAX_UNLIKE {
+                    snap(sym, &frame)
+                } else {
+                    Vector3::z()
+                };
+                let axis = outward(axis, &child_centre, &parent_centre);
                 (JointKind::Continuous, axis, child_centre, None, LimitSource::None)
             } else {
                 let (axis, pivot, opening) = hinge(&frame, &cbox, &child, &touching, &parent_centre);
@@ -335,9 +376,16 @@ fn touching_points(parent: &[Vector3<f64>], child: &[Vector3<f64>], radius: f64)
 }
 
 /// Of the six box directions, the one along which the child reaches furthest beyond the parent
-/// (vertical ones pay 2 % of the parent's height: drawers slide horizontally far more often);
+/// (with `prefer_horizontal`, for children as large as drawers, vertical ones pay 2 % of the
+/// parent's height: drawers slide horizontally far more often; small ones, buttons, are pressed
+/// every way);
 /// with how far it reaches beyond (m, negative when inside).
-fn slide_direction(frame: &Frame, pbox: &BoxInFrame, cbox: &BoxInFrame) -> (Vector3<f64>, f64) {
+fn slide_direction(
+    frame: &Frame,
+    pbox: &BoxInFrame,
+    cbox: &BoxInFrame,
+    prefer_horizontal: bool,
+) -> (Vector3<f64>, f64) {
     let mut best = (f64::NEG_INFINITY, Vector3::x(), 0.0);
     for (k, axis) in frame.iter().enumerate() {
         for sign in [1.0, -1.0] {
@@ -346,7 +394,11 @@ fn slide_direction(frame: &Frame, pbox: &BoxInFrame, cbox: &BoxInFrame) -> (Vect
             } else {
                 pbox.lo[k] - cbox.lo[k]
             };
-            let penalty = if k == 2 { 0.02 * (pbox.hi[2] - pbox.lo[2]) } else { 0.0 };
+            let penalty = if k == 2 && prefer_horizontal {
+                0.02 * (pbox.hi[2] - pbox.lo[2])
+            } else {
+                0.0
+            };
             if reach - penalty > best.0 {
                 best = (reach - penalty, axis * sign, reach);
             }
@@ -406,6 +458,28 @@ fn hinge(
         None => (2, [cbox.lo[0], cbox.lo[1]]),
     };
     let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+    // A pin, not a hinge: when the child touches its parent only in a spot (under a third of
+    // its length along every hinge candidate, as a lamp's arm at its joint), it turns in its
+    // own plane, about its thin direction through the spot.
+    if touch_count > 0 {
+        let touched: Vec<&Vector3<f64>> = local.iter().zip(touching).filter(|(_, &t)| t).map(|(p, _)| p).collect();
+        let spot = (0..3).all(|c| {
+            let (lo, hi) = touched.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[c]), hi.max(p[c]))
+            });
+            frame[c].dot(&thin).abs() > 0.6 || hi - lo < PIN_FRACTION * (cbox.hi[c] - cbox.lo[c])
+        });
+        if spot {
+            let local_spot = touched.iter().fold(Vector3::zeros(), |s, p| s + **p) / touched.len() as f64;
+            let pivot = frame_point(frame, &local_spot);
+            let mut axis = snap(thin, frame);
+            let centre = frame_point(frame, &cbox.centre());
+            if (rotate_about(&centre, &pivot, &axis, 0.3) - parent_centre).norm() < (centre - parent_centre).norm() {
+                axis = -axis;
+            }
+            return (axis, pivot, 0.0);
+        }
+    }
     let mut local_pivot = Vector3::zeros();
     local_pivot[i] = a;
     local_pivot[j] = b;
@@ -451,8 +525,8 @@ fn principal_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>, Vecto
 }
 
 /// Of the principal axes, the one across which the other two spreads are the most alike (a
-/// disc's or a cylinder's axis).
-fn symmetry_axis(points: &[Vector3<f64>]) -> Vector3<f64> {
+/// disc's or a cylinder's axis), and how unlike those two are (0: a perfect disc or cylinder).
+fn symmetry(points: &[Vector3<f64>]) -> (Vector3<f64>, f64) {
     let (a, b, c) = principal_axes(points);
     let axes = [a, b, c];
     let spread: Vec<f64> = axes.iter().map(|ax| principal_extent(points, ax)).collect();
@@ -464,7 +538,7 @@ fn symmetry_axis(points: &[Vector3<f64>]) -> Vector3<f64> {
             best = (unlike, k);
         }
     }
-    axes[best.1]
+    (axes[best.1], best.0)
 }
 
 /// The points' extent along `axis` (m).
