@@ -116,12 +116,25 @@ fn link_xml(urdf: &mut String, name: &str, mesh: Option<&str>, pts: &[[f32; 3]],
 fn joint_xml(urdf: &mut String, j: &PredictedJoint, origin: &[[f64; 3]], names: &mut Vec<String>) {
     let (parent, child) = (format!("part_{}", j.parent), format!("part_{}", j.child));
     let offset = [0, 1, 2].map(|k| origin[j.child][k] - origin[j.parent][k]);
-    let axis = xyz(j.estimate.as_ref().map_or([1.0, 0.0, 0.0], |e| e.axis));
+    // An axis along -x is written as +x with its limits negated (the same joint): rapier3d-urdf
+    // 0.12 turns a -x joint the wrong way (the frame completion finds no rotation between
+    // opposite vectors), found by `--simulate`.
+    let raw = j.estimate.as_ref().map_or([1.0, 0.0, 0.0], |e| e.axis);
+    let flip = raw[0] < -0.999_999;
+    let axis = xyz(if flip {
+        raw.map(|c| if c == 0.0 { 0.0 } else { -c })
+    } else {
+        raw
+    });
     let limit = |l: Option<[f64; 2]>| match l {
         Some([lo, hi]) => format!("    <limit lower=\"{lo:.6}\" upper=\"{hi:.6}\" effort=\"100\" velocity=\"1\"/>\n"),
         None => "    <limit effort=\"100\" velocity=\"1\"/>\n".into(),
     };
-    let limits = j.estimate.as_ref().and_then(|e| e.limits);
+    let limits = j
+        .estimate
+        .as_ref()
+        .and_then(|e| e.limits)
+        .map(|[lo, hi]| if flip { [-hi, -lo] } else { [lo, hi] });
     let mut one = |urdf: &mut String,
                    name: String,
                    kind: &str,

@@ -60,17 +60,23 @@ def main():
             continue
         if uj.type != kind:
             errors.append(f"{names[0]}: type {uj.type}, prediction {kind}")
-        if np.abs(np.asarray(uj.axis) - np.asarray(e["axis"])).max() > 1e-5:
+        # The same joint, or written with its axis and limits negated (khfarm writes -x as +x).
+        sign = 1.0 if np.dot(uj.axis, e["axis"]) > 0 else -1.0
+        if np.abs(np.asarray(uj.axis) - sign * np.asarray(e["axis"])).max() > 1e-5:
             errors.append(f"{names[0]}: axis {uj.axis}, prediction {e['axis']}")
-        # Forward kinematics: the child's vertices under the joint at its upper limit.
-        value = np.pi / 2 if kind == "continuous" else (e["limits"][1] if e["limits"] else 0.0)
+        if e["limits"] and kind != "continuous":
+            want = e["limits"] if sign > 0 else [-e["limits"][1], -e["limits"][0]]
+            if abs(uj.limit.lower - want[0]) > 1e-5 or abs(uj.limit.upper - want[1]) > 1e-5:
+                errors.append(f"{names[0]}: limits {uj.limit.lower}, {uj.limit.upper}, prediction {want}")
+        # Forward kinematics: the child's vertices under the joint at its URDF upper limit.
+        value = np.pi / 2 if kind == "continuous" else (uj.limit.upper if e["limits"] else 0.0)
         cfg = {n: 0.0 for n in robot.actuated_joint_names}
         cfg[names[0]] = value
         rest = robot.get_transform(child, robot.base_link)
         robot.update_cfg(cfg)
         moved = robot.get_transform(child, robot.base_link)
         robot.update_cfg({n: 0.0 for n in robot.actuated_joint_names})
-        pivot, axis = np.asarray(e["pivot_m"]), np.asarray(e["axis"])
+        pivot, axis = np.asarray(e["pivot_m"]), np.asarray(uj.axis, float)
         mesh_file = os.path.join(out, "meshes", f"part_{j['child']}.obj")
         if not os.path.exists(mesh_file):
             continue
