@@ -39,6 +39,9 @@ const MAX_UNLIKE: f64 = 0.15;
 /// A rotating child touching its parent over less than this fraction of its extent along every
 /// in-plane direction turns on a pin (in its plane), not on a hinge.
 const PIN_FRACTION: f64 = 0.3;
+/// Children thinner than this fraction of their middle extent are panels (doors, lids): they
+/// hinge, never pin (a door seen from one side touches its frame in a spot too).
+const PIN_MIN_THICKNESS: f64 = 0.2;
 /// Contact distance, as a fraction of the two parts' joint bounding-box diagonal.
 const CONTACT_FRACTION: f64 = 0.03;
 
@@ -458,10 +461,12 @@ fn hinge(
         None => (2, [cbox.lo[0], cbox.lo[1]]),
     };
     let (i, j) = ((k + 1) % 3, (k + 2) % 3);
-    // A pin, not a hinge: when the child touches its parent only in a spot (under a third of
-    // its length along every hinge candidate, as a lamp's arm at its joint), it turns in its
-    // own plane, about its thin direction through the spot.
-    if touch_count > 0 {
+    // A pin, not a hinge: when the child is no thin panel (a door is) and touches its parent
+    // only in a spot (under a third of its length along every hinge candidate, as a lamp's arm
+    // at its joint), it turns in its own plane, about its thin direction through the spot.
+    let (_, middle, _) = principal_axes(child);
+    let panel = principal_extent(child, &thin) < PIN_MIN_THICKNESS * principal_extent(child, &middle);
+    if touch_count > 0 && !panel {
         let touched: Vec<&Vector3<f64>> = local.iter().zip(touching).filter(|(_, &t)| t).map(|(p, _)| p).collect();
         let spot = (0..3).all(|c| {
             let (lo, hi) = touched.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
