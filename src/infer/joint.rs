@@ -108,6 +108,11 @@ pub struct JointEstimate {
     /// `PrismaticContinuous`, of the prismatic one.
     pub limits: Option<[f64; 2]>,
     pub limit_source: LimitSource,
+    /// How clearly the axis's rule picked it, 0 to 1 (not calibrated; README, "From a scan to a
+    /// URDF", measures what it says): the winning slide direction's lead in reach over the
+    /// runner-up, the winning hinge edge's lead in touching points, a knob's roundness; 0 for
+    /// the vertical taken as a prior.
+    pub axis_confidence: f64,
     /// Child points within the contact distance of the parent (or, when none is, of the
     /// nearest child point's distance plus it), and that distance (m).
     pub contact_points: usize,
@@ -152,10 +157,17 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
     }
     let child_centre = frame_point(&frame, &cbox.centre());
     let parent_centre = frame_point(&frame, &pbox.centre());
-    let (kind, axis, pivot, limits, limit_source) = match motion {
+    let roundness = |unlike: f64| {
+        if unlike < MAX_UNLIKE {
+            1.0 - unlike / MAX_UNLIKE
+        } else {
+            0.0
+        }
+    };
+    let (kind, axis, pivot, limits, limit_source, axis_confidence) = match motion {
         TRANSLATING => {
             let small = (cbox.hi - cbox.lo).max() < KNOB_FRACTION * (pbox.hi - pbox.lo).max();
-            let (axis, protrude) = slide_direction(&frame, &pbox, &cbox, !small);
+            let (axis, protrude, confidence) = slide_direction(&frame, &pbox, &cbox, !small);
             let k = frame.iter().position(|f| f.dot(&axis).abs() > 0.999).unwrap_or(0);
             let depth = cbox.hi[k] - cbox.lo[k];
             let out = protrude.max(0.0).min(depth);
@@ -165,6 +177,7 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
                 child_centre,
                 Some([-out, (0.9 * depth - out).max(0.0)]),
                 LimitSource::ObservedExtent,
+                confidence,
             )
         }
         BOTH => {
@@ -184,6 +197,7 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
                 child_centre,
                 Some([0.0, 0.5 * k]),
                 LimitSource::ObservedExtent,
+                roundness(unlike),
             )
         }
         _ => {
@@ -199,15 +213,23 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
                     Vector3::z()
                 };
                 let axis = outward(axis, &child_centre, &parent_centre);
-                (JointKind::Continuous, axis, child_centre, None, LimitSource::None)
+                (
+                    JointKind::Continuous,
+                    axis,
+                    child_centre,
+                    None,
+                    LimitSource::None,
+                    roundness(unlike),
+                )
             } else {
-                let (axis, pivot, opening) = hinge(&frame, &cbox, &child, &touching, &parent_centre);
+                let (axis, pivot, opening, confidence) = hinge(&frame, &cbox, &child, &touching, &parent_centre);
                 (
                     JointKind::Revolute,
                     axis,
                     pivot,
                     Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
                     LimitSource::QuarterTurnPrior,
+                    confidence,
                 )
             }
         }
@@ -218,6 +240,7 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
         pivot_m: [pivot.x, pivot.y, pivot.z],
         limits,
         limit_source,
+        axis_confidence,
         contact_points,
         contact_m,
     })
@@ -388,8 +411,9 @@ fn slide_direction(
     pbox: &BoxInFrame,
     cbox: &BoxInFrame,
     prefer_horizontal: bool,
-) -> (Vector3<f64>, f64) {
+) -> (Vector3<f64>, f64, f64) {
     let mut best = (f64::NEG_INFINITY, Vector3::x(), 0.0);
+    let mut second = f64::NEG_INFINITY;
     for (k, axis) in frame.iter().enumerate() {
         for sign in [1.0, -1.0] {
             let reach = if sign > 0.0 {
@@ -403,11 +427,17 @@ fn slide_direction(
                 0.0
             };
             if reach - penalty > best.0 {
+                second = best.0;
                 best = (reach - penalty, axis * sign, reach);
+            } else {
+                second = second.max(reach - penalty);
             }
         }
     }
-    (best.1, best.2)
+    // The lead over the runner-up against 5 % of the parent's size.
+    let lead = (best.0 - second).max(0.0);
+    let size = (pbox.hi - pbox.lo).max().max(1e-9);
+    (best.1, best.2, lead / (lead + 0.05 * size))
 }
 
 /// The hinge of a large rotating child: axis, a point on it, and the child's observed opening
@@ -418,7 +448,7 @@ fn hinge(
     child: &[Vector3<f64>],
     touching: &[bool],
     parent_centre: &Vector3<f64>,
-) -> (Vector3<f64>, Vector3<f64>, f64) {
+) -> (Vector3<f64>, Vector3<f64>, f64, f64) {
     let thin = principal_axes(child).2;
     let local: Vec<Vector3<f64>> = child
         .iter()
@@ -427,6 +457,7 @@ fn hinge(
     let touch_count = touching.iter().filter(|&&t| t).count();
     // Candidates: box axes across the thin direction; each of their 4 parallel box edges.
     let mut best: Option<(f64, usize, [f64; 2])> = None;
+    let mut second = 0.0f64;
     for (k, axis) in frame.iter().enumerate() {
         if axis.dot(&thin).abs() > 0.6 {
             continue;
@@ -450,7 +481,10 @@ fn hinge(
                 .count() as f64
                 + 1e-6 * length;
             if best.is_none_or(|(s, _, _)| score > s) {
+                second = best.map_or(0.0, |(s, _, _)| s);
                 best = Some((score, k, [a, b]));
+            } else {
+                second = second.max(score);
             }
         }
     }
@@ -468,12 +502,17 @@ fn hinge(
     let panel = principal_extent(child, &thin) < PIN_MIN_THICKNESS * principal_extent(child, &middle);
     if touch_count > 0 && !panel {
         let touched: Vec<&Vector3<f64>> = local.iter().zip(touching).filter(|(_, &t)| t).map(|(p, _)| p).collect();
-        let spot = (0..3).all(|c| {
-            let (lo, hi) = touched.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                (lo.min(p[c]), hi.max(p[c]))
-            });
-            frame[c].dot(&thin).abs() > 0.6 || hi - lo < PIN_FRACTION * (cbox.hi[c] - cbox.lo[c])
-        });
+        // Each in-plane direction's contact span over a third of the child's extent along it.
+        let ratio = (0..3)
+            .filter(|&c| frame[c].dot(&thin).abs() <= 0.6)
+            .map(|c| {
+                let (lo, hi) = touched.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(p[c]), hi.max(p[c]))
+                });
+                (hi - lo) / (PIN_FRACTION * (cbox.hi[c] - cbox.lo[c])).max(1e-12)
+            })
+            .fold(0.0f64, f64::max);
+        let spot = ratio < 1.0;
         if spot {
             let local_spot = touched.iter().fold(Vector3::zeros(), |s, p| s + **p) / touched.len() as f64;
             let pivot = frame_point(frame, &local_spot);
@@ -482,7 +521,7 @@ fn hinge(
             if (rotate_about(&centre, &pivot, &axis, 0.3) - parent_centre).norm() < (centre - parent_centre).norm() {
                 axis = -axis;
             }
-            return (axis, pivot, 0.0);
+            return (axis, pivot, 0.0, 1.0 - ratio);
         }
     }
     let mut local_pivot = Vector3::zeros();
@@ -505,7 +544,11 @@ fn hinge(
         .map(|f| f.dot(&thin).abs().min(1.0).acos())
         .fold(f64::INFINITY, f64::min)
         .min(std::f64::consts::FRAC_PI_2);
-    (axis, pivot, opening)
+    let confidence = match best {
+        Some((s, _, _)) if s >= 1.0 => ((s - second) / s).clamp(0.0, 1.0),
+        _ => 0.0,
+    };
+    (axis, pivot, opening, confidence)
 }
 
 fn rotate_about(p: &Vector3<f64>, pivot: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Vector3<f64> {
@@ -650,6 +693,8 @@ mod tests {
         );
         let [lo, hi] = j.limits.unwrap();
         assert!((lo + 0.04).abs() < 0.005 && hi > 0.3, "{j:?}");
+        // 4 cm out against the runner-up's -5 cm, over 5 % of the body's 0.8 m: 0.09 / 0.13.
+        assert!((j.axis_confidence - 0.09 / 0.13).abs() < 0.02, "{j:?}");
     }
 
     #[test]
