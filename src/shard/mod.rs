@@ -74,8 +74,31 @@ impl Default for ShardOptions {
     }
 }
 
+/// The shard file behind the MCAP writer: every byte goes through sha256 on its way out, so the
+/// digest needs no second pass over the file. The writer never seeks (`disable_seeking`: each
+/// chunk is assembled in memory, 4 MiB by default, then written once), so the bytes hashed are
+/// the bytes in the file.
+struct HashingFile {
+    out: BufWriter<File>,
+    sha256: Sha256,
+    bytes: u64,
+}
+
+impl Write for HashingFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.out.write(buf)?;
+        self.sha256.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
 struct OpenShard {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<mcap::write::NoSeek<HashingFile>>,
     tmp: PathBuf,
     path: PathBuf,
     cloud: u16,
@@ -204,8 +227,14 @@ impl SplitWriter {
             .compression_threads(0)
             .profile("")
             .library(format!("khfarm {}", env!("CARGO_PKG_VERSION")))
-            .chunk_size(Some(self.opts.chunk_bytes));
-        let mut writer = mcap::Writer::with_options(BufWriter::new(file), options).map_err(mcap_err)?;
+            .chunk_size(Some(self.opts.chunk_bytes))
+            .disable_seeking(true);
+        let sink = HashingFile {
+            out: BufWriter::new(file),
+            sha256: Sha256::new(),
+            bytes: 0,
+        };
+        let mut writer = mcap::Writer::with_options(mcap::write::NoSeek::new(sink), options).map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
         let cloud_schema = PointCloud::get_schema().expect("foxglove schema");
         let tf_schema = FrameTransforms::get_schema().expect("foxglove schema");
@@ -272,11 +301,11 @@ impl SplitWriter {
             path: shard.tmp.clone(),
             source,
         };
-        let file = shard.writer.into_inner().into_inner().map_err(|e| io(e.into_error()))?;
+        let sink = shard.writer.into_inner().into_inner();
+        let (sha256, bytes) = (hex(&sink.sha256.finalize()), sink.bytes);
+        let file = sink.out.into_inner().map_err(|e| io(e.into_error()))?;
         file.sync_all().map_err(io)?;
         drop(file);
-        let bytes = std::fs::read(&shard.tmp).map_err(io)?;
-        let sha256 = hex(&Sha256::digest(&bytes));
         std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
         let rel = format!(
             "{}/{}",
@@ -288,7 +317,7 @@ impl SplitWriter {
             split: self.split,
             samples: shard.samples as u64,
             first_sample: shard.first_sample,
-            bytes: bytes.len() as u64,
+            bytes,
             sha256,
         });
         Ok(())
