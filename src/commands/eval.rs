@@ -17,7 +17,7 @@ use crate::learn::graph_data::GraphExample;
 use crate::learn::metrics::{GraphPrediction, GraphTruth, StructureErrors};
 use crate::learn::paper;
 
-pub const OVERALL: &str = "Overall";
+pub use crate::learn::metrics::OVERALL;
 
 /// Structure metrics per category (and `Overall`) in percent.
 #[derive(Debug, Clone, serde::Serialize)]

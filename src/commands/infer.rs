@@ -40,16 +40,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         _ => return Err(UsageError::new("give --run RUN_DIR (or --truth-structure with --data)").into()),
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let diag = {
-        let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-        for p in &points {
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-        (0..3).map(|k| ((hi[k] - lo[k]) as f64).powi(2)).sum::<f64>().sqrt()
-    };
+    let diag = crate::infer::bbox_diagonal(&points);
     let voxel_m = (VOXEL_REL * diag).max(1e-4);
     let files = crate::infer::urdf_out::write_urdf(&args.out, &points, &prediction, voxel_m)?;
     let drawn: Vec<crate::shard::prediction::DrawnJoint> = prediction

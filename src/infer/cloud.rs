@@ -115,7 +115,8 @@ impl Scalar {
     }
 }
 
-/// The header lines (without the final `end_header`) and the body's offset.
+/// The header lines up to and with the one whose first word is `end` (PLY's `end_header`,
+/// PCD's `DATA`), and the body's offset.
 fn split_header<'a>(bytes: &'a [u8], end: &str) -> Result<(Vec<&'a str>, usize), String> {
     let mut lines = Vec::new();
     let mut at = 0;
@@ -128,9 +129,8 @@ fn split_header<'a>(bytes: &'a [u8], end: &str) -> Result<(Vec<&'a str>, usize),
         let line = std::str::from_utf8(&bytes[at..stop]).map_err(|_| "the header is not text".to_string())?;
         let line = line.trim_end_matches('\r');
         at = stop + 1;
-        let last = end.is_empty() || line.trim() == end || (end == "DATA" && line.starts_with("DATA"));
         lines.push(line);
-        if last && !end.is_empty() {
+        if line.split_whitespace().next() == Some(end) {
             return Ok((lines, at.min(bytes.len())));
         }
     }

@@ -27,9 +27,9 @@ use parry3d::na::{Matrix3, SymmetricEigen, Vector3};
 use serde::Serialize;
 
 /// Motion classes of the graph network and the segmentation network (`PartRecord::motion`).
-pub const ROTATING: u8 = 1;
-pub const TRANSLATING: u8 = 2;
-pub const BOTH: u8 = 3;
+pub const ROTATING: u8 = crate::kinematics::Motion::Rotating as u8;
+pub const TRANSLATING: u8 = crate::kinematics::Motion::Translating as u8;
+pub const BOTH: u8 = crate::kinematics::Motion::RotatingTranslating as u8;
 
 /// A rotating child whose largest extent is under this fraction of its parent's is a knob.
 const KNOB_FRACTION: f64 = 0.25;
@@ -63,15 +63,6 @@ impl JointKind {
             JointKind::Continuous => "continuous",
             JointKind::Prismatic => "prismatic",
             JointKind::PrismaticContinuous => "prismatic+continuous",
-        }
-    }
-
-    /// The motion class of the part this joint moves.
-    pub fn motion(self) -> u8 {
-        match self {
-            JointKind::Revolute | JointKind::Continuous => ROTATING,
-            JointKind::Prismatic => TRANSLATING,
-            JointKind::PrismaticContinuous => BOTH,
         }
     }
 

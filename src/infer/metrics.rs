@@ -80,7 +80,7 @@ impl JointTable {
                 continue;
             };
             let estimate = estimate_joint(pp_pts, cp_pts, motion[child]);
-            for key in [record.category.as_str(), crate::commands::eval::OVERALL] {
+            for key in [record.category.as_str(), crate::learn::metrics::OVERALL] {
                 let acc = self.rows.entry(key.to_string()).or_default();
                 acc.edges += 1;
                 let Some(e) = &estimate else { continue };
@@ -145,9 +145,9 @@ pub fn format_joints(rows: &BTreeMap<String, JointRow>, title: &str) -> String {
     ));
     let mut keys: Vec<&String> = rows
         .keys()
-        .filter(|k| k.as_str() != crate::commands::eval::OVERALL)
+        .filter(|k| k.as_str() != crate::learn::metrics::OVERALL)
         .collect();
-    keys.extend(rows.keys().filter(|k| k.as_str() == crate::commands::eval::OVERALL));
+    keys.extend(rows.keys().filter(|k| k.as_str() == crate::learn::metrics::OVERALL));
     for k in keys {
         let r = &rows[k];
         out.push_str(&format!(

@@ -111,8 +111,9 @@ pub struct Prediction {
     pub joints: Vec<PredictedJoint>,
 }
 
+/// The shard format's name of a motion class (`kinematics::Motion`).
 pub fn motion_name(m: u8) -> &'static str {
-    ["static", "rotating", "translating", "rotating+translating"][(m as usize).min(3)]
+    crate::kinematics::Motion::from_code(m).map_or("static", crate::kinematics::Motion::name)
 }
 
 /// A part graph: nodes, the node of each label (`None` without points), candidate edges.
@@ -163,7 +164,8 @@ pub fn unlabelled_graph(category: &str, nodes: Vec<NodeInput>, edges: Vec<(usize
     }
 }
 
-fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
+/// The points' bounding-box diagonal (m).
+pub fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
     let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
     for p in points {
         for k in 0..3 {

@@ -63,6 +63,18 @@ pub enum Motion {
 }
 
 impl Motion {
+    /// The motion class with the shard format's number `code`.
+    pub fn from_code(code: u8) -> Option<Self> {
+        [
+            Motion::Static,
+            Motion::Rotating,
+            Motion::Translating,
+            Motion::RotatingTranslating,
+        ]
+        .into_iter()
+        .find(|m| *m as u8 == code)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Motion::Static => "static",

@@ -13,6 +13,9 @@
 
 use super::hierarchy::Tree;
 
+/// The row every per-category table adds up all samples in.
+pub const OVERALL: &str = "Overall";
+
 /// Intersection over union of two point masks of equal length.
 pub fn iou(a: &[bool], b: &[bool]) -> f64 {
     let (mut inter, mut union) = (0usize, 0usize);
