@@ -148,11 +148,18 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
     }
     let child_centre = frame_point(&frame, &cbox.centre());
     let parent_centre = frame_point(&frame, &pbox.centre());
-    let roundness = |unlike: f64| {
+    // Screw caps, swivelling seats, knobs, wheels: the axis of symmetry when the child has a
+    // clear one (its confidence the child's roundness), else the vertical (gravity) as a prior,
+    // about which seats, caps and casters turn; signed outward.
+    let round_axis = || {
+        let (sym, unlike) = symmetry(&child);
         if unlike < MAX_UNLIKE {
-            1.0 - unlike / MAX_UNLIKE
+            (
+                outward(snap(sym, &frame), &child_centre, &parent_centre),
+                1.0 - unlike / MAX_UNLIKE,
+            )
         } else {
-            0.0
+            (outward(Vector3::z(), &child_centre, &parent_centre), 0.0)
         }
     };
     let (kind, axis, pivot, limits, limit_source, axis_confidence) = match motion {
@@ -172,15 +179,7 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
             )
         }
         BOTH => {
-            // A screw cap or a swivelling seat: its axis of symmetry when it has a clear one,
-            // else the vertical (gravity), about which seats and caps turn.
-            let (sym, unlike) = symmetry(&child);
-            let axis = if unlike < MAX_UNLIKE {
-                snap(sym, &frame)
-            } else {
-                Vector3::z()
-            };
-            let axis = outward(axis, &child_centre, &parent_centre);
+            let (axis, confidence) = round_axis();
             let k = principal_extent(&child, &axis);
             (
                 JointKind::PrismaticContinuous,
@@ -188,29 +187,21 @@ pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Op
                 child_centre,
                 Some([0.0, 0.5 * k]),
                 LimitSource::ObservedExtent,
-                roundness(unlike),
+                confidence,
             )
         }
         _ => {
             let parent_size = (pbox.hi - pbox.lo).max();
             let child_size = (cbox.hi - cbox.lo).max();
             if child_size < KNOB_FRACTION * parent_size {
-                // Round (a knob, a wheel): its axis of symmetry; else (a caster's fork) the
-                // vertical.
-                let (sym, unlike) = symmetry(&child);
-                let axis = if unlike < MAX_UNLIKE {
-                    snap(sym, &frame)
-                } else {
-                    Vector3::z()
-                };
-                let axis = outward(axis, &child_centre, &parent_centre);
+                let (axis, confidence) = round_axis();
                 (
                     JointKind::Continuous,
                     axis,
                     child_centre,
                     None,
                     LimitSource::None,
-                    roundness(unlike),
+                    confidence,
                 )
             } else {
                 let (axis, pivot, opening, confidence) = hinge(&frame, &cbox, &child, &touching, &parent_centre);
