@@ -47,6 +47,15 @@ pub struct JointCheck {
 /// and the extra contact depth.
 pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointCheck>> {
     let robot = urdf_rs::read_file(urdf).map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
+    // Parsed and its meshes loaded once; every joint's run starts from a copy.
+    let options = UrdfLoaderOptions {
+        create_colliders_from_collision_shapes: true,
+        apply_imported_mass_props: true,
+        make_roots_fixed: true,
+        ..Default::default()
+    };
+    let (loaded, _) = UrdfRobot::from_file(urdf, options, None)
+        .map_err(|e| anyhow::anyhow!("{}: rapier3d-urdf: {e}", urdf.display()))?;
     let mut checks = Vec::new();
     for (j, joint) in robot.joints.iter().enumerate() {
         let kind = match joint.joint_type {
@@ -59,7 +68,7 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
             urdf_rs::JointType::Continuous => [-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2],
             _ => [joint.limit.lower, joint.limit.upper],
         };
-        checks.push(check_joint(urdf, &robot, j, kind, targets, tolerance_m)?);
+        checks.push(check_joint(&loaded, &robot, j, kind, targets, tolerance_m)?);
     }
     Ok(checks)
 }
@@ -72,30 +81,25 @@ struct World {
     joints: Vec<ImpulseJointHandle>,
 }
 
-fn load(urdf: &Path) -> anyhow::Result<World> {
-    let options = UrdfLoaderOptions {
-        create_colliders_from_collision_shapes: true,
-        apply_imported_mass_props: true,
-        make_roots_fixed: true,
-        ..Default::default()
-    };
-    let (robot, _) = UrdfRobot::from_file(urdf, options, None)
-        .map_err(|e| anyhow::anyhow!("{}: rapier3d-urdf: {e}", urdf.display()))?;
+/// A fresh world holding `robot`.
+fn load(robot: &UrdfRobot) -> World {
     let mut bodies = RigidBodySet::new();
     let mut colliders = ColliderSet::new();
     let mut joints_set = ImpulseJointSet::new();
-    let handles = robot.insert_using_impulse_joints(&mut bodies, &mut colliders, &mut joints_set);
+    let handles = robot
+        .clone()
+        .insert_using_impulse_joints(&mut bodies, &mut colliders, &mut joints_set);
     // The object's links may overlap (voxel shells of touching parts): no contacts among them.
     for (_, collider) in colliders.iter_mut() {
         collider.set_collision_groups(InteractionGroups::none());
     }
-    Ok(World {
+    World {
         links: handles.links.into_iter().map(|l| (l.body, l.colliders)).collect(),
         joints: handles.joints.into_iter().map(|j| j.joint).collect(),
         bodies,
         colliders,
         joints_set,
-    })
+    }
 }
 
 fn link_index(robot: &urdf_rs::Robot, name: &str) -> anyhow::Result<usize> {
@@ -107,7 +111,7 @@ fn link_index(robot: &urdf_rs::Robot, name: &str) -> anyhow::Result<usize> {
 }
 
 fn check_joint(
-    urdf: &Path,
+    loaded: &UrdfRobot,
     robot: &urdf_rs::Robot,
     j: usize,
     kind: &str,
@@ -117,7 +121,7 @@ fn check_joint(
     let joint = &robot.joints[j];
     let parent = link_index(robot, &joint.parent.link)?;
     let child = link_index(robot, &joint.child.link)?;
-    let mut world = load(urdf)?;
+    let mut world = load(loaded);
     let axis_local = Vector3::new(
         joint.axis.xyz[0] as f32,
         joint.axis.xyz[1] as f32,
