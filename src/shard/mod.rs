@@ -236,14 +236,8 @@ impl SplitWriter {
         };
         let mut writer = mcap::Writer::with_options(mcap::write::NoSeek::new(sink), options).map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
-        let cloud_schema = PointCloud::get_schema().expect("foxglove schema");
-        let tf_schema = FrameTransforms::get_schema().expect("foxglove schema");
-        let s_cloud = writer
-            .add_schema(&cloud_schema.name, &cloud_schema.encoding, &cloud_schema.data)
-            .map_err(mcap_err)?;
-        let s_tf = writer
-            .add_schema(&tf_schema.name, &tf_schema.encoding, &tf_schema.data)
-            .map_err(mcap_err)?;
+        let s_cloud = add_foxglove_schema::<PointCloud, _>(&mut writer).map_err(mcap_err)?;
+        let s_tf = add_foxglove_schema::<FrameTransforms, _>(&mut writer).map_err(mcap_err)?;
         let s_kin = writer
             .add_schema(KINEMATICS_SCHEMA_NAME, "jsonschema", KINEMATICS_SCHEMA.as_bytes())
             .map_err(mcap_err)?;
@@ -257,14 +251,8 @@ impl SplitWriter {
             .add_channel(s_tf, TF_TOPIC, "protobuf", &no_meta)
             .map_err(mcap_err)?;
         let depth = if self.opts.save_depth {
-            let image = RawImage::get_schema().expect("foxglove schema");
-            let calibration = CameraCalibration::get_schema().expect("foxglove schema");
-            let s_image = writer
-                .add_schema(&image.name, &image.encoding, &image.data)
-                .map_err(mcap_err)?;
-            let s_cal = writer
-                .add_schema(&calibration.name, &calibration.encoding, &calibration.data)
-                .map_err(mcap_err)?;
+            let s_image = add_foxglove_schema::<RawImage, _>(&mut writer).map_err(mcap_err)?;
+            let s_cal = add_foxglove_schema::<CameraCalibration, _>(&mut writer).map_err(mcap_err)?;
             Some((
                 writer
                     .add_channel(s_image, DEPTH_TOPIC, "protobuf", &no_meta)
@@ -334,11 +322,6 @@ fn encode_cloud(sample: &Sample, stamp: Timestamp, frame: &str) -> Vec<u8> {
         data.extend_from_slice(&part.to_le_bytes());
         data.push(motion);
     }
-    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField {
-        name: name.into(),
-        offset,
-        r#type: ty as i32,
-    };
     let msg = PointCloud {
         timestamp: Some(stamp),
         frame_id: frame.into(),
@@ -353,17 +336,15 @@ fn encode_cloud(sample: &Sample, stamp: Timestamp, frame: &str) -> Vec<u8> {
         }),
         point_stride: POINT_STRIDE,
         fields: vec![
-            field("x", 0, NumericType::Float32),
-            field("y", 4, NumericType::Float32),
-            field("z", 8, NumericType::Float32),
-            field("instance", 12, NumericType::Uint16),
-            field("motion", 14, NumericType::Uint8),
+            packed_field("x", 0, NumericType::Float32),
+            packed_field("y", 4, NumericType::Float32),
+            packed_field("z", 8, NumericType::Float32),
+            packed_field("instance", 12, NumericType::Uint16),
+            packed_field("motion", 14, NumericType::Uint8),
         ],
         data: data.into(),
     };
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
-    msg.encode(&mut buf).expect("a Vec grows");
-    buf
+    protobuf(&msg)
 }
 
 fn encode_tf(sample: &Sample, stamp: Timestamp) -> Vec<u8> {
@@ -386,10 +367,7 @@ fn encode_tf(sample: &Sample, stamp: Timestamp) -> Vec<u8> {
             &view.camera.world_from_camera,
         ));
     }
-    let msg = FrameTransforms { transforms };
-    let mut buf = Vec::new();
-    msg.encode(&mut buf).expect("a Vec grows");
-    buf
+    protobuf(&FrameTransforms { transforms })
 }
 
 /// `camera_NN`: the OpenCV optical frame of view NN (x right, y down, z forward).
@@ -445,10 +423,31 @@ fn encode_view(view: &SavedView, v: usize, stamp: Timestamp) -> (Vec<u8>, Vec<u8
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         p: vec![k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
     };
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    image.encode(&mut a).expect("a Vec grows");
-    calibration.encode(&mut b).expect("a Vec grows");
-    (a, b)
+    (protobuf(&image), protobuf(&calibration))
+}
+
+/// A foxglove message's protobuf bytes.
+pub(crate) fn protobuf<M: Encode>(msg: &M) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
+    msg.encode(&mut buf).expect("a Vec grows");
+    buf
+}
+
+/// Registers the schema of foxglove message type `M` with `writer`.
+pub(crate) fn add_foxglove_schema<M: Encode, W: Write + std::io::Seek>(
+    writer: &mut mcap::Writer<W>,
+) -> Result<u16, mcap::McapError> {
+    let schema = M::get_schema().expect("foxglove schema");
+    writer.add_schema(&schema.name, &schema.encoding, &schema.data)
+}
+
+/// One field of a `foxglove.PointCloud` point.
+pub(crate) fn packed_field(name: &str, offset: u32, ty: NumericType) -> PackedElementField {
+    PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    }
 }
 
 pub fn hex(bytes: &[u8]) -> String {

@@ -13,12 +13,11 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use foxglove::messages::{
-    packed_element_field::NumericType, ArrowPrimitive, Color, FrameTransform, FrameTransforms, PackedElementField,
-    PointCloud, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
+    packed_element_field::NumericType, ArrowPrimitive, Color, FrameTransform, FrameTransforms, PointCloud, Pose,
+    Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
 };
-use foxglove::Encode;
 
-use super::ShardError;
+use super::{add_foxglove_schema, packed_field, protobuf, ShardError};
 
 /// One part's points, or one joint, to draw.
 pub struct DrawnJoint {
@@ -74,18 +73,9 @@ pub fn write_prediction_mcap(
         .library(format!("khfarm {}", env!("CARGO_PKG_VERSION")));
     let mut writer = mcap::Writer::with_options(BufWriter::new(file), options).map_err(mcap_err)?;
     let no_meta = BTreeMap::new();
-    let cloud_schema = PointCloud::get_schema().expect("foxglove schema");
-    let scene_schema = SceneUpdate::get_schema().expect("foxglove schema");
-    let s_cloud = writer
-        .add_schema(&cloud_schema.name, &cloud_schema.encoding, &cloud_schema.data)
-        .map_err(mcap_err)?;
-    let s_scene = writer
-        .add_schema(&scene_schema.name, &scene_schema.encoding, &scene_schema.data)
-        .map_err(mcap_err)?;
-    let tf_schema = FrameTransforms::get_schema().expect("foxglove schema");
-    let s_tf = writer
-        .add_schema(&tf_schema.name, &tf_schema.encoding, &tf_schema.data)
-        .map_err(mcap_err)?;
+    let s_cloud = add_foxglove_schema::<PointCloud, _>(&mut writer).map_err(mcap_err)?;
+    let s_scene = add_foxglove_schema::<SceneUpdate, _>(&mut writer).map_err(mcap_err)?;
+    let s_tf = add_foxglove_schema::<FrameTransforms, _>(&mut writer).map_err(mcap_err)?;
     let tf = writer
         .add_channel(s_tf, "/prediction/joint_frames", "protobuf", &no_meta)
         .map_err(mcap_err)?;
@@ -146,31 +136,24 @@ fn encode_cloud(points: &[[f32; 3]], labels: &[u16], stamp: Timestamp) -> Vec<u8
         data.extend_from_slice(&part_colour(l));
         data.push(255);
     }
-    let field = |name: &str, offset: u32, ty: NumericType| PackedElementField {
-        name: name.into(),
-        offset,
-        r#type: ty as i32,
-    };
     let msg = PointCloud {
         timestamp: Some(stamp),
         frame_id: FRAME.into(),
         pose: Some(identity_pose([0.0; 3])),
         point_stride: STRIDE,
         fields: vec![
-            field("x", 0, NumericType::Float32),
-            field("y", 4, NumericType::Float32),
-            field("z", 8, NumericType::Float32),
-            field("part", 12, NumericType::Uint16),
-            field("red", 14, NumericType::Uint8),
-            field("green", 15, NumericType::Uint8),
-            field("blue", 16, NumericType::Uint8),
-            field("alpha", 17, NumericType::Uint8),
+            packed_field("x", 0, NumericType::Float32),
+            packed_field("y", 4, NumericType::Float32),
+            packed_field("z", 8, NumericType::Float32),
+            packed_field("part", 12, NumericType::Uint16),
+            packed_field("red", 14, NumericType::Uint8),
+            packed_field("green", 15, NumericType::Uint8),
+            packed_field("blue", 16, NumericType::Uint8),
+            packed_field("alpha", 17, NumericType::Uint8),
         ],
         data: data.into(),
     };
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
-    msg.encode(&mut buf).expect("a Vec grows");
-    buf
+    protobuf(&msg)
 }
 
 /// The rotation taking +x (a Foxglove arrow's direction) to `axis`.
@@ -216,9 +199,7 @@ fn encode_frames(joints: &[DrawnJoint], stamp: Timestamp) -> Vec<u8> {
             })
             .collect(),
     };
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
-    msg.encode(&mut buf).expect("a Vec grows");
-    buf
+    protobuf(&msg)
 }
 
 fn encode_joints(joints: &[DrawnJoint], arrow_m: f64, stamp: Timestamp) -> Vec<u8> {
@@ -278,9 +259,7 @@ fn encode_joints(joints: &[DrawnJoint], arrow_m: f64, stamp: Timestamp) -> Vec<u
         deletions: Vec::new(),
         entities,
     };
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
-    msg.encode(&mut buf).expect("a Vec grows");
-    buf
+    protobuf(&msg)
 }
 
 #[cfg(test)]
