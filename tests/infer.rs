@@ -205,15 +205,17 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
         "scan",
     );
     let out = tmp.path().join("o");
-    let infer = khfarm(&[
-        "infer",
-        scan_dir.join("fused.ply").to_str().unwrap(),
-        "--run",
-        run.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_success(&infer, "infer fused.ply");
+    let infer_file = |cloud: &Path| {
+        khfarm(&[
+            "infer",
+            cloud.to_str().unwrap(),
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    assert_success(&infer_file(&scan_dir.join("fused.ply")), "infer fused.ply");
     let prediction = read_json(&out.join("prediction.json"));
     let parts = prediction["prediction"]["parts"].as_array().unwrap().len();
     assert!(parts >= 1);
@@ -251,14 +253,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     for (name, text, expected) in cases {
         let path = tmp.path().join(name);
         std::fs::write(&path, text).unwrap();
-        let bad = khfarm(&[
-            "infer",
-            path.to_str().unwrap(),
-            "--run",
-            run.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let bad = infer_file(&path);
         assert_eq!(bad.status.code(), Some(1), "{name}: {}", stderr(&bad));
         let err = stderr(&bad);
         assert!(
@@ -280,14 +275,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
     assert!(stderr(&bad).contains("OBJECT_ID:POSE"), "{}", stderr(&bad));
     std::fs::remove_dir_all(run.join("seg")).unwrap();
-    let bad = khfarm(&[
-        "infer",
-        scan_dir.join("fused.ply").to_str().unwrap(),
-        "--run",
-        run.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let bad = infer_file(&scan_dir.join("fused.ply"));
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("no trained `seg` stage"), "{}", stderr(&bad));
 }
