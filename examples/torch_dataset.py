@@ -21,6 +21,12 @@ and credentials from the environment (AWS_ENDPOINT_URL for an S3-compatible serv
 is fetched whole, once per epoch, into memory; the manifest is what a finished `khfarm generate
 --out s3://...` uploads last, so a dataset still being written is never read.
 
+A root that is a `khfarm serve` job (`http://HOST:PORT/jobs/ID`) is followed while the job
+runs: each iteration polls the job's live manifest, yields every shard of the split once as
+soon as it is listed (shard k of the split to worker slot k mod slots, in listing order), and
+ends when the job is done (an error if it failed or was cancelled); later epochs read the
+finished manifest like a folder. KHFARM_TOKEN is sent as the bearer token when set.
+
 Without torch the same class is a plain iterable (the splitting is `assign_shards`, tested
 with numpy alone); `rank`, `world_size`, `worker_id` and `num_workers` may be given explicitly.
 """
@@ -29,6 +35,8 @@ import io
 import json
 import os
 import sys
+import time
+import urllib.request
 
 import numpy as np
 
@@ -43,8 +51,23 @@ except ImportError:  # the splitting works (and is tested) without torch
     _Base = object
 
 
+def is_service(root):
+    return root.startswith(("http://", "https://"))
+
+
+def http_get(url):
+    request = urllib.request.Request(url)
+    if os.environ.get("KHFARM_TOKEN"):
+        request.add_header("Authorization", "Bearer " + os.environ["KHFARM_TOKEN"])
+    with urllib.request.urlopen(request, timeout=60) as response:
+        return response.read()
+
+
 def read_bytes(root, rel):
-    """The bytes of `rel` under `root`: a folder or a bucket URL."""
+    """The bytes of `rel` under `root`: a folder, a bucket URL or a `khfarm serve` job."""
+    if is_service(root):
+        base = root.rstrip("/")
+        return http_get(base + "/manifest.json" if rel == "manifest.json" else base + "/files/" + rel)
     if "://" not in root or root.startswith("file://"):
         base = root[len("file://"):] if root.startswith("file://") else root
         with open(os.path.join(base, rel), "rb") as f:
@@ -98,9 +121,14 @@ class KhfarmDataset(_Base):
         self.verify = verify
         self.epoch = 0
         self._fixed = (rank, world_size, worker_id, num_workers)
-        manifest = json.loads(read_bytes(root, "manifest.json"))
-        self.shards = [s for s in manifest["shards"] if s["split"] == split]
+        self._take_manifest(json.loads(read_bytes(root, "manifest.json")))
+
+    def _take_manifest(self, manifest):
+        # A live manifest (a job still running) lists a prefix of each split's final shards.
+        self.live = "live" in manifest
+        self.shards = [s for s in manifest["shards"] if s["split"] == self.split]
         self.index = {s["path"]: i for i, s in enumerate(self.shards)}
+        return manifest
 
     def set_epoch(self, epoch):
         self.epoch = epoch
@@ -124,8 +152,27 @@ class KhfarmDataset(_Base):
         return assign_shards(self.shards, self.seed, self.epoch, rank, world_size, worker_id,
                              num_workers, self.shuffle)
 
+    def _follow(self):
+        """The shards of a running job for this worker, as they are listed, until it is done."""
+        rank, world_size, worker_id, num_workers = self._placement()
+        slot, slots = rank * num_workers + worker_id, world_size * num_workers
+        taken = 0
+        while True:
+            manifest = self._take_manifest(json.loads(read_bytes(self.root, "manifest.json")))
+            for k in range(taken, len(self.shards)):
+                if k % slots == slot:
+                    yield self.shards[k]
+            taken = len(self.shards)
+            if not self.live:
+                return
+            state = manifest["live"]["state"]
+            if state in ("failed", "cancelled"):
+                raise RuntimeError(f"{self.root}: the job is {state}: {manifest['live'].get('error')}")
+            time.sleep(0.5)
+
     def __iter__(self):
-        for shard in self.shards_for_me():
+        shards = self._follow() if self.live else self.shards_for_me()
+        for shard in shards:
             path = self.root.rstrip("/") + "/" + shard["path"]
             data = read_bytes(self.root, shard["path"])
             if self.verify and hashlib.sha256(data).hexdigest() != shard["sha256"]:

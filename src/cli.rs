@@ -31,6 +31,41 @@ pub enum Command {
     Merge(MergeArgs),
     /// One point cloud to a simulatable URDF: parts, tree, joint axes, pivots and limits.
     Infer(InferArgs),
+    /// Run generation jobs submitted over HTTP and serve their shards while they run.
+    Serve(ServeArgs),
+}
+
+/// `khfarm serve`: the farm as a service on one machine.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Where the queue, every job's spec, progress and output live; a restart resumes from it
+    #[arg(long, value_name = "DIR")]
+    pub data_dir: PathBuf,
+    /// Address to listen on; a non-loopback address needs --token-file. Port 0 picks a free
+    /// port (the first stdout line says which)
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:7878")]
+    pub listen: std::net::SocketAddr,
+    /// Jobs run at once
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub workers: usize,
+    /// Threads of each running job (default: all cores / --workers)
+    #[arg(long, value_name = "T")]
+    pub threads_per_job: Option<usize>,
+    /// A file holding the bearer token every request must carry
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+    /// A folder job inputs may lie under (repeatable); without one, only catalog jobs
+    #[arg(long, value_name = "DIR")]
+    pub allow_input: Vec<PathBuf>,
+    /// Largest request body, bytes
+    #[arg(long, value_name = "BYTES", default_value_t = 64 * 1024)]
+    pub max_body_bytes: usize,
+    /// Most samples (objects x poses) one job may ask for
+    #[arg(long, value_name = "N", default_value_t = 1_000_000)]
+    pub max_job_samples: u64,
+    /// Most jobs queued or running at once; more submissions get 429
+    #[arg(long, value_name = "N", default_value_t = 64)]
+    pub max_pending_jobs: usize,
 }
 
 /// Training stages.

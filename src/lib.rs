@@ -14,6 +14,7 @@ pub mod plan;
 pub mod render;
 pub mod scene;
 pub mod sensor;
+pub mod serve;
 pub mod shard;
 pub mod store;
 pub mod urdf;

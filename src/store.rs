@@ -62,6 +62,9 @@ pub enum StoreError {
     Local { path: PathBuf, cause: std::io::Error },
     #[error("the upload thread stopped: {0}")]
     Uploader(String),
+    /// A `khfarm serve` job could not be read, or failed.
+    #[error("{0}")]
+    Service(String),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -527,10 +530,19 @@ where
     }
 }
 
-/// A local copy of the dataset at `location`: the folder itself, or for a URL its mirror
+/// A local copy of the dataset at `location`: the folder itself; for a `khfarm serve` job URL
+/// the job followed to its end (`serve::client`); or for a bucket URL its mirror
 /// under the cache (objects fetched when their size or ETag changed; files the bucket no
 /// longer holds removed).
 pub fn local_dataset(flag: &str, location: &Path) -> Result<PathBuf, StoreError> {
+    let text = location.to_string_lossy();
+    if crate::serve::client::is_service_url(&text) {
+        let url = crate::serve::client::parse_job_url(flag, &text)?;
+        let dir = crate::serve::client::mirror_folder(&url);
+        let fetched = crate::serve::client::follow(&url, &dir)?;
+        eprintln!("khfarm: {url}: done; {fetched} shards fetched into {}", dir.display());
+        return Ok(dir);
+    }
     match parse_location(flag, location)? {
         Location::Local(dir) => Ok(dir),
         Location::Remote(url) => {

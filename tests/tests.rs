@@ -10,5 +10,6 @@ mod generate;
 mod infer;
 mod inspect;
 mod scan;
+mod serve;
 mod store;
 mod train;

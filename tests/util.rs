@@ -28,9 +28,9 @@ pub fn shared_data() -> Option<PathBuf> {
     }
 }
 
-/// Runs a Python oracle script; None (with a note) when its packages are missing, unless
-/// KHFARM_REQUIRE_ORACLES is set (scripts/test sets it), in which case that is a failure.
-pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
+/// True when the Python oracle packages are importable; false (with a note) when they are
+/// missing, unless KHFARM_REQUIRE_ORACLES is set (scripts/test sets it): then that is a failure.
+pub fn python_oracles_ready() -> bool {
     let probe = Command::new("python3")
         .args([
             "-c",
@@ -43,6 +43,13 @@ pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
             panic!("the Python oracles (yourdfpy, trimesh, mcap, mcap-protobuf-support, numpy, scipy, OpenEXR, Pillow) are not installed; scripts/test installs them");
         }
         eprintln!("SKIP: Python oracle packages missing (run ./scripts/test to install them)");
+    }
+    ok
+}
+
+/// Runs a Python oracle script; None when its packages are missing (`python_oracles_ready`).
+pub fn python_oracle(script: &str, args: &[&str]) -> Option<Output> {
+    if !python_oracles_ready() {
         return None;
     }
     let out = Command::new("python3")

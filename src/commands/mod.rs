@@ -6,6 +6,7 @@ pub mod infer;
 pub mod inspect;
 pub mod merge;
 pub mod scan;
+pub mod serve;
 pub mod train;
 pub mod verify;
 
@@ -40,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Verify(args) => verify::run(&args),
         Command::Merge(args) => merge::run(&args),
         Command::Infer(args) => infer::run(&args),
+        Command::Serve(args) => serve::run(&args),
     }
 }
 
