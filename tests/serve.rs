@@ -32,6 +32,19 @@ impl Drop for Server {
 }
 
 fn start(data_dir: &Path, extra: &[&str]) -> Server {
+    start_at(data_dir, extra, 0)
+}
+
+/// A port free now, for a service that must come back on the same address.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn start_at(data_dir: &Path, extra: &[&str], port: u16) -> Server {
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -40,7 +53,9 @@ fn start(data_dir: &Path, extra: &[&str]) -> Server {
     let mut child = Command::new(khfarm_bin())
         .args(["serve", "--data-dir"])
         .arg(data_dir)
-        .args(["--listen", "127.0.0.1:0", "--threads-per-job", "1"])
+        .arg("--listen")
+        .arg(format!("127.0.0.1:{port}"))
+        .args(["--threads-per-job", "1"])
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(log)
@@ -329,60 +344,75 @@ fn a_job_streams_while_it_runs_and_ends_as_generate_would_write_it() {
 }
 
 #[test]
-fn a_killed_service_resumes_its_job_and_a_follower_resumes_a_cut_shard() {
+fn a_killed_service_resumes_its_job_and_a_follower_rides_out_the_outage() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("service");
-    let first = start(&data, &[]);
-    let id = submit(&first.addr, SPEC);
+    let port = free_port();
+    let mut first = start_at(&data, &[], port);
+    let addr = first.addr.clone();
+    let id = submit(&addr, SPEC);
     wait_for("a first finished unit", || {
-        let s = get(&first.addr, &format!("/jobs/{id}")).json();
+        let s = get(&addr, &format!("/jobs/{id}")).json();
         s["units_done"].as_u64().unwrap_or(0) >= 1
     });
-    let mut first = first;
-    let _ = first.child.kill(); // SIGKILL: no shutdown path runs, the job's process dies with it.
-    let _ = first.child.wait();
+    // A follower that already had half of the first shard (a transfer cut short earlier).
     let job_dir = data.join("jobs").join(&id);
-    let record = read_json(&job_dir.join("job.json"));
-    assert_eq!(record["state"], "running", "killed mid-job");
-
-    let second = start(&data, &[]);
-    // A follower that had half of the first shard: it asks for the rest with a range.
     let cache = tmp.path().join("cache");
-    let mirror = cache.join("service").join(second.addr.replace(':', "_")).join(&id);
+    let mirror = cache.join("service").join(addr.replace(':', "_")).join(&id);
     let unit_record = read_json(&job_dir.join("out/units/train-00000.json"));
     let first_shard = unit_record["shards"][0]["path"].as_str().unwrap().to_string();
     let shard_bytes = std::fs::read(job_dir.join("out").join(&first_shard)).unwrap();
     let (dir, name) = first_shard.rsplit_once('/').unwrap();
-    std::fs::create_dir_all(mirror.join(dir)).unwrap();
-    std::fs::write(
-        mirror.join(dir).join(format!(".{name}.part")),
-        &shard_bytes[..shard_bytes.len() / 2],
-    )
-    .unwrap();
-    let url = format!("http://{}/jobs/{id}", second.addr);
+    let part = mirror.join(dir).join(format!(".{name}.part"));
+    std::fs::create_dir_all(part.parent().unwrap()).unwrap();
+    std::fs::write(&part, &shard_bytes[..shard_bytes.len() / 2]).unwrap();
     let follower = Command::new(khfarm_bin())
-        .args(["verify", &url])
+        .args(["verify", &format!("http://{addr}/jobs/{id}")])
         .env("KHFARM_CACHE", &cache)
-        .output()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
+    wait_for("the follower to finish the cut shard", || {
+        mirror.join(&first_shard).exists()
+    });
+
+    let _ = first.child.kill(); // SIGKILL: no shutdown path runs, the job's process dies with it.
+    let _ = first.child.wait();
+    let record = read_json(&job_dir.join("job.json"));
+    assert_eq!(record["state"], "running", "killed mid-job");
+    // Down long enough for the follower's polls (every 0.5 s) to fail.
+    std::thread::sleep(Duration::from_millis(1500));
+    let second = start_at(&data, &[], port);
+    let follower = follower.wait_with_output().unwrap();
     assert_success(&follower, "verify on the service URL");
+    let said = stderr(&follower);
+    assert!(
+        said.contains(&format!("resuming at byte {}", shard_bytes.len() / 2)),
+        "{said}"
+    );
+    assert!(said.contains("retrying"), "the follower never saw the outage:\n{said}");
 
     let status = get(&second.addr, &format!("/jobs/{id}")).json();
     assert_eq!(status["state"], "done", "{status}");
     assert_eq!(status["runs"], 2);
     let expected = reference(tmp.path(), SPEC);
     assert_same_tree(&expected, &job_dir.join("out"), "resumed job vs generate --job");
-    for rel in ["manifest.json", first_shard.as_str()] {
+    let fetched = tree_bytes(&mirror);
+    assert_eq!(fetched.len(), 1 + expected_shards(&expected));
+    for (rel, bytes) in &fetched {
         assert!(
-            std::fs::read(mirror.join(rel)).unwrap() == std::fs::read(expected.join(rel)).unwrap(),
+            *bytes == std::fs::read(expected.join(rel)).unwrap(),
             "the follower's {rel} differs"
         );
     }
-    let metrics = String::from_utf8(get(&second.addr, "/metrics").body).unwrap();
-    assert!(
-        metrics.contains("khfarm_http_responses_total{code=\"206\"} 1"),
-        "the cut shard was not resumed with a range:\n{metrics}"
-    );
+}
+
+fn expected_shards(dataset: &Path) -> usize {
+    read_json(&dataset.join("manifest.json"))["shards"]
+        .as_array()
+        .unwrap()
+        .len()
 }
 
 #[test]

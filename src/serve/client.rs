@@ -268,6 +268,9 @@ async fn fetch_once(client: &Client, url: &str, part: &Path, etag: &str, bytes: 
     }
     let mut response = request.send().await?.error_for_status()?;
     let append = response.status() == reqwest::StatusCode::PARTIAL_CONTENT;
+    if append {
+        eprintln!("khfarm: {url}: resuming at byte {have} of {bytes}");
+    }
     let mut file = std::fs::OpenOptions::new()
         .create(true)
         .write(true)
