@@ -222,6 +222,9 @@ pub struct GenerateArgs {
     /// Depth sensor model for noisy samples [default: kinect]
     #[arg(long, value_enum)]
     pub sensor: Option<crate::sensor::SensorKind>,
+    /// MCAP chunk compression [default: zstd]
+    #[arg(long, value_enum)]
+    pub compression: Option<crate::shard::ShardCompression>,
     /// With --noisy: also write each view's depth (/depth, foxglove.RawImage 32FC1), camera
     /// (/camera_info, foxglove.CameraCalibration) and camera pose (/tf)
     #[arg(long)]

@@ -36,6 +36,7 @@ pub struct JobSpec {
     pub elevation_deg: Option<[f64; 2]>,
     pub renderer: Option<crate::render::RendererKind>,
     pub sensor: Option<crate::sensor::SensorKind>,
+    pub compression: Option<crate::shard::ShardCompression>,
     pub mesh_root: Option<Vec<PathBuf>>,
     pub cache: Option<PathBuf>,
 }
@@ -81,6 +82,9 @@ pub struct GenerateConfig {
     pub elevation_deg: [f64; 2],
     pub renderer: crate::render::RendererKind,
     pub sensor: crate::sensor::SensorKind,
+    /// Recorded only when not the default, so the manifests of zstd jobs are what they were.
+    #[serde(skip_serializing_if = "crate::shard::ShardCompression::is_default")]
+    pub compression: crate::shard::ShardCompression,
     pub mesh_root: Vec<PathBuf>,
     #[serde(skip)]
     pub cache: PathBuf,
@@ -152,6 +156,7 @@ impl GenerateConfig {
                 .or(job.renderer)
                 .unwrap_or(crate::render::RendererKind::Wgpu),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
+            compression: args.compression.or(job.compression).unwrap_or_default(),
             mesh_root: if !args.mesh_root.is_empty() {
                 args.mesh_root.clone()
             } else {

@@ -308,3 +308,75 @@ fn real_cabinet_whose_doors_graze_its_frame_keeps_every_pose() {
         }
     }
 }
+
+// `--compression`: lz4 and uncompressed shards hold the same samples as zstd ones (read back
+// by khfarm's verify and, independently, by the PyPI mcap reader), are larger, and only a
+// non-default choice appears in the manifest's config.
+#[test]
+fn every_compression_holds_the_same_samples() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let mut summaries = Vec::new();
+    let mut sizes = Vec::new();
+    for compression in ["zstd", "lz4", "none"] {
+        let out = tmp.path().join(compression);
+        let run = generate(
+            &out,
+            &[
+                "--objects",
+                "3",
+                "--poses",
+                "2",
+                "--points",
+                "2000",
+                "--compression",
+                compression,
+                "--cache",
+                cache.to_str().unwrap(),
+            ],
+        );
+        assert_success(&run, &format!("generate --compression {compression}"));
+        assert_success(
+            &khfarm(&["verify", out.to_str().unwrap()]),
+            &format!("verify ({compression})"),
+        );
+        let m = read_json(&out.join("manifest.json"));
+        let recorded = m["config"].get("compression").and_then(|v| v.as_str());
+        assert_eq!(
+            recorded,
+            (compression != "zstd").then_some(compression),
+            "{compression}"
+        );
+        sizes.push(
+            m["shards"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s["bytes"].as_u64().unwrap())
+                .sum::<u64>(),
+        );
+        let summary = tmp.path().join(format!("{compression}.json"));
+        if let Some(read) = python_oracle(
+            "examples/read_shards.py",
+            &[out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap()],
+        ) {
+            assert_success(&read, &format!("examples/read_shards.py ({compression})"));
+            summaries.push(read_json(&summary));
+        }
+    }
+    assert!(
+        sizes[0] < sizes[1] && sizes[1] < sizes[2],
+        "zstd < lz4 < none bytes: {sizes:?}"
+    );
+    for s in &summaries[1..] {
+        assert_eq!(*s, summaries[0], "the samples differ between compressions");
+    }
+    let bad = khfarm(&[
+        "generate",
+        "--compression",
+        "brotli",
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+}

@@ -483,6 +483,7 @@ fn run_plan(
     };
     let shard_opts = ShardOptions {
         shard_samples: config.shard_samples,
+        compression: config.compression,
         save_depth: config.save_depth,
         ..Default::default()
     };

@@ -48,11 +48,32 @@ pub enum ShardError {
     Mcap { path: PathBuf, source: mcap::McapError },
 }
 
+/// How MCAP chunks are compressed (the MCAP spec's choices; every MCAP reader reads all three).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ShardCompression {
+    /// zstd at `zstd_level`: the smallest files.
+    #[default]
+    Zstd,
+    /// LZ4 frames: faster to write and read, larger files.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
+}
+
+impl ShardCompression {
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// Options of the shard writer. Every field documents its default.
 #[derive(Debug, Clone)]
 pub struct ShardOptions {
     /// Samples per shard file. Default: 256.
     pub shard_samples: usize,
+    /// Chunk compression. Default: zstd.
+    pub compression: ShardCompression,
     /// zstd level. Default: 1 (level 3 costs 20% more time for 7% smaller float clouds).
     pub zstd_level: u32,
     /// Add `/depth` (foxglove.RawImage, 32FC1) and `/camera_info` (foxglove.CameraCalibration)
@@ -67,6 +88,7 @@ impl Default for ShardOptions {
     fn default() -> Self {
         Self {
             shard_samples: 256,
+            compression: ShardCompression::Zstd,
             zstd_level: 1,
             save_depth: false,
             chunk_bytes: 4 << 20,
@@ -222,7 +244,11 @@ impl SplitWriter {
             source,
         };
         let options = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(match self.opts.compression {
+                ShardCompression::Zstd => Some(mcap::Compression::Zstd),
+                ShardCompression::Lz4 => Some(mcap::Compression::Lz4),
+                ShardCompression::None => None,
+            })
             .compression_level(self.opts.zstd_level)
             .compression_threads(0)
             .profile("")
