@@ -16,7 +16,7 @@ use serde_json::json;
 use sha2::{Digest, Sha256};
 use tokio::io::{AsyncReadExt, AsyncSeekExt};
 
-use super::jobs::{valid_id, Job, JobState};
+use super::jobs::{confined, valid_id, Job, JobState};
 use super::spec::{self, SpecError, SpecLimits};
 use super::Service;
 use crate::shard::manifest::{FORMAT, FORMAT_VERSION};
@@ -118,11 +118,6 @@ fn job_of(service: &Service, id: &str) -> Result<Arc<Job>, ApiError> {
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no job {id}")))
 }
 
-async fn refreshed(job: &Arc<Job>) {
-    let job = job.clone();
-    let _ = tokio::task::spawn_blocking(move || job.refresh()).await;
-}
-
 async fn submit(State(service): Shared, headers: HeaderMap, body: Bytes) -> Result<Response, ApiError> {
     let _one_at_a_time = service.submit.lock().await;
     let pending = service.jobs.count(JobState::Queued) + service.jobs.count(JobState::Running);
@@ -177,7 +172,7 @@ async fn submit(State(service): Shared, headers: HeaderMap, body: Bytes) -> Resu
 async fn list(State(service): Shared) -> Json<serde_json::Value> {
     let all = service.jobs.all();
     for job in all.iter().filter(|j| j.state() == JobState::Running) {
-        refreshed(job).await;
+        job.refreshed().await;
     }
     let jobs: Vec<_> = all.iter().map(|j| j.status()).collect();
     Json(json!({ "jobs": jobs }))
@@ -186,7 +181,7 @@ async fn list(State(service): Shared) -> Json<serde_json::Value> {
 async fn status(State(service): Shared, Path(id): Path<String>) -> Result<Json<serde_json::Value>, ApiError> {
     let job = job_of(&service, &id)?;
     if job.state() == JobState::Running {
-        refreshed(&job).await;
+        job.refreshed().await;
     }
     Ok(Json(serde_json::to_value(job.status()).expect("status serialises")))
 }
@@ -221,7 +216,7 @@ async fn manifest(State(service): Shared, Path(id): Path<String>, headers: Heade
     if state == JobState::Done && final_path.exists() {
         return serve_finished(&service, final_path, None, "application/json", &headers).await;
     }
-    refreshed(&job).await;
+    job.refreshed().await;
     let status = job.status();
     let live = json!({
         "format": FORMAT,
@@ -268,7 +263,7 @@ async fn file(
             serve_finished(&service, out.join(&rel), None, "application/json", &headers).await
         }
         _ => {
-            refreshed(&job).await;
+            job.refreshed().await;
             let shard = job.finished_shard(&rel).ok_or_else(not_finished)?;
             serve_finished(
                 &service,
@@ -280,11 +275,6 @@ async fn file(
             .await
         }
     }
-}
-
-/// Only plain relative names: no `..`, `.`, empty segments, backslashes or NULs.
-fn confined(rel: &str) -> bool {
-    !rel.is_empty() && !rel.contains(['\\', '\0']) && rel.split('/').all(|c| !c.is_empty() && c != "." && c != "..")
 }
 
 async fn metrics(State(service): Shared) -> Response {

@@ -15,10 +15,10 @@ use crate::dataset::Split;
 use crate::plan::{JobPlan, UnitRecord, PLAN_FILE};
 use crate::shard::manifest::{ShardEntry, SkippedObject};
 
-pub const JOBS_DIR: &str = "jobs";
+const JOBS_DIR: &str = "jobs";
 const JOB_FILE: &str = "job.json";
-pub const SPEC_FILE: &str = "spec.toml";
-pub const OUT_DIR: &str = "out";
+const SPEC_FILE: &str = "spec.toml";
+const OUT_DIR: &str = "out";
 const CACHE_DIR: &str = "urdf_cache";
 const LOG_FILE: &str = "log.txt";
 
@@ -49,10 +49,6 @@ impl JobState {
             JobState::Failed => "failed",
             JobState::Cancelled => "cancelled",
         }
-    }
-
-    pub fn finished(self) -> bool {
-        matches!(self, JobState::Done | JobState::Failed | JobState::Cancelled)
     }
 }
 
@@ -101,6 +97,8 @@ pub struct Job {
     pub dir: PathBuf,
     record: Mutex<JobRecord>,
     progress: Mutex<Progress>,
+    /// Held for a whole refresh (file reads, hashing), so `progress` is only held briefly.
+    refreshing: Mutex<()>,
     /// Set by a cancel while the job runs; the runner kills the process.
     pub cancel_requested: tokio::sync::Notify,
 }
@@ -128,6 +126,16 @@ pub fn unix_now() -> u64 {
 }
 
 impl Job {
+    fn new(dir: PathBuf, record: JobRecord) -> Self {
+        Self {
+            dir,
+            record: Mutex::new(record),
+            progress: Mutex::default(),
+            refreshing: Mutex::new(()),
+            cancel_requested: tokio::sync::Notify::new(),
+        }
+    }
+
     pub fn spec_path(&self) -> PathBuf {
         self.dir.join(SPEC_FILE)
     }
@@ -152,9 +160,13 @@ impl Job {
     /// Changes the record and writes job.json (atomically) before anyone sees the change.
     pub fn update(&self, change: impl FnOnce(&mut JobRecord)) -> std::io::Result<()> {
         let mut record = self.record.lock().expect("job lock");
+        Self::write_change(&self.dir, &mut record, change)
+    }
+
+    fn write_change(dir: &Path, record: &mut JobRecord, change: impl FnOnce(&mut JobRecord)) -> std::io::Result<()> {
         let mut next = record.clone();
         change(&mut next);
-        write_record(&self.dir, &next)?;
+        write_record(dir, &next)?;
         *record = next;
         Ok(())
     }
@@ -165,12 +177,11 @@ impl Job {
         if record.state != JobState::Queued {
             return Ok(false);
         }
-        let mut next = record.clone();
-        next.state = JobState::Running;
-        next.started_unix_s = Some(unix_now());
-        next.runs += 1;
-        write_record(&self.dir, &next)?;
-        *record = next;
+        Self::write_change(&self.dir, &mut record, |r| {
+            r.state = JobState::Running;
+            r.started_unix_s = Some(unix_now());
+            r.runs += 1;
+        })?;
         Ok(true)
     }
 
@@ -180,11 +191,10 @@ impl Job {
         let mut record = self.record.lock().expect("job lock");
         match record.state {
             JobState::Queued => {
-                let mut next = record.clone();
-                next.state = JobState::Cancelled;
-                next.finished_unix_s = Some(unix_now());
-                write_record(&self.dir, &next)?;
-                *record = next;
+                Self::write_change(&self.dir, &mut record, |r| {
+                    r.state = JobState::Cancelled;
+                    r.finished_unix_s = Some(unix_now());
+                })?;
                 Ok(true)
             }
             JobState::Running => {
@@ -204,31 +214,46 @@ impl Job {
     }
 
     /// Reads what the job's process finished since the last look: plan.json once, then each
-    /// new unit record (its shards checked against it once). Blocking: file reads and hashing.
+    /// new unit record (its shards checked against it once). Blocking: file reads and hashing,
+    /// done without holding the progress that status requests read.
     pub fn refresh(&self) {
+        let _one_at_a_time = self.refreshing.lock().expect("refresh lock");
         let out = self.out_dir();
-        let mut p = self.progress.lock().expect("progress lock");
-        if p.plan.is_none() {
+        if self.progress.lock().expect("progress lock").plan.is_none() {
             let Ok(plan) = JobPlan::read(&out.join(PLAN_FILE)) else {
                 return;
             };
-            p.plan = Some(PlanView {
+            self.progress.lock().expect("progress lock").plan = Some(PlanView {
                 digest: plan.digest(),
                 units: plan.units.iter().map(|u| (u.id.clone(), u.split)).collect(),
                 skipped_objects: plan.skipped_objects.clone(),
             });
         }
-        let plan = p.plan.as_ref().expect("set above");
-        let mut found = Vec::new();
-        for (index, (unit, _)) in plan.units.iter().enumerate() {
-            if p.verified.contains_key(&index) || !crate::plan::unit_record_path(&out, unit).exists() {
-                continue;
-            }
-            if let Some(record) = UnitRecord::read_finished(&out, unit, &plan.digest) {
-                found.push((index, record));
-            }
-        }
-        p.verified.extend(found);
+        let (digest, unchecked): (String, Vec<(usize, String)>) = {
+            let p = self.progress.lock().expect("progress lock");
+            let plan = p.plan.as_ref().expect("set above");
+            let unchecked = plan
+                .units
+                .iter()
+                .enumerate()
+                .filter(|(index, (unit, _))| {
+                    !p.verified.contains_key(index) && crate::plan::unit_record_path(&out, unit).exists()
+                })
+                .map(|(index, (unit, _))| (index, unit.clone()))
+                .collect();
+            (plan.digest.clone(), unchecked)
+        };
+        let found: Vec<(usize, UnitRecord)> = unchecked
+            .into_iter()
+            .filter_map(|(index, unit)| UnitRecord::read_finished(&out, &unit, &digest).map(|r| (index, r)))
+            .collect();
+        self.progress.lock().expect("progress lock").verified.extend(found);
+    }
+
+    /// `refresh` off the async threads.
+    pub async fn refreshed(self: &Arc<Self>) {
+        let job = self.clone();
+        let _ = tokio::task::spawn_blocking(move || job.refresh()).await;
     }
 
     pub fn status(&self) -> JobStatus {
@@ -328,7 +353,8 @@ pub struct JobStore {
 
 impl JobStore {
     /// Opens `DATA_DIR/jobs`, creating it; jobs found running (the service was killed) are
-    /// queued again to resume. Folders without a job.json (a submission cut short) are removed.
+    /// queued again to resume. Hidden folders (a submission cut short) are removed. Nothing
+    /// is verified here: each job's progress is read by its first refresh.
     pub fn open(data_dir: &Path) -> std::io::Result<Self> {
         let root = data_dir.join(JOBS_DIR);
         std::fs::create_dir_all(&root)?;
@@ -353,14 +379,7 @@ impl JobStore {
                 write_record(&dir, &record)?;
             }
             max_id = max_id.max(n);
-            let job = Job {
-                dir,
-                record: Mutex::new(record),
-                progress: Mutex::default(),
-                cancel_requested: tokio::sync::Notify::new(),
-            };
-            job.refresh();
-            jobs.insert(name, Arc::new(job));
+            jobs.insert(name, Arc::new(Job::new(dir, record)));
         }
         Ok(Self {
             root,
@@ -422,12 +441,7 @@ impl JobStore {
         write_record(&staging, &record)?;
         std::fs::rename(&staging, &dir)?;
         *next += 1;
-        let job = Arc::new(Job {
-            dir,
-            record: Mutex::new(record),
-            progress: Mutex::default(),
-            cancel_requested: tokio::sync::Notify::new(),
-        });
+        let job = Arc::new(Job::new(dir, record));
         self.jobs.lock().expect("jobs lock").insert(id, job.clone());
         Ok(Ok(job))
     }
@@ -438,6 +452,12 @@ fn parse_id(name: &str) -> Option<u64> {
     (digits.len() == 6 && digits.bytes().all(|b| b.is_ascii_digit()))
         .then(|| digits.parse().ok())
         .flatten()
+}
+
+/// A path a request or a manifest names: relative, plain segments only (no `..`, `.`, empty
+/// segments, backslashes or NULs), so joined to a folder it stays inside it.
+pub fn confined(rel: &str) -> bool {
+    !rel.is_empty() && !rel.contains(['\\', '\0']) && rel.split('/').all(|c| !c.is_empty() && c != "." && c != "..")
 }
 
 /// A job id as a request names it: only the service's own form, so it can never name a path.

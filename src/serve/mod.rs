@@ -82,6 +82,10 @@ async fn serve(config: ServeConfig) -> anyhow::Result<()> {
     tracing::info!(%addr, data_dir = %service.config.data_dir.display(), queued = resumed, "khfarm serve started");
     // The one line a script waits for (the port, when --listen asked for port 0).
     println!("listening on {addr}");
+    // Every job's progress (finished jobs' shards verified once), after the port is open.
+    for job in service.jobs.all() {
+        tokio::spawn(async move { job.refreshed().await });
+    }
     tokio::spawn(scheduler(service.clone()));
     let app = http::router(service.clone());
     axum::serve(listener, app)
@@ -167,10 +171,7 @@ async fn run_job(service: Arc<Service>, job: Arc<Job>) {
         Ok(RunEnd::Cancelled) => (JobState::Cancelled, None, None),
         Err(e) => (JobState::Failed, None, Some(format!("{e:#}"))),
     };
-    {
-        let job = job.clone();
-        let _ = tokio::task::spawn_blocking(move || job.refresh()).await;
-    }
+    job.refreshed().await;
     if state == JobState::Failed {
         service.metrics.job_failed();
     }
@@ -239,9 +240,8 @@ async fn run_generate(service: &Service, job: &Arc<Job>) -> anyhow::Result<RunEn
                 return Ok(RunEnd::Cancelled);
             }
             _ = ticker.tick() => {
-                // Progress is read from the unit records as they appear, off the async threads.
-                let job = job.clone();
-                let _ = tokio::task::spawn_blocking(move || job.refresh()).await;
+                // Progress is read from the unit records as they appear.
+                job.refreshed().await;
             }
         }
     }
