@@ -191,11 +191,17 @@ async fn follow_async(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
 }
 
 fn confined_join(dir: &Path, rel: &str) -> Option<PathBuf> {
-    let ok = !rel.is_empty()
-        && rel
-            .split('/')
-            .all(|c| !c.is_empty() && c != "." && c != ".." && !c.contains('\\'));
-    ok.then(|| dir.join(rel))
+    super::jobs::confined(rel).then(|| dir.join(rel))
+}
+
+/// Worth another attempt: a connection, timeout or 5xx failure, not a 4xx answer.
+fn transient(e: &reqwest::Error) -> bool {
+    !e.status().is_some_and(|s| s.is_client_error())
+}
+
+/// The wait before attempt `attempt + 1`: 0.4, 0.8, 1.6, 3.2 s.
+async fn pause(attempt: u32) {
+    tokio::time::sleep(Duration::from_millis(200 << attempt)).await;
 }
 
 /// A shard fetched by an earlier follower of the same job: size and sha256 as listed.
@@ -214,9 +220,9 @@ async fn get_with_retries(client: &Client, url: &str) -> Result<Vec<u8>, StoreEr
         .await;
         match result {
             Ok(b) => return Ok(b.to_vec()),
-            Err(e) if attempt < ATTEMPTS && !e.status().is_some_and(|s| s.is_client_error()) => {
+            Err(e) if attempt < ATTEMPTS && transient(&e) => {
                 eprintln!("khfarm: {url}: {e}; retrying ({attempt} of {ATTEMPTS} attempts)");
-                tokio::time::sleep(Duration::from_millis(200 << attempt)).await;
+                pause(attempt).await;
                 attempt += 1;
             }
             Err(e) => return Err(service_error(url, e)),
@@ -247,9 +253,9 @@ async fn fetch_shard(client: &Client, url: &str, path: &Path, shard: &ShardEntry
                     return Err(service_error(url, "sha256 does not match the manifest"));
                 }
             }
-            Err(FetchError::Http(e)) if attempt < ATTEMPTS && !e.status().is_some_and(|s| s.is_client_error()) => {
+            Err(FetchError::Http(e)) if attempt < ATTEMPTS && transient(&e) => {
                 eprintln!("khfarm: {url}: {e}; resuming ({attempt} of {ATTEMPTS} attempts)");
-                tokio::time::sleep(Duration::from_millis(200 << attempt)).await;
+                pause(attempt).await;
             }
             Err(FetchError::Http(e)) => return Err(service_error(url, e)),
             Err(FetchError::Disk(e)) => return Err(local(&part, e)),

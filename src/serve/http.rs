@@ -263,8 +263,14 @@ async fn file(
             serve_finished(&service, out.join(&rel), None, "application/json", &headers).await
         }
         _ => {
-            job.refreshed().await;
-            let shard = job.finished_shard(&rel).ok_or_else(not_finished)?;
+            // A listed shard is verified already; look again only for one not yet seen.
+            let shard = match job.finished_shard(&rel) {
+                Some(shard) => shard,
+                None => {
+                    job.refreshed().await;
+                    job.finished_shard(&rel).ok_or_else(not_finished)?
+                }
+            };
             serve_finished(
                 &service,
                 out.join(&rel),

@@ -23,10 +23,9 @@ pub enum SpecError {
     TooLarge(String),
 }
 
-/// A spec the service accepted: the TOML text the job runs from and what it will make.
+/// A spec the service accepted (its TOML is in `spec_path`): what the job will make.
 #[derive(Debug)]
 pub struct AcceptedSpec {
-    pub toml: String,
     pub name: String,
     /// Objects found x poses: the most samples the job can write.
     pub planned_samples: u64,
@@ -101,7 +100,6 @@ pub fn accept(
         )));
     }
     Ok(AcceptedSpec {
-        toml: toml_text,
         name: config.name,
         planned_samples,
     })
