@@ -368,7 +368,7 @@ fn every_compression_holds_the_same_samples() {
         sizes[0] < sizes[1] && sizes[1] < sizes[2],
         "zstd < lz4 < none bytes: {sizes:?}"
     );
-    for s in &summaries[1..] {
+    for s in summaries.iter().skip(1) {
         assert_eq!(*s, summaries[0], "the samples differ between compressions");
     }
     let bad = khfarm(&[
