@@ -66,6 +66,17 @@ pub struct ServeArgs {
     /// Most jobs queued or running at once; more submissions get 429
     #[arg(long, value_name = "N", default_value_t = 64)]
     pub max_pending_jobs: usize,
+    /// Log lines on stderr: `text` (key=value) or `json` (one object per line, for a log
+    /// collector)
+    #[arg(long, value_name = "FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How `serve` writes its log lines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
 }
 
 /// Training stages.

@@ -408,6 +408,125 @@ fn a_killed_service_resumes_its_job_and_a_follower_rides_out_the_outage() {
     }
 }
 
+/// The pid of `parent`'s child process, if it has one (from /proc/*/stat).
+fn child_of(parent: u32) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|entry| {
+        let pid: u32 = entry.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(entry.path().join("stat")).ok()?;
+        // pid (comm) state ppid ...
+        let ppid: u32 = stat.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse().ok()?;
+        (ppid == parent).then_some(pid)
+    })
+}
+
+fn signal(pid: u32, name: &str) {
+    let status = Command::new("kill")
+        .arg(format!("-{name}"))
+        .arg(pid.to_string())
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -{name} {pid}");
+}
+
+// `khfarm train --data URL` prepares its first stage from the shards the job has finished,
+// while it runs: the job's generate process is held (SIGSTOP) with only part of the train
+// split listed, and the trainer must read that part before the job may go on. The run then
+// equals a run on the finished folder (same data counts, same losses).
+#[test]
+fn the_burn_trainer_reads_a_job_while_it_runs_and_trains_as_from_the_finished_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("service");
+    let server = start(&data, &[]);
+    let addr = server.addr.clone();
+    let id = submit(&addr, SPEC);
+    let deadline = Instant::now() + DEADLINE;
+    let generator = loop {
+        assert!(Instant::now() < deadline, "no held job\n{}", log_of(&data));
+        if let Some(pid) = child_of(server.child.id()) {
+            signal(pid, "STOP");
+            let doc = get(&addr, &format!("/jobs/{id}/manifest.json")).json();
+            assert!(doc.get("live").is_some(), "the job ended before it could be held");
+            let train_listed = doc["shards"].as_array().unwrap().iter().any(|s| s["split"] == "train");
+            if doc["live"]["state"] == "running" && train_listed {
+                break pid;
+            }
+            signal(pid, "CONT");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let url = format!("http://{addr}/jobs/{id}");
+    let cache = tmp.path().join("cache");
+    let config = tmp.path().join("small.toml");
+    std::fs::write(
+        &config,
+        "[ae.model]\npoints = 64\n[ae.train]\nbatch = 8\n[seg.model]\npoints = 256\n[seg.train]\nbatch = 4\n",
+    )
+    .unwrap();
+    let train = |data: &str, run: &Path| {
+        let mut command = Command::new(khfarm_bin());
+        command
+            .args(["train", "--data", data, "--out"])
+            .arg(run)
+            .args(["--stage", "all", "--epochs", "1", "--config"])
+            .arg(&config)
+            .env("KHFARM_CACHE", &cache)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        command
+    };
+    let streamed_run = tmp.path().join("streamed");
+    let mut trainer = train(&url, &streamed_run).spawn().unwrap();
+    let lines = BufReader::new(trainer.stderr.take().unwrap());
+    let (said_tx, said_rx) = std::sync::mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
+        for line in lines.lines().map_while(Result::ok) {
+            let _ = said_tx.send(line);
+        }
+    });
+    let mut said = Vec::new();
+    loop {
+        let line = said_rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .unwrap_or_else(|_| panic!("the trainer read nothing while the job was held:\n{}", said.join("\n")));
+        let read_live = line.contains("while the job runs");
+        said.push(line);
+        if read_live {
+            break;
+        }
+    }
+    signal(generator, "CONT");
+    let status = trainer.wait().unwrap();
+    reader.join().unwrap();
+    said.extend(said_rx.try_iter());
+    let said = said.join("\n");
+    assert!(status.success(), "train --data {url}:\n{said}");
+    assert!(said.contains("done; "), "{said}");
+    assert_eq!(get(&addr, &format!("/jobs/{id}")).json()["state"], "done");
+
+    // The same run from the finished folder: the same data and the same losses, stage by stage.
+    let folder_run = tmp.path().join("folder");
+    let out = data.join("jobs").join(&id).join("out");
+    let from_folder = train(out.to_str().unwrap(), &folder_run).output().unwrap();
+    assert_success(&from_folder, "train --data (the finished folder)");
+    let (streamed, folder) = (
+        read_json(&streamed_run.join("config.json")),
+        read_json(&folder_run.join("config.json")),
+    );
+    for (stage, count) in [("ae", "parts"), ("gnn", "graphs"), ("seg", "clouds")] {
+        assert!(folder[stage][count].as_u64().unwrap() > 0, "{folder}");
+        assert_eq!(streamed[stage][count], folder[stage][count], "{stage} {count}");
+    }
+    let losses = |run: &Path| -> Vec<(String, String)> {
+        std::fs::read_to_string(run.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .map(|l| (l["stage"].to_string(), l["loss"].to_string()))
+            .collect()
+    };
+    assert_eq!(losses(&streamed_run), losses(&folder_run));
+}
+
 fn expected_shards(dataset: &Path) -> usize {
     read_json(&dataset.join("manifest.json"))["shards"]
         .as_array()
@@ -438,6 +557,8 @@ fn hostile_requests_get_their_4xx_and_the_service_keeps_serving() {
             allowed.to_str().unwrap(),
             "--max-body-bytes",
             "4096",
+            "--log-format",
+            "json",
         ],
     );
     let addr = server.addr.as_str();
@@ -553,6 +674,30 @@ fn hostile_requests_get_their_4xx_and_the_service_keeps_serving() {
         .collect();
     assert_eq!(states, ["done", "cancelled"]);
     drop(server);
+
+    // `--log-format json`: every line one JSON object; each request with its status.
+    let log = std::fs::read_to_string(data.with_extension("log")).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON log line ({e}): {l}")))
+        .collect();
+    let requests: Vec<&serde_json::Value> = lines.iter().filter(|l| l["message"] == "request").collect();
+    assert!(
+        requests
+            .iter()
+            .any(|l| l["status"] == 401 && l["path"] == "/jobs" && l["method"] == "GET"),
+        "{log}"
+    );
+    assert!(
+        requests
+            .iter()
+            .all(|l| l["level"] == "INFO" && l["latency_ms"].is_f64()),
+        "{log}"
+    );
+    assert!(
+        lines.iter().any(|l| l["message"] == "job cancelled" && l["job"] == big),
+        "{log}"
+    );
 }
 
 fn rss_kib(pid: u32) -> u64 {

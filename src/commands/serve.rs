@@ -4,17 +4,21 @@
 use anyhow::Context;
 
 use super::{Outcome, UsageError};
-use crate::cli::ServeArgs;
+use crate::cli::{LogFormat, ServeArgs};
 use crate::serve::ServeConfig;
 
 pub fn run(args: &ServeArgs) -> anyhow::Result<Outcome> {
     let config = resolve(args)?;
     let filter = tracing_subscriber::EnvFilter::try_from_env("KHFARM_LOG").unwrap_or_else(|_| "info".into());
-    let _ = tracing_subscriber::fmt()
+    let log = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
-        .with_ansi(false)
-        .try_init();
+        .with_ansi(false);
+    // A second subscriber (tests that run the service in-process) keeps the first.
+    let _ = match args.log_format {
+        LogFormat::Text => log.try_init(),
+        LogFormat::Json => log.json().flatten_event(true).try_init(),
+    };
     crate::serve::run(config)?;
     Ok(Outcome::Success)
 }

@@ -5,6 +5,11 @@
 //! its last checkpoint there. Resolve (the config file over the defaults, then the flags), then
 //! run the stages.
 //!
+//! `--data` may name a job of `khfarm serve` (`http://HOST:PORT/jobs/ID`): it is followed from
+//! the start, and the first stage prepares its data from each shard as soon as the job has
+//! finished it, so training starts when generation ends instead of after a second pass
+//! (`learn::sources`); the stage's data is the same samples in the same order either way.
+//!
 //! Stages: `ae`, the part autoencoder whose encoder gives the graph network its node
 //! features; `gnn`, the kinematic graph network on ground-truth parts (frozen encoder);
 //! `seg`, the part segmentation network.
@@ -19,10 +24,11 @@ use crate::cli::{Stage, TrainArgs};
 use crate::dataset::Split;
 use crate::learn::ae::PointNetEncoder;
 use crate::learn::ae::{load_encoder, train_ae, AeConfig};
-use crate::learn::data::{for_each_sample, DiskDataset, DiskWriter};
+use crate::learn::data::{DiskDataset, DiskWriter};
 use crate::learn::gnn_train::GnnExample;
 use crate::learn::gnn_train::{encode, train_gnn};
 use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
+use crate::learn::sources::Sources;
 use crate::learn::train_config::TrainConfig;
 use burn::data::dataset::Dataset;
 
@@ -34,13 +40,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
         Stage::Seg => &[Stage::Seg],
     };
     let config = resolve(args)?;
-    // Datasets in buckets are mirrored into the cache; the run's config keeps the URLs.
+    // Datasets in buckets are mirrored into the cache now; service jobs are followed from now
+    // on, and the first stage reads their shards as they arrive.
+    let sources = Sources::open("--data", &args.data).map_err(super::store_error)?;
     let mirrored = TrainArgs {
-        data: args
-            .data
-            .iter()
-            .map(|d| crate::store::local_dataset("--data", d).map_err(super::store_error))
-            .collect::<anyhow::Result<_>>()?,
+        data: sources.folders(),
         out: args.out.clone(),
         stage: args.stage,
         config: args.config.clone(),
@@ -50,18 +54,20 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     };
     let args = &mirrored;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    // Every data folder is checked before any stage prepares or trains.
-    for dir in &args.data {
+    // Every finished data folder is checked before any stage prepares or trains.
+    for dir in sources.finished_folders() {
         crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))?;
     }
     for stage in stages {
         match stage {
-            Stage::Ae => train_ae_stage(args, &config)?,
-            Stage::Gnn => train_gnn_stage(args, &config)?,
-            Stage::Seg => train_seg_stage(args, &config)?,
+            Stage::Ae => train_ae_stage(args, &sources, &config)?,
+            Stage::Gnn => train_gnn_stage(args, &sources, &config)?,
+            Stage::Seg => train_seg_stage(args, &sources, &config)?,
             Stage::All => unreachable!("expanded above"),
         }
     }
+    // Jobs no stage had to read (every stage already trained) are still fetched whole.
+    sources.wait()?;
     Ok(Outcome::Success)
 }
 
@@ -105,13 +111,14 @@ fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> 
 /// `RUN_DIR/ae/parts.tmp` and read back from there while training.
 fn part_dataset(
     args: &TrainArgs,
+    sources: &Sources,
     points: usize,
     seed: u64,
     poses_per_object: u32,
 ) -> anyhow::Result<DiskDataset<Vec<[f32; 3]>>> {
     let path = stage_file(args, "ae", "parts.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
-    for_each_sample(&args.data, Split::Train, |sample| {
+    sources.for_each_sample(Split::Train, |sample| {
         if sample.record.pose_index < poses_per_object {
             for node in graph_example(&sample, points, example_seed(seed, &sample.record)).nodes {
                 writer.push(&node.points)?;
@@ -127,6 +134,7 @@ fn part_dataset(
 /// returns how many nodes they have.
 fn graph_dataset(
     args: &TrainArgs,
+    sources: &Sources,
     encoder: &PointNetEncoder,
     ae: &AeConfig,
     seed: u64,
@@ -145,7 +153,7 @@ fn graph_dataset(
         }
         Ok(())
     };
-    for_each_sample(&args.data, Split::Train, |sample| {
+    sources.for_each_sample(Split::Train, |sample| {
         block.push(graph_example(&sample, ae.points, example_seed(seed, &sample.record)));
         if block.len() == ENCODE_BLOCK {
             flush(&mut block, &mut writer)?;
@@ -160,14 +168,14 @@ fn graph_dataset(
 /// cloud, `None`: every stored point), read in order into `RUN_DIR/seg/clouds.tmp`.
 fn cloud_dataset(
     args: &TrainArgs,
+    sources: &Sources,
     points: Option<usize>,
     seed: u64,
 ) -> anyhow::Result<DiskDataset<crate::learn::seg::SegSample>> {
-    let clouds = crate::learn::seg::SegDataset::open(&args.data, Split::Train, points, seed)?;
     let mut writer = DiskWriter::create(&stage_file(args, "seg", "clouds.tmp")?)?;
-    for i in 0..clouds.len() {
-        writer.push(&clouds.get(i)?)?;
-    }
+    sources.for_each_sample(Split::Train, |sample| {
+        Ok(writer.push(&crate::learn::seg::stored_seg_sample(&sample, points, seed))?)
+    })?;
     Ok(writer.finish()?)
 }
 
@@ -234,12 +242,12 @@ impl StageBar {
     }
 }
 
-fn train_ae_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
+fn train_ae_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -> anyhow::Result<()> {
     let (config, opts) = (&resolved.ae.model, &resolved.ae.train);
     if already_trained(args, "ae", config, opts.epochs)? {
         return Ok(());
     }
-    let parts = part_dataset(args, config.points, opts.seed, opts.poses_per_object)?;
+    let parts = part_dataset(args, sources, config.points, opts.seed, opts.poses_per_object)?;
     record_config(
         args,
         "ae",
@@ -266,7 +274,7 @@ fn train_ae_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()
     Ok(())
 }
 
-fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
+fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -> anyhow::Result<()> {
     let device = args.backend.device()?;
     let (encoder, ae) = load_encoder(&args.out, &device)?;
     // The node latent is always the trained encoder's.
@@ -281,6 +289,7 @@ fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<(
     let clock = std::time::Instant::now();
     let (examples, nodes) = graph_dataset(
         args,
+        sources,
         &encoder,
         &ae,
         opts.seed,
@@ -322,13 +331,13 @@ fn train_gnn_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<(
     Ok(())
 }
 
-fn train_seg_stage(args: &TrainArgs, resolved: &TrainConfig) -> anyhow::Result<()> {
+fn train_seg_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -> anyhow::Result<()> {
     use crate::learn::seg::train_seg;
     let (config, opts) = (&resolved.seg.model, &resolved.seg.train);
     if already_trained(args, "seg", config, opts.epochs)? {
         return Ok(());
     }
-    let samples = cloud_dataset(args, (!opts.redraw).then_some(config.points), opts.seed)?;
+    let samples = cloud_dataset(args, sources, (!opts.redraw).then_some(config.points), opts.seed)?;
     record_config(
         args,
         "seg",

@@ -39,21 +39,6 @@ impl Dataset<StoredSample, ReadError> for ShardDataset {
     }
 }
 
-/// Visits every sample of `split` of each dataset in `data_dirs` in order, one at a time.
-pub fn for_each_sample(
-    data_dirs: &[PathBuf],
-    split: Split,
-    mut visit: impl FnMut(StoredSample) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    for dir in data_dirs {
-        let data = ShardDataset::open(dir, split)?;
-        for i in 0..data.len() {
-            visit(data.get(i)?)?;
-        }
-    }
-    Ok(())
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum DiskError {
     #[error("{path}: {source}")]

@@ -16,4 +16,5 @@ pub mod metrics;
 pub mod paper;
 pub mod sampling;
 pub mod seg;
+pub mod sources;
 pub mod train_config;

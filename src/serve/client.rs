@@ -81,11 +81,32 @@ pub fn mirror_folder(url: &JobUrl) -> PathBuf {
 
 /// Follows the job until it is done; returns how many shards were fetched.
 pub fn follow(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
+    follow_with(url, dir, &mut |_| true)
+}
+
+/// One shard in place in the follower's folder, checked against its manifest entry.
+#[derive(Debug, Clone)]
+pub struct ArrivedShard {
+    pub entry: ShardEntry,
+    pub path: PathBuf,
+    /// `units D/T` while the job was still running when the shard was listed; `None` once it
+    /// was done.
+    pub while_running: Option<String>,
+}
+
+/// [`follow`], telling `arrived` of every shard as soon as it is in place (in the order the
+/// manifest lists them, which is each split's sample order); `arrived` returning false stops
+/// the follower early (its reader has gone), with manifest.json not written.
+pub fn follow_with(
+    url: &JobUrl,
+    dir: &Path,
+    arrived: &mut dyn FnMut(ArrivedShard) -> bool,
+) -> Result<usize, StoreError> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| local(dir, e))?;
-    runtime.block_on(follow_async(url, dir))
+    runtime.block_on(follow_async(url, dir, arrived))
 }
 
 fn local(path: &Path, cause: std::io::Error) -> StoreError {
@@ -126,7 +147,11 @@ impl Client {
     }
 }
 
-async fn follow_async(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
+async fn follow_async(
+    url: &JobUrl,
+    dir: &Path,
+    arrived: &mut dyn FnMut(ArrivedShard) -> bool,
+) -> Result<usize, StoreError> {
     std::fs::create_dir_all(dir).map_err(|e| local(dir, e))?;
     let client = Client {
         http: reqwest::Client::builder()
@@ -145,6 +170,9 @@ async fn follow_async(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
             serde_json::from_slice(&body).map_err(|e| service_error(&manifest_url, format!("not a manifest: {e}")))?;
         let shards: Vec<ShardEntry> = serde_json::from_value(doc["shards"].clone())
             .map_err(|e| service_error(&manifest_url, format!("not a manifest: {e}")))?;
+        let while_running = doc
+            .get("live")
+            .map(|live| format!("units {}/{}", live["units_done"], live["units_total"]));
         for shard in &shards {
             if have.contains(&shard.path) {
                 continue;
@@ -156,6 +184,14 @@ async fn follow_async(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
                 fetched += 1;
             }
             have.insert(shard.path.clone());
+            let news = ArrivedShard {
+                entry: shard.clone(),
+                path,
+                while_running: while_running.clone(),
+            };
+            if !arrived(news) {
+                return Ok(fetched);
+            }
         }
         let Some(live) = doc.get("live") else {
             let path = dir.join("manifest.json");

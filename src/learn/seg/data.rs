@@ -1,6 +1,6 @@
 //! Segmentation samples: clouds normalised with their labels, the seeded draws of a cloud's
-//! points (fixed per cloud, or anew every epoch), augmentation, the burn `Dataset` over a
-//! dataset's shards and the `Batcher`.
+//! points (fixed per cloud, or anew every epoch), augmentation, a stored sample's segmentation
+//! sample and the `Batcher`.
 
 use super::*;
 
@@ -109,52 +109,18 @@ pub fn seg_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64 {
     derive_seed(seed, &[hash_str(&record.object_id), record.pose_index as u64, 0x736567])
 }
 
-/// The segmentation samples of a split of one or more datasets, drawn from the shards on
-/// demand (burn `Dataset`): sample `i` is stored sample `i`'s cloud, `points` points drawn with
-/// its `seg_seed` (`None`: every stored point, normalised, for training that draws anew every
-/// epoch). Random access decompresses a chunk per sample (about 6 ms for 4 MiB
-/// chunks); `train` reads it in order once into a `DiskDataset` and trains from that.
-pub struct SegDataset {
-    shards: burn::data::dataset::transform::ComposedDataset<crate::learn::data::ShardDataset>,
-    points: Option<usize>,
-    seed: u64,
-}
-
-impl SegDataset {
-    pub fn open(
-        data_dirs: &[std::path::PathBuf],
-        split: crate::dataset::Split,
-        points: Option<usize>,
-        seed: u64,
-    ) -> anyhow::Result<Self> {
-        let shards = data_dirs
-            .iter()
-            .map(|d| crate::learn::data::ShardDataset::open(d, split))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        Ok(Self {
-            shards: burn::data::dataset::transform::ComposedDataset::new(shards),
-            points,
-            seed,
-        })
-    }
-}
-
-impl Dataset<SegSample, crate::shard::reader::ReadError> for SegDataset {
-    fn get(&self, index: usize) -> Result<SegSample, crate::shard::reader::ReadError> {
-        let sample = self.shards.get(index)?;
-        let n = self.points.unwrap_or(sample.cloud.points.len());
-        Ok(seg_sample(
-            &sample.cloud,
-            sample.record.parts.len(),
-            n,
-            seg_seed(self.seed, &sample.record),
-        )
-        .0)
-    }
-
-    fn len(&self) -> usize {
-        self.shards.len()
-    }
+/// The segmentation sample of one stored sample: its cloud, `points` points drawn with its
+/// `seg_seed` (`None`: every stored point, normalised, for training that draws anew every
+/// epoch). `train` prepares these in sample order once into a `DiskDataset` and trains from that.
+pub fn stored_seg_sample(sample: &crate::shard::reader::StoredSample, points: Option<usize>, seed: u64) -> SegSample {
+    let n = points.unwrap_or(sample.cloud.points.len());
+    seg_sample(
+        &sample.cloud,
+        sample.record.parts.len(),
+        n,
+        seg_seed(seed, &sample.record),
+    )
+    .0
 }
 
 /// `sample` rotated about z by a random angle and scaled per axis in [0.9, 1.1] (`rotate`), or

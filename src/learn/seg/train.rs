@@ -135,7 +135,7 @@ pub(super) fn seg_step(
 }
 
 /// Trains (or resumes) the segmentation network in `run_dir/seg/` on `samples` (any burn
-/// `Dataset`, e.g. a `SegDataset` streamed from the shards).
+/// `Dataset`, e.g. the `DiskDataset` train prepares from the shards).
 pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(
     samples: &impl Dataset<SegSample, E>,
     config: &SegConfig,
