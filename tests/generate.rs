@@ -133,8 +133,10 @@ fn output_is_byte_identical_across_thread_counts() {
         "3",
         "--points",
         "2000",
+        // Units of three objects: with one thread (batches of two objects) a unit's shard
+        // stays open across batches.
         "--shard-samples",
-        "5",
+        "9",
         "--cache",
         c,
     ];
@@ -379,4 +381,35 @@ fn every_compression_holds_the_same_samples() {
         tmp.path().join("x").to_str().unwrap(),
     ]);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+}
+
+// Memory is flat in the number of objects: the run holds two batches of a few objects' samples
+// (never a whole work unit, whose size is --shard-samples), so ten times the objects, whose
+// units fill up, adds only the plan's parsed models and the records (a few KiB an object).
+// Before batches were cut across units, 10 -> 100 objects took the peak from 23 to 43 MB.
+#[test]
+fn peak_memory_is_flat_in_the_number_of_objects() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let peak = |objects: &str, out: &str| -> u64 {
+        let out = tmp.path().join(out);
+        let run = std::process::Command::new("python3")
+            .arg(repo_root().join("tests/oracle/peak_rss.py"))
+            .arg(khfarm_bin())
+            .args(["generate", "--objects", objects, "--poses", "4", "--points", "4000"])
+            .args(["--threads", "2", "--cache"])
+            .arg(&cache)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert_success(&run, "generate");
+        String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+    };
+    let (small, large) = (peak("10", "a"), peak("100", "b"));
+    eprintln!("peak RSS: {small} KiB for 10 objects, {large} KiB for 100");
+    assert!(
+        large < small + 8 * 1024,
+        "peak RSS grew from {small} KiB (10 objects) to {large} KiB (100 objects)"
+    );
 }

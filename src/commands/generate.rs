@@ -506,6 +506,7 @@ fn run_plan(
         total_units: units.len(),
         poses: config.poses,
         uploader,
+        open: None,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each object.
     let scan_opts = ScanOptions {
@@ -566,33 +567,29 @@ fn run_plan(
             })
             .collect()
     };
-    // Batches of whole units, at least `batch` objects each (saved depth is about 10 MB a
-    // sample: fewer objects in flight).
+    // Batches of `batch` objects in plan order, across unit boundaries (saved depth is about
+    // 10 MB a sample: fewer objects in flight). Memory holds two batches' samples, whatever the
+    // size of the job or of its units.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let mut batches: Vec<Vec<usize>> = Vec::new();
-    for &u in units {
-        match batches.last_mut() {
-            Some(b) if b.iter().map(|&u| plan.job.units[u].count()).sum::<usize>() < batch => b.push(u),
-            _ => batches.push(vec![u]),
-        }
-    }
+    let objects: Vec<UnitObject> = units
+        .iter()
+        .flat_map(|&u| plan.job.units[u].objects.iter().map(move |&i| (u, i)))
+        .collect();
     // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
-    let mut pending: Option<(&[usize], Vec<ObjectResult>)> = None;
-    for units in &batches {
-        let objects: Vec<usize> = units
-            .iter()
-            .flat_map(|&u| plan.job.units[u].objects.iter().copied())
-            .collect();
+    let mut pending: Option<(&[UnitObject], Vec<ObjectResult>)> = None;
+    for objects in objects.chunks(batch) {
+        let indices: Vec<usize> = objects.iter().map(|&(_, i)| i).collect();
         let (written, results) = rayon::join(
-            || pending.take().map_or(Ok(()), |(u, r)| state.write_units(plan, u, r)),
-            || compute(&objects),
+            || pending.take().map_or(Ok(()), |(o, r)| state.write_objects(plan, o, r)),
+            || compute(&indices),
         );
         written?;
-        pending = Some((units, results));
+        pending = Some((objects, results));
     }
-    if let Some((u, r)) = pending.take() {
-        state.write_units(plan, u, r)?;
+    if let Some((o, r)) = pending.take() {
+        state.write_objects(plan, o, r)?;
     }
+    debug_assert!(state.open.is_none(), "every unit finished");
     progress.finish_and_clear();
     Ok(RunOutput {
         records: state.records,
@@ -768,6 +765,9 @@ fn publish_manifest(remote: &Remote, staging: &Path, records: &[UnitRecord]) -> 
         .map_err(store_error)
 }
 
+/// A planned object of a unit: (unit, object) indices into the plan.
+type UnitObject = (usize, usize);
+
 /// What the writing side of the run accumulates, in plan order.
 struct RunState<'a> {
     out: &'a Path,
@@ -781,50 +781,71 @@ struct RunState<'a> {
     poses: usize,
     /// Takes each finished unit to the bucket (an output URL).
     uploader: Option<Uploader>,
+    /// The unit being written (its shards open), when a batch ended inside it.
+    open: Option<(usize, SplitWriter, UnitRecord)>,
 }
 
 impl RunState<'_> {
-    /// Writes the shards and then the record of each unit of a batch; `results` holds the
-    /// units' objects in order.
-    fn write_units(&mut self, plan: &Plan, units: &[usize], results: Vec<ObjectResult>) -> anyhow::Result<()> {
-        let mut results = results.into_iter();
-        for &u in units {
+    /// Writes a batch's objects (`(unit, object)` in plan order, `results` in the same order)
+    /// into their units' shards; a unit whose last object this writes is finished: its shards
+    /// closed, then its record written (and both handed to the uploader).
+    fn write_objects(&mut self, plan: &Plan, objects: &[UnitObject], results: Vec<ObjectResult>) -> anyhow::Result<()> {
+        for (&(u, i), result) in objects.iter().zip(results) {
             let unit = &plan.job.units[u];
-            let mut writer =
-                SplitWriter::numbered_from(self.out, unit.split, self.shard_opts.clone(), unit.first_shard);
-            let mut record = UnitRecord {
-                unit: unit.id.clone(),
-                plan: self.digest.to_string(),
-                shards: Vec::new(),
-                objects: Vec::new(),
-                skipped_objects: Vec::new(),
-                skipped_samples: Vec::new(),
+            // (`write_object` needs `self` whole: the open unit is taken out meanwhile.)
+            let (open_unit, mut writer, mut record) = match self.open.take() {
+                Some(open) => open,
+                None => (
+                    u,
+                    SplitWriter::numbered_from(self.out, unit.split, self.shard_opts.clone(), unit.first_shard),
+                    UnitRecord {
+                        unit: unit.id.clone(),
+                        plan: self.digest.to_string(),
+                        shards: Vec::new(),
+                        objects: Vec::new(),
+                        skipped_objects: Vec::new(),
+                        skipped_samples: Vec::new(),
+                    },
+                ),
             };
-            for &i in &unit.objects {
-                let result = results.next().expect("one result per object");
-                self.write_object(&plan.objects[i], result, &mut writer, &mut record)?;
+            debug_assert_eq!(open_unit, u, "a unit's objects are consecutive");
+            debug_assert_eq!(
+                unit.objects[record.objects.len() + record.skipped_objects.len()],
+                i,
+                "objects in plan order"
+            );
+            self.write_object(&plan.objects[i], result, &mut writer, &mut record)?;
+            if record.objects.len() + record.skipped_objects.len() == unit.objects.len() {
+                self.finish_unit(u, writer, record)?;
+            } else {
+                self.open = Some((open_unit, writer, record));
             }
-            let clock = Instant::now();
-            record.shards = writer
-                .finish()
-                .with_context(|| format!("writing work unit {}", unit.id))?;
-            record
-                .write(self.out)
-                .with_context(|| format!("cannot record work unit {} in {}", unit.id, self.out.display()))?;
-            if let Some(uploader) = &mut self.uploader {
-                let shards: Vec<String> = record.shards.iter().map(|s| s.path.clone()).collect();
-                let mut files = shards.clone();
-                files.push(format!("{UNITS_DIR}/{}.json", unit.id));
-                uploader
-                    .send(UploadBatch { files, remove: shards })
-                    .map_err(store_error)?;
-            }
-            self.times.write += clock.elapsed();
-            self.records.insert(u, record);
-            self.units_done += 1;
-            self.progress
-                .set_message(format!("{}/{} units", self.units_done, self.total_units));
         }
+        Ok(())
+    }
+
+    /// Closes unit `u`'s shards, then writes its record (durable) and queues both for upload.
+    fn finish_unit(&mut self, u: usize, writer: SplitWriter, mut record: UnitRecord) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        record.shards = writer
+            .finish()
+            .with_context(|| format!("writing work unit {}", record.unit))?;
+        record
+            .write(self.out)
+            .with_context(|| format!("cannot record work unit {} in {}", record.unit, self.out.display()))?;
+        if let Some(uploader) = &mut self.uploader {
+            let shards: Vec<String> = record.shards.iter().map(|s| s.path.clone()).collect();
+            let mut files = shards.clone();
+            files.push(format!("{UNITS_DIR}/{}.json", record.unit));
+            uploader
+                .send(UploadBatch { files, remove: shards })
+                .map_err(store_error)?;
+        }
+        self.times.write += clock.elapsed();
+        self.records.insert(u, record);
+        self.units_done += 1;
+        self.progress
+            .set_message(format!("{}/{} units", self.units_done, self.total_units));
         Ok(())
     }
 
