@@ -304,3 +304,34 @@ fn scan_output_is_byte_reproducible() {
     }
     assert_eq!(tree_bytes(&a), tree_bytes(&b));
 }
+
+// `scan` holds a group of views at a time (rendered, simulated, written, fused, dropped): 40
+// views peak within 32 MiB of 8 views. Before, every view's frames and render targets were
+// held until the fusion (about 10 MB a view with lavapipe: 445 MB at 32 views, 1,065 at 96).
+#[test]
+fn scan_memory_does_not_grow_with_views() {
+    let tmp = tempfile::tempdir().unwrap();
+    let urdf = tmp.path().join("cube.urdf");
+    std::fs::write(&urdf, CUBE).unwrap();
+    let peak = |views: &str| -> u64 {
+        let out = tmp.path().join(format!("views-{views}"));
+        let run = std::process::Command::new("python3")
+            .arg(repo_root().join("tests/oracle/peak_rss.py"))
+            .arg(khfarm_bin())
+            .args(["scan", urdf.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args(["--views", views, "--sensor", "none", "--points", "1000"])
+            .output()
+            .unwrap();
+        assert_success(&run, "scan");
+        assert!(out
+            .join(format!("view_{:02}_depth.exr", views.parse::<usize>().unwrap() - 1))
+            .is_file());
+        String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+    };
+    let (small, large) = (peak("8"), peak("40"));
+    eprintln!("scan peak RSS: {small} KiB for 8 views, {large} KiB for 40");
+    assert!(
+        large < small + 32 * 1024,
+        "peak RSS grew from {small} KiB (8 views) to {large} KiB (40 views)"
+    );
+}

@@ -9,7 +9,9 @@ use rayon::prelude::*;
 use super::inspect::{joint_values, load};
 use super::Outcome;
 use crate::cli::ScanArgs;
-use crate::dataset::noisy::{fuse_views, object_pixels, render_with_projectors, rig, simulate_views, ScanOptions};
+use crate::dataset::noisy::{
+    fused, object_pixels, render_with_projectors, rig, simulate_views_from, view_fusion, ScanOptions,
+};
 use crate::kinematics::iso_to_rows;
 use crate::kinematics::pose::derive_seed;
 use crate::output::{write_depth_exr, write_part_png, write_ply, write_preview_png};
@@ -17,6 +19,11 @@ use crate::render::{open, Camera, PosedScene};
 use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
 use crate::urdf::mesh::MeshLimits;
+
+/// Views rendered, simulated and written at once: enough for every core to encode files, few
+/// enough that memory holds a handful of frames (a 640x480 view and its projector view take
+/// about 12 MB of render targets and frames).
+const VIEWS_AT_ONCE: usize = 8;
 
 pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
     let (source, model, category, _) = load(&args.path)?;
@@ -63,41 +70,57 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         cameras.len(),
         renderer.name()
     );
-    let clock = std::time::Instant::now();
-    let frames = render_with_projectors(&scene, &cameras, &sensor, &mut renderer)?;
-    let render_ms = clock.elapsed().as_secs_f64() * 1e3;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
+    let min_part_points = crate::dataset::SampleOptions::default().min_part_points;
+    // A group of views at a time: rendered (with their projector views), simulated, written
+    // (each view's files in parallel; a file's bytes depend only on its view) and added to the
+    // fusion, then dropped, so memory holds a group's frames whatever the number of views.
+    let mut fusion = view_fusion(geometry.rest_diagonal_m, &opts);
+    let mut written: Vec<(usize, serde_json::Value)> = Vec::with_capacity(cameras.len());
+    let (mut frames_rendered, mut render_s) = (0, 0.0);
+    for (group, group_cameras) in cameras.chunks(VIEWS_AT_ONCE).enumerate() {
+        let first_view = group * VIEWS_AT_ONCE;
+        let clock = std::time::Instant::now();
+        let frames = render_with_projectors(&scene, group_cameras, &sensor, &mut renderer)?;
+        render_s += clock.elapsed().as_secs_f64();
+        frames_rendered += frames.len();
+        let views = simulate_views_from(first_view, &frames, group_cameras, &sensor, args.seed);
+        drop(frames);
+        let files: Vec<(usize, serde_json::Value)> = views
+            .par_iter()
+            .enumerate()
+            .map(|(k, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
+                let v = first_view + k;
+                let seen = object_pixels(frame);
+                write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
+                write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
+                write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
+                let json = serde_json::json!({
+                    "view": v,
+                    "world_from_camera": iso_to_rows(&cam.world_from_camera),
+                    "valid_pixels": frame.valid_pixels(),
+                    "object_pixels": seen,
+                });
+                Ok((seen, json))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        written.extend(files);
+        for (frame, camera) in &views {
+            fusion.add_view(frame, camera);
+        }
+    }
     eprintln!(
-        "khfarm: rendered {} frames ({} views{}) in {render_ms:.1} ms ({:.1} ms per frame)",
-        frames.len(),
+        "khfarm: rendered {frames_rendered} frames ({} views{}) in {:.1} ms ({:.1} ms per frame)",
         cameras.len(),
         if sensor.uses_projector() {
             " and their projector views"
         } else {
             ""
         },
-        render_ms / frames.len() as f64
+        render_s * 1e3,
+        render_s * 1e3 / frames_rendered.max(1) as f64
     );
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let views = simulate_views(&frames, &cameras, &sensor, args.seed);
-    // Each view's files are encoded and written in parallel (each file's bytes depend only on
-    // its view).
-    let written: Vec<(usize, serde_json::Value)> = views
-        .par_iter()
-        .enumerate()
-        .map(|(v, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
-            let seen = object_pixels(frame);
-            write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
-            write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
-            write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
-            let json = serde_json::json!({
-                "view": v,
-                "world_from_camera": iso_to_rows(&cam.world_from_camera),
-                "valid_pixels": frame.valid_pixels(),
-                "object_pixels": seen,
-            });
-            Ok((seen, json))
-        })
-        .collect::<anyhow::Result<_>>()?;
     let empty_views: Vec<usize> = written
         .iter()
         .enumerate()
@@ -105,17 +128,7 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         .map(|(v, _)| v)
         .collect();
     let view_json: Vec<serde_json::Value> = written.into_iter().map(|(_, j)| j).collect();
-    let motions: Vec<u8> = model.parts.iter().map(|p| p.motion as u8).collect();
-    let min_part_points = crate::dataset::SampleOptions::default().min_part_points;
-    let (cloud, observed, _) = fuse_views(
-        &views,
-        &motions,
-        geometry.rest_diagonal_m,
-        args.points,
-        min_part_points,
-        &opts,
-        args.seed,
-    );
+    let (cloud, observed, _) = fused(fusion, &motions, args.points, min_part_points, args.seed);
     write_ply(&args.out.join("fused.ply"), &cloud)?;
     let summary = serde_json::json!({
         "object": source.id, "category": category, "renderer": renderer.name(),

@@ -11,7 +11,7 @@ use crate::kinematics::pose::derive_seed;
 use crate::kinematics::Iso;
 use crate::render::{Camera, Frame, PosedScene, Renderer, FLOOR, NO_PART};
 use crate::scene::{LabelledCloud, ObjectGeometry};
-use crate::sensor::{fuse, SensorModel};
+use crate::sensor::{Fusion, SensorModel};
 
 /// The scanning rig and sensor. Every field documents its default.
 #[derive(Debug, Clone, Serialize)]
@@ -89,6 +89,18 @@ pub fn render_with_projectors(
 /// Turns the frames of `render_with_projectors` into sensor frames, view `v` seeded by
 /// (`seed`, 1, v).
 pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel, seed: u64) -> Vec<(Frame, Camera)> {
+    simulate_views_from(0, frames, cameras, sensor, seed)
+}
+
+/// [`simulate_views`] for views `first_view..` of a rig (`cameras` are those views'), so that a
+/// rig can be rendered and simulated a group of views at a time with the same frames.
+pub fn simulate_views_from(
+    first_view: usize,
+    frames: &[Frame],
+    cameras: &[Camera],
+    sensor: &SensorModel,
+    seed: u64,
+) -> Vec<(Frame, Camera)> {
     let (clean, projector) = frames.split_at(cameras.len());
     // Views in parallel: each has its own seeded generator, so the frames do not depend on
     // the thread count.
@@ -96,7 +108,8 @@ pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel
         .par_iter()
         .enumerate()
         .map(|(v, cam)| {
-            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, v as u64]));
+            let view = (first_view + v) as u64;
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, view]));
             // Without projector views (a sensor that does not use them) simulate ignores it.
             let projector = projector.get(v).unwrap_or(&clean[v]);
             (sensor.simulate(&clean[v], projector, &mut rng), *cam)
@@ -125,9 +138,28 @@ pub fn fuse_views(
     opts: &ScanOptions,
     seed: u64,
 ) -> (LabelledCloud, usize, usize) {
-    let voxel_m = (opts.voxel_rel * rest_diagonal_m).max(0.002);
+    let mut fusion = view_fusion(rest_diagonal_m, opts);
+    for (frame, camera) in views {
+        fusion.add_view(frame, camera);
+    }
+    fused(fusion, motions, points, min_part_points, seed)
+}
+
+/// The fusion [`fuse_views`] adds views to (its voxel size from the object's size).
+pub fn view_fusion(rest_diagonal_m: f64, opts: &ScanOptions) -> Fusion {
+    Fusion::new((opts.voxel_rel * rest_diagonal_m).max(0.002))
+}
+
+/// [`fuse_views`]'s cloud from a fusion that every view was added to, in view order.
+pub fn fused(
+    fusion: Fusion,
+    motions: &[u8],
+    points: usize,
+    min_part_points: usize,
+    seed: u64,
+) -> (LabelledCloud, usize, usize) {
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[2]));
-    fuse(views, motions, voxel_m, points, min_part_points, &mut rng)
+    fusion.finish(motions, points, min_part_points, &mut rng)
 }
 
 /// One scanned pose: the fused cloud, its scan details, the per-part point floor used, and

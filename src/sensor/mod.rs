@@ -329,11 +329,33 @@ pub fn fuse<R: Rng>(
     min_per_part: usize,
     rng: &mut R,
 ) -> (LabelledCloud, usize, usize) {
-    let mut points: Vec<([f32; 3], u16)> = Vec::new();
-    // Membership only (points keep pixel order), so the hasher does not change the output.
-    let mut seen_voxels = rustc_hash::FxHashSet::default();
+    let mut fusion = Fusion::new(voxel_m);
     for (frame, camera) in views {
-        let k = camera.intrinsics;
+        fusion.add_view(frame, camera);
+    }
+    fusion.finish(motions, n, min_per_part, rng)
+}
+
+/// [`fuse`] a view at a time, so that a view's frame can be dropped once added: the first
+/// point seen in each voxel, in view and pixel order, then the same draw.
+pub struct Fusion {
+    voxel_m: f64,
+    points: Vec<([f32; 3], u16)>,
+    // Membership only (points keep pixel order), so the hasher does not change the output.
+    seen_voxels: rustc_hash::FxHashSet<(i64, i64, i64)>,
+}
+
+impl Fusion {
+    pub fn new(voxel_m: f64) -> Self {
+        Self {
+            voxel_m,
+            points: Vec::new(),
+            seen_voxels: Default::default(),
+        }
+    }
+
+    pub fn add_view(&mut self, frame: &Frame, camera: &Camera) {
+        let (k, voxel_m) = (camera.intrinsics, self.voxel_m);
         for j in 0..frame.height {
             for i in 0..frame.width {
                 let idx = (j * frame.width + i) as usize;
@@ -347,12 +369,32 @@ pub fn fuse<R: Rng>(
                     (p.y / voxel_m).floor() as i64,
                     (p.z / voxel_m).floor() as i64,
                 );
-                if seen_voxels.insert(key) {
-                    points.push(([p.x as f32, p.y as f32, p.z as f32], part));
+                if self.seen_voxels.insert(key) {
+                    self.points.push(([p.x as f32, p.y as f32, p.z as f32], part));
                 }
             }
         }
     }
+
+    /// The cloud of exactly `n` points, the observed voxels and the per-part floor used.
+    pub fn finish<R: Rng>(
+        self,
+        motions: &[u8],
+        n: usize,
+        min_per_part: usize,
+        rng: &mut R,
+    ) -> (LabelledCloud, usize, usize) {
+        draw(self.points, motions, n, min_per_part, rng)
+    }
+}
+
+fn draw<R: Rng>(
+    points: Vec<([f32; 3], u16)>,
+    motions: &[u8],
+    n: usize,
+    min_per_part: usize,
+    rng: &mut R,
+) -> (LabelledCloud, usize, usize) {
     let observed = points.len();
     let mut cloud = LabelledCloud::default();
     if observed == 0 || n == 0 {
