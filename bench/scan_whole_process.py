@@ -69,6 +69,7 @@ def main():
     ap.add_argument("--objects", default="40147,45213,7128")
     ap.add_argument("--khfarm", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(here, "..", "target")), "release", "khfarm"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--depth-compression", default="zip", help="khfarm scan's --depth-compression")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores; {args.views} views 640x480, --sensor none, whole process, best of {args.repeat}")
     print("| object | khfarm scan s | khfarm peak MB | Open3D process s | Open3D peak MB | speed-up |")
@@ -77,7 +78,7 @@ def main():
     for name in args.objects.split(","):
         obj = os.path.join(args.data, name)
         with tempfile.TemporaryDirectory() as tmp:
-            k = min(timed([args.khfarm, "scan", obj, "--views", str(args.views), "--sensor", "none", "--out", os.path.join(tmp, f"k{i}")]) for i in range(args.repeat))
+            k = min(timed([args.khfarm, "scan", obj, "--views", str(args.views), "--sensor", "none", "--depth-compression", args.depth_compression, "--out", os.path.join(tmp, f"k{i}")]) for i in range(args.repeat))
             o = min(timed([sys.executable, "-c", REFERENCE, obj, os.path.join(tmp, "k0"), os.path.join(tmp, f"o{i}")]) for i in range(args.repeat))
         tk += k[0]
         to += o[0]

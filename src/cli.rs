@@ -154,6 +154,9 @@ pub struct ScanArgs {
     /// An extra folder that mesh paths may resolve into; repeatable
     #[arg(long, value_name = "DIR")]
     pub mesh_root: Vec<PathBuf>,
+    /// Compression of the depth EXRs (lossless): zip is smallest, rle and none fastest
+    #[arg(long, value_enum, default_value = "zip")]
+    pub depth_compression: crate::output::DepthCompression,
 }
 
 fn parse_vec3(s: &str) -> Result<[f64; 3], String> {

@@ -11,7 +11,33 @@ use crate::render::{Frame, FLOOR, NO_PART};
 use crate::scene::LabelledCloud;
 use crate::shard::write_atomic;
 
-pub fn write_depth_exr(path: &Path, frame: &Frame) -> anyhow::Result<()> {
+/// How a depth EXR's scan lines are compressed (all lossless, all read by OpenEXR).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum DepthCompression {
+    /// ZIP over blocks of 16 lines: the smallest files (about 0.68 MB a 640x480 view).
+    #[default]
+    Zip,
+    /// ZIP line by line: a fifth larger, about a third faster to write.
+    Zip1,
+    /// Run-length: hardly smaller than raw on depth, written at almost raw speed.
+    Rle,
+    /// Uncompressed: 1.2 MB a view, the fastest.
+    None,
+}
+
+impl DepthCompression {
+    fn exr(self) -> exr::compression::Compression {
+        use exr::compression::Compression;
+        match self {
+            Self::Zip => Compression::ZIP16,
+            Self::Zip1 => Compression::ZIP1,
+            Self::Rle => Compression::RLE,
+            Self::None => Compression::Uncompressed,
+        }
+    }
+}
+
+pub fn write_depth_exr(path: &Path, frame: &Frame, compression: DepthCompression) -> anyhow::Result<()> {
     use exr::prelude::*;
     let w = frame.width as usize;
     let channels = SpecificChannels::build()
@@ -21,7 +47,10 @@ pub fn write_depth_exr(path: &Path, frame: &Frame) -> anyhow::Result<()> {
     // unspecified block order made the bytes differ from run to run.
     let image = Image::from_encoded_channels(
         (frame.width as usize, frame.height as usize),
-        Encoding::SMALL_LOSSLESS,
+        Encoding {
+            compression: compression.exr(),
+            ..Encoding::SMALL_LOSSLESS
+        },
         channels,
     );
     let mut bytes = Cursor::new(Vec::new());

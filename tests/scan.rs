@@ -15,14 +15,21 @@ fn scan(urdf: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
 
 // EXR round trip: a unit cube's face seen straight on from 3 m reads 2.5 m in the PyPI OpenEXR
 // package; part PNG, depth EXR and fused PLY agree (tests/oracle/scan_files.py), for both
-// renderers.
+// renderers and every --depth-compression.
 #[test]
 fn scan_files_read_back_with_openexr_pillow_and_numpy() {
     let tmp = tempfile::tempdir().unwrap();
     let urdf = tmp.path().join("cube.urdf");
     std::fs::write(&urdf, CUBE).unwrap();
-    for renderer in ["raycast", "wgpu"] {
-        let out = tmp.path().join(renderer);
+    let runs = [
+        ("raycast", "zip"),
+        ("wgpu", "zip"),
+        ("raycast", "zip1"),
+        ("raycast", "rle"),
+        ("raycast", "none"),
+    ];
+    for (renderer, compression) in runs {
+        let out = tmp.path().join(format!("{renderer}-{compression}"));
         let run = scan(
             &urdf,
             &out,
@@ -37,6 +44,8 @@ fn scan_files_read_back_with_openexr_pillow_and_numpy() {
                 renderer,
                 "--points",
                 "2000",
+                "--depth-compression",
+                compression,
             ],
         );
         assert_success(&run, "scan");
@@ -48,6 +57,15 @@ fn scan_files_read_back_with_openexr_pillow_and_numpy() {
         };
         assert_success(&check, "scan_files.py check");
     }
+    // Each choice is the file's own: raw depth is the largest, ZIP over 16 lines the smallest.
+    let size = |run: &str| {
+        std::fs::metadata(tmp.path().join(run).join("view_00_depth.exr"))
+            .unwrap()
+            .len()
+    };
+    assert!(size("raycast-none") > size("raycast-rle"), "rle not smaller than none");
+    assert!(size("raycast-rle") > size("raycast-zip1"), "zip1 not smaller than rle");
+    assert!(size("raycast-zip1") > size("raycast-zip"), "zip not smaller than zip1");
 }
 
 // The wgpu renderer against the exact ray caster on every real object: clean depth within 1 mm

@@ -93,7 +93,11 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
             .map(|(k, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
                 let v = first_view + k;
                 let seen = object_pixels(frame);
-                write_depth_exr(&args.out.join(format!("view_{v:02}_depth.exr")), frame)?;
+                write_depth_exr(
+                    &args.out.join(format!("view_{v:02}_depth.exr")),
+                    frame,
+                    args.depth_compression,
+                )?;
                 write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
                 write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
                 let json = serde_json::json!({
