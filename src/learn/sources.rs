@@ -42,24 +42,42 @@ const AHEAD: usize = 64;
 
 impl Sources {
     /// Opens every location: folders as they are, bucket URLs mirrored now, service jobs
-    /// followed from now on in the background.
+    /// followed from now on in the background (every location is parsed before any of that).
     pub fn open(flag: &str, locations: &[PathBuf]) -> Result<Self, StoreError> {
-        let mut sources = Vec::with_capacity(locations.len());
-        for location in locations {
+        let mut jobs: Vec<(usize, JobUrl, PathBuf)> = Vec::new();
+        for (i, location) in locations.iter().enumerate() {
             let text = location.to_string_lossy();
             if crate::serve::client::is_service_url(&text) {
                 let url = crate::serve::client::parse_job_url(flag, &text)?;
                 let dir = crate::serve::client::mirror_folder(&url);
-                let follower = spawn_follower(&url, &dir);
-                sources.push(Source::Service {
-                    url,
-                    dir,
-                    follower: Mutex::new(Some(follower)),
-                });
+                // Two followers of one job would write the same mirror at once.
+                if jobs.iter().any(|(_, _, d)| *d == dir) {
+                    return Err(StoreError::Usage(format!(
+                        "{flag} {text}: the job is given twice (a job is followed once)"
+                    )));
+                }
+                jobs.push((i, url, dir));
             } else {
-                sources.push(Source::Folder(crate::store::local_dataset(flag, location)?));
+                crate::store::parse_location(flag, location)?;
             }
         }
+        let mut followed: Vec<Option<Source>> = locations.iter().map(|_| None).collect();
+        for (i, url, dir) in jobs {
+            let follower = spawn_follower(&url, &dir);
+            followed[i] = Some(Source::Service {
+                url,
+                dir,
+                follower: Mutex::new(Some(follower)),
+            });
+        }
+        let sources = followed
+            .into_iter()
+            .zip(locations)
+            .map(|(source, location)| match source {
+                Some(source) => Ok(source),
+                None => Ok(Source::Folder(crate::store::local_dataset(flag, location)?)),
+            })
+            .collect::<Result<_, StoreError>>()?;
         Ok(Self { sources })
     }
 
@@ -223,4 +241,28 @@ fn live_samples(
         "{url}: {visited} {split:?} samples arrived, the finished manifest lists {listed}"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Every location is checked before anything is fetched: a job given twice, or a bad URL
+    // after a good one, is a usage error and no follower starts.
+    #[test]
+    fn locations_are_checked_before_any_follower_starts() {
+        let job = PathBuf::from("http://127.0.0.1:9/jobs/job-000001");
+        let twice = Sources::open("--data", &[job.clone(), job.clone()]).err().unwrap();
+        assert!(
+            matches!(&twice, StoreError::Usage(m) if m.contains("given twice")),
+            "{twice}"
+        );
+        let bad = Sources::open("--data", &[job, PathBuf::from("http://127.0.0.1:9/nojob")])
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&bad, StoreError::Usage(m) if m.contains("names a job")),
+            "{bad}"
+        );
+    }
 }
