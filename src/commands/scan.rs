@@ -87,32 +87,16 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         frames_rendered += frames.len();
         let views = simulate_views_from(first_view, &frames, group_cameras, &sensor, args.seed);
         drop(frames);
-        let files: Vec<(usize, serde_json::Value)> = views
-            .par_iter()
-            .enumerate()
-            .map(|(k, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
-                let v = first_view + k;
-                let seen = object_pixels(frame);
-                write_depth_exr(
-                    &args.out.join(format!("view_{v:02}_depth.exr")),
-                    frame,
-                    args.depth_compression,
-                )?;
-                write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
-                write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
-                let json = serde_json::json!({
-                    "view": v,
-                    "world_from_camera": iso_to_rows(&cam.world_from_camera),
-                    "valid_pixels": frame.valid_pixels(),
-                    "object_pixels": seen,
-                });
-                Ok((seen, json))
-            })
-            .collect::<anyhow::Result<_>>()?;
-        written.extend(files);
-        for (frame, camera) in &views {
-            fusion.add_view(frame, camera);
-        }
+        // The fusion (one thread, in view order) runs beside the files' encoding.
+        let (files, ()) = rayon::join(
+            || write_views(args, first_view, &views),
+            || {
+                for (frame, camera) in &views {
+                    fusion.add_view(frame, camera);
+                }
+            },
+        );
+        written.extend(files?);
     }
     eprintln!(
         "khfarm: rendered {frames_rendered} frames ({} views{}) in {:.1} ms ({:.1} ms per frame)",
@@ -155,4 +139,36 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Partial);
     }
     Ok(Outcome::Success)
+}
+
+/// Encodes and writes the files of views `first_view..` (each view's in parallel; a file's
+/// bytes depend only on its view): the pixels that saw the object and scan.json's entry of
+/// each view.
+fn write_views(
+    args: &ScanArgs,
+    first_view: usize,
+    views: &[(crate::render::Frame, Camera)],
+) -> anyhow::Result<Vec<(usize, serde_json::Value)>> {
+    views
+        .par_iter()
+        .enumerate()
+        .map(|(k, (frame, cam))| -> anyhow::Result<(usize, serde_json::Value)> {
+            let v = first_view + k;
+            let seen = object_pixels(frame);
+            write_depth_exr(
+                &args.out.join(format!("view_{v:02}_depth.exr")),
+                frame,
+                args.depth_compression,
+            )?;
+            write_part_png(&args.out.join(format!("view_{v:02}_part.png")), frame)?;
+            write_preview_png(&args.out.join(format!("view_{v:02}_preview.png")), frame)?;
+            let json = serde_json::json!({
+                "view": v,
+                "world_from_camera": iso_to_rows(&cam.world_from_camera),
+                "valid_pixels": frame.valid_pixels(),
+                "object_pixels": seen,
+            });
+            Ok((seen, json))
+        })
+        .collect()
 }

@@ -342,7 +342,17 @@ pub struct Fusion {
     voxel_m: f64,
     points: Vec<([f32; 3], u16)>,
     // Membership only (points keep pixel order), so the hasher does not change the output.
-    seen_voxels: rustc_hash::FxHashSet<(i64, i64, i64)>,
+    // Cells within +-2^20 of the origin on every axis (+-2 km at 2 mm) as one packed u64 (a
+    // third of the table's bytes: the set is the fusion's cost); any other cell as itself.
+    seen_voxels: rustc_hash::FxHashSet<u64>,
+    far_voxels: rustc_hash::FxHashSet<(i64, i64, i64)>,
+}
+
+/// A cell as 21 bits a coordinate (offset binary), when every coordinate fits.
+fn packed_cell(x: i64, y: i64, z: i64) -> Option<u64> {
+    const HALF: i64 = 1 << 20;
+    let bits = |v: i64| (-HALF..HALF).contains(&v).then_some((v + HALF) as u64);
+    Some(bits(x)? | (bits(y)? << 21) | (bits(z)? << 42))
 }
 
 impl Fusion {
@@ -351,6 +361,15 @@ impl Fusion {
             voxel_m,
             points: Vec::new(),
             seen_voxels: Default::default(),
+            far_voxels: Default::default(),
+        }
+    }
+
+    /// True the first time `cell` is seen.
+    fn first_sight(&mut self, cell: (i64, i64, i64)) -> bool {
+        match packed_cell(cell.0, cell.1, cell.2) {
+            Some(key) => self.seen_voxels.insert(key),
+            None => self.far_voxels.insert(cell),
         }
     }
 
@@ -369,7 +388,7 @@ impl Fusion {
                     (p.y / voxel_m).floor() as i64,
                     (p.z / voxel_m).floor() as i64,
                 );
-                if self.seen_voxels.insert(key) {
+                if self.first_sight(key) {
                     self.points.push(([p.x as f32, p.y as f32, p.z as f32], part));
                 }
             }
@@ -447,6 +466,34 @@ fn draw<R: Rng>(
         cloud.motion.push(motions[part as usize]);
     }
     (cloud, observed, floor)
+}
+
+#[cfg(test)]
+mod fusion_tests {
+    use super::*;
+
+    // The packed cells are distinct exactly when the cells are (so the set's answers are the
+    // tuple set's), at the range's edges too; cells outside it are kept as tuples.
+    #[test]
+    fn packed_cells_are_injective_and_far_cells_are_kept() {
+        let edge = [-(1 << 20), -(1 << 20) + 1, -1, 0, 1, (1 << 20) - 2, (1 << 20) - 1];
+        let mut seen = std::collections::HashSet::new();
+        for &x in &edge {
+            for &y in &edge {
+                for &z in &edge {
+                    assert!(seen.insert(packed_cell(x, y, z).unwrap()), "{x} {y} {z}");
+                }
+            }
+        }
+        assert_eq!(packed_cell(1 << 20, 0, 0), None);
+        assert_eq!(packed_cell(0, 0, -(1 << 20) - 1), None);
+        let mut fusion = Fusion::new(0.002);
+        assert!(fusion.first_sight((0, 0, 0)));
+        assert!(!fusion.first_sight((0, 0, 0)));
+        assert!(fusion.first_sight((1 << 21, 0, 0)));
+        assert!(!fusion.first_sight((1 << 21, 0, 0)));
+        assert!(fusion.first_sight((0, 1, 0)));
+    }
 }
 
 #[cfg(test)]
