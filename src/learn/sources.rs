@@ -157,22 +157,24 @@ fn spawn_follower(url: &JobUrl, dir: &Path) -> Follower {
                 if listening {
                     listening = tx.send(shard).is_ok();
                 }
-                true
             })
         })
         .expect("a thread can be spawned");
     Follower { shards: rx, thread }
 }
 
-/// The follower's end: its error, or the finished mirror's manifest checked.
-fn finish(url: &JobUrl, dir: &Path, thread: JoinHandle<Result<usize, StoreError>>) -> anyhow::Result<()> {
+/// The follower's end: its error, or the finished mirror's manifest.
+fn finish(
+    url: &JobUrl,
+    dir: &Path,
+    thread: JoinHandle<Result<usize, StoreError>>,
+) -> anyhow::Result<crate::shard::manifest::Manifest> {
     let fetched = match thread.join() {
         Ok(result) => result.map_err(anyhow::Error::from)?,
         Err(_) => anyhow::bail!("{url}: the follower thread panicked"),
     };
     eprintln!("khfarm: {url}: done; {fetched} shards fetched into {}", dir.display());
-    crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))?;
-    Ok(())
+    crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))
 }
 
 fn folder_samples(
@@ -188,8 +190,7 @@ fn folder_samples(
     Ok(())
 }
 
-/// The first pass over a followed job: each shard of `split` read whole (checked against its
-/// entry) as it arrives, which must be in sample order; then the finished manifest must hold
+/// The first pass over a followed job: each shard of `split` read whole as it arrives, which must be in sample order; then the finished manifest must hold
 /// exactly the samples visited.
 fn live_samples(
     url: &JobUrl,
@@ -209,7 +210,8 @@ fn live_samples(
             shard.entry.path,
             shard.entry.first_sample
         );
-        let samples = crate::shard::reader::read_shard(&shard.path, Some(&shard.entry.sha256))?;
+        // (The follower has checked the file against the entry's sha256.)
+        let samples = crate::shard::reader::read_shard(&shard.path, None)?;
         anyhow::ensure!(
             samples.len() as u64 == shard.entry.samples,
             "{}: {} samples, the manifest lists {}",
@@ -228,8 +230,7 @@ fn live_samples(
         }
         visited += shard.entry.samples;
     }
-    finish(url, dir, follower.thread)?;
-    let manifest = crate::shard::manifest::Manifest::read(&dir.join("manifest.json"))?;
+    let manifest = finish(url, dir, follower.thread)?;
     let listed: u64 = manifest
         .shards
         .iter()

@@ -81,7 +81,7 @@ pub fn mirror_folder(url: &JobUrl) -> PathBuf {
 
 /// Follows the job until it is done; returns how many shards were fetched.
 pub fn follow(url: &JobUrl, dir: &Path) -> Result<usize, StoreError> {
-    follow_with(url, dir, &mut |_| true)
+    follow_with(url, dir, &mut |_| {})
 }
 
 /// One shard in place in the follower's folder, checked against its manifest entry.
@@ -95,13 +95,8 @@ pub struct ArrivedShard {
 }
 
 /// [`follow`], telling `arrived` of every shard as soon as it is in place (in the order the
-/// manifest lists them, which is each split's sample order); `arrived` returning false stops
-/// the follower early (its reader has gone), with manifest.json not written.
-pub fn follow_with(
-    url: &JobUrl,
-    dir: &Path,
-    arrived: &mut dyn FnMut(ArrivedShard) -> bool,
-) -> Result<usize, StoreError> {
+/// manifest lists them, which is each split's sample order).
+pub fn follow_with(url: &JobUrl, dir: &Path, arrived: &mut dyn FnMut(ArrivedShard)) -> Result<usize, StoreError> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -147,11 +142,7 @@ impl Client {
     }
 }
 
-async fn follow_async(
-    url: &JobUrl,
-    dir: &Path,
-    arrived: &mut dyn FnMut(ArrivedShard) -> bool,
-) -> Result<usize, StoreError> {
+async fn follow_async(url: &JobUrl, dir: &Path, arrived: &mut dyn FnMut(ArrivedShard)) -> Result<usize, StoreError> {
     std::fs::create_dir_all(dir).map_err(|e| local(dir, e))?;
     let client = Client {
         http: reqwest::Client::builder()
@@ -184,14 +175,11 @@ async fn follow_async(
                 fetched += 1;
             }
             have.insert(shard.path.clone());
-            let news = ArrivedShard {
+            arrived(ArrivedShard {
                 entry: shard.clone(),
                 path,
                 while_running: while_running.clone(),
-            };
-            if !arrived(news) {
-                return Ok(fetched);
-            }
+            });
         }
         let Some(live) = doc.get("live") else {
             let path = dir.join("manifest.json");
