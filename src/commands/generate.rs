@@ -782,7 +782,7 @@ struct RunState<'a> {
     /// Takes each finished unit to the bucket (an output URL).
     uploader: Option<Uploader>,
     /// The unit being written (its shards open), when a batch ended inside it.
-    open: Option<(usize, SplitWriter, UnitRecord)>,
+    open: Option<(SplitWriter, UnitRecord)>,
 }
 
 impl RunState<'_> {
@@ -793,10 +793,9 @@ impl RunState<'_> {
         for (&(u, i), result) in objects.iter().zip(results) {
             let unit = &plan.job.units[u];
             // (`write_object` needs `self` whole: the open unit is taken out meanwhile.)
-            let (open_unit, mut writer, mut record) = match self.open.take() {
+            let (mut writer, mut record) = match self.open.take() {
                 Some(open) => open,
                 None => (
-                    u,
                     SplitWriter::numbered_from(self.out, unit.split, self.shard_opts.clone(), unit.first_shard),
                     UnitRecord {
                         unit: unit.id.clone(),
@@ -808,7 +807,7 @@ impl RunState<'_> {
                     },
                 ),
             };
-            debug_assert_eq!(open_unit, u, "a unit's objects are consecutive");
+            debug_assert_eq!(record.unit, unit.id, "a unit's objects are consecutive");
             debug_assert_eq!(
                 unit.objects[record.objects.len() + record.skipped_objects.len()],
                 i,
@@ -818,7 +817,7 @@ impl RunState<'_> {
             if record.objects.len() + record.skipped_objects.len() == unit.objects.len() {
                 self.finish_unit(u, writer, record)?;
             } else {
-                self.open = Some((open_unit, writer, record));
+                self.open = Some((writer, record));
             }
         }
         Ok(())
