@@ -221,7 +221,9 @@ pub struct GenerateArgs {
     /// Points every part is given at least, before area-weighted sampling of the rest [default: 50]
     #[arg(long, value_name = "N")]
     pub min_part_points: Option<usize>,
-    /// Catalog categories, comma-separated [default: StorageFurniture,Lamp,Chair]
+    /// Catalog categories, comma-separated, or all (StorageFurniture, Lamp, Chair, Refrigerator,
+    /// Oven, Microwave, Dishwasher, Table, Laptop, Box, Bucket, Safe, Faucet)
+    /// [default: StorageFurniture,Lamp,Chair]
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
     /// Write simulated multi-view depth scans (data type noisy) instead of clean samples

@@ -124,11 +124,12 @@ impl GenerateConfig {
             input,
             out,
             remote,
-            categories: args
-                .categories
-                .clone()
-                .or(job.categories)
-                .unwrap_or_else(|| crate::catalog::CATEGORIES.iter().map(|s| s.to_string()).collect()),
+            categories: crate::catalog::expand_all(args.categories.clone().or(job.categories).unwrap_or_else(|| {
+                crate::catalog::DEFAULT_CATEGORIES
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect()
+            })),
             objects: args.objects.or(job.objects),
             poses: args.poses.or(job.poses).unwrap_or(18),
             points: args.points.or(job.points).unwrap_or(10_000),
@@ -212,17 +213,7 @@ impl GenerateConfig {
             bail!("--max-draws must be at least 1");
         }
         if self.input.is_empty() {
-            for c in &self.categories {
-                if !crate::catalog::CATEGORIES.contains(&c.as_str()) {
-                    bail!(
-                        "unknown category '{c}' (the catalog has {})",
-                        crate::catalog::CATEGORIES.join(", ")
-                    );
-                }
-            }
-            if self.categories.is_empty() {
-                bail!("--categories is empty");
-            }
+            crate::catalog::parse_categories(&self.categories).map_err(anyhow::Error::msg)?;
         }
         Ok(())
     }

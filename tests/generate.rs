@@ -81,6 +81,57 @@ fn catalog_samples_agree_with_yourdfpy_and_trimesh() {
     assert_success(&oracle, "cloud_trimesh.py");
 }
 
+// `--categories all`: every catalog category (the corpus's main categories beyond the
+// method's three) generates every pose without a skip, its tree edges in its part graphs,
+// and its samples agree with yourdfpy + trimesh on the URDF + OBJ the catalog wrote. An
+// unknown name is a usage error naming it.
+#[test]
+fn every_catalog_category_generates_and_agrees_with_yourdfpy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("data");
+    let cache = tmp.path().join("cache");
+    let c = cache.to_str().unwrap();
+    let args = [
+        "--categories",
+        "all",
+        "--objects",
+        "26",
+        "--poses",
+        "3",
+        "--points",
+        "2000",
+    ];
+    let run = generate(&out, &[&args[..], &["--seed", "2", "--cache", c]].concat());
+    assert_success(&run, "generate --categories all");
+    let m = read_json(&out.join("manifest.json"));
+    assert_eq!(m["totals"]["skipped_samples"], 0);
+    assert_eq!(m["totals"]["graph_violations"], 0);
+    let mut per_category = std::collections::BTreeMap::new();
+    for o in m["objects"].as_array().unwrap() {
+        assert_eq!(o["samples"], 3, "{o}");
+        *per_category
+            .entry(o["category"].as_str().unwrap().to_string())
+            .or_insert(0) += 1;
+    }
+    assert_eq!(per_category.len(), 13, "{per_category:?}");
+    assert!(per_category.values().all(|&n| n == 2), "{per_category:?}");
+    let unknown = generate(&tmp.path().join("bad"), &["--categories", "Oven,Fridge", "--cache", c]);
+    assert_eq!(unknown.status.code(), Some(2));
+    assert!(
+        stderr(&unknown).contains("unknown category 'Fridge'"),
+        "{}",
+        stderr(&unknown)
+    );
+    let root = cache.join("procedural/seed-2");
+    let Some(oracle) = python_oracle(
+        "tests/oracle/cloud_trimesh.py",
+        &[out.to_str().unwrap(), root.to_str().unwrap(), "--per-object", "1"],
+    ) else {
+        return;
+    };
+    assert_success(&oracle, "cloud_trimesh.py");
+}
+
 // Real PartNet-Mobility objects, including the malformed one: it is skipped with a one-line
 // reason naming file, line and element; the others are complete; exit code 3.
 #[test]

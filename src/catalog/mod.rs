@@ -1,7 +1,8 @@
-//! The embedded default: a seeded procedural catalog of novel articulated instances in three
-//! categories, written to disk as real PartNet-Mobility-style folders (`mobility.urdf`,
-//! `textured_objs/*.obj`, `meta.json`) so that they are ingested through exactly the same path
-//! as real data.
+//! The embedded default: a seeded procedural catalog of novel articulated instances, written
+//! to disk as real PartNet-Mobility-style folders (`mobility.urdf`, `textured_objs/*.obj`,
+//! `meta.json`) so that they are ingested through exactly the same path as real data.
+//! Categories are named as PartNet-Mobility's meta.json names them; the default is the
+//! method's three.
 //!
 //! - StorageFurniture: a body with an R x C grid of cells, each a drawer (prismatic), a door
 //!   (revolute, hinged left, right, top or bottom) or open; handles are separate links fixed to
@@ -12,10 +13,17 @@
 //!   (prismatic) and swivels (continuous) either through a visible column or through an empty
 //!   helper link (PartNet-Mobility's `slider+`, one rotating+translating part), a back that
 //!   reclines (revolute) or is fixed, optional armrests (fixed or flip-up).
+//! - Refrigerator, Oven, Microwave, Dishwasher, Safe (`appliances`) and Table, Laptop, Box,
+//!   Bucket, Faucet (`household`): the PartNet-Mobility corpus's main categories, their
+//!   structure matched to it (`scripts/structure_table.py`).
 //!
 //! Moving parts keep a few millimetres of clearance from their neighbours at rest, so the
 //! interpenetration test can judge every pair that does not touch by design. Z is up, the
 //! object's front faces -y, lengths are metres.
+
+mod appliances;
+mod fronts;
+mod household;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -27,7 +35,67 @@ use rand_chacha::ChaCha8Rng;
 use crate::kinematics::pose::{derive_seed, hash_str};
 use crate::scene::cylinder_soup;
 
-pub const CATEGORIES: [&str; 3] = ["StorageFurniture", "Lamp", "Chair"];
+/// Every category the catalog builds, with the short name its object ids carry.
+pub const CATEGORIES: [(&str, &str); 13] = [
+    ("StorageFurniture", "storage"),
+    ("Lamp", "lamp"),
+    ("Chair", "chair"),
+    ("Refrigerator", "fridge"),
+    ("Oven", "oven"),
+    ("Microwave", "microwave"),
+    ("Dishwasher", "dishwasher"),
+    ("Table", "table"),
+    ("Laptop", "laptop"),
+    ("Box", "box"),
+    ("Bucket", "bucket"),
+    ("Safe", "safe"),
+    ("Faucet", "faucet"),
+];
+
+/// The categories a catalog has when none are asked for: the method's three (the catalog's
+/// measured tables use them).
+pub const DEFAULT_CATEGORIES: [&str; 3] = ["StorageFurniture", "Lamp", "Chair"];
+
+/// Every category's name.
+pub fn category_names() -> impl Iterator<Item = &'static str> {
+    CATEGORIES.iter().map(|(name, _)| *name)
+}
+
+/// `all` in a category list replaced by every category, in `CATEGORIES` order (so a job
+/// records the names it built).
+pub fn expand_all(list: Vec<String>) -> Vec<String> {
+    list.into_iter()
+        .flat_map(|name| {
+            if name == "all" {
+                category_names().map(str::to_string).collect()
+            } else {
+                vec![name]
+            }
+        })
+        .collect()
+}
+
+/// `--categories` as given: names separated by commas, `all` for every category. Unknown
+/// names are an error naming them and the catalog's categories.
+pub fn parse_categories(list: &[String]) -> Result<Vec<String>, String> {
+    let mut out = Vec::new();
+    for name in list {
+        if name == "all" {
+            out.extend(category_names().map(str::to_string));
+        } else if category_names().any(|c| c == name) {
+            out.push(name.clone());
+        } else {
+            return Err(format!(
+                "unknown category '{name}' (the catalog has {}, or all)",
+                category_names().collect::<Vec<_>>().join(", ")
+            ));
+        }
+    }
+    if out.is_empty() {
+        return Err("--categories is empty".into());
+    }
+    Ok(out)
+}
 
 /// Options of the catalog. Every field documents its default.
 #[derive(Debug, Clone)]
@@ -36,7 +104,7 @@ pub struct CatalogOptions {
     pub objects: usize,
     /// Seed of the catalog (the job seed). Default: 0.
     pub seed: u64,
-    /// Categories to build, a subset of `CATEGORIES`. Default: all three.
+    /// Categories to build, names of `CATEGORIES`. Default: `DEFAULT_CATEGORIES`.
     pub categories: Vec<String>,
 }
 
@@ -45,7 +113,7 @@ impl Default for CatalogOptions {
         Self {
             objects: 30,
             seed: 0,
-            categories: CATEGORIES.iter().map(|s| s.to_string()).collect(),
+            categories: DEFAULT_CATEGORIES.iter().map(|s| s.to_string()).collect(),
         }
     }
 }
@@ -70,18 +138,31 @@ pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result
             "StorageFurniture" => storage(&mut rng),
             "Lamp" => lamp(&mut rng),
             "Chair" => chair(&mut rng),
+            "Refrigerator" => appliances::refrigerator(&mut rng),
+            "Oven" => appliances::oven(&mut rng),
+            "Microwave" => appliances::microwave(&mut rng),
+            "Dishwasher" => appliances::dishwasher(&mut rng),
+            "Safe" => appliances::safe(&mut rng),
+            "Table" => household::table(&mut rng),
+            "Laptop" => household::laptop(&mut rng),
+            "Box" => household::storage_box(&mut rng),
+            "Bucket" => household::bucket(&mut rng),
+            "Faucet" => household::faucet(&mut rng),
             other => {
                 return Err(std::io::Error::new(
                     std::io::ErrorKind::InvalidInput,
-                    format!("unknown catalog category '{other}' (use {})", CATEGORIES.join(", ")),
+                    format!(
+                        "unknown catalog category '{other}' (use {})",
+                        category_names().collect::<Vec<_>>().join(", ")
+                    ),
                 ))
             }
         };
-        let short = match category {
-            "StorageFurniture" => "storage",
-            "Lamp" => "lamp",
-            _ => "chair",
-        };
+        let short = CATEGORIES
+            .iter()
+            .find(|(name, _)| *name == category)
+            .map(|(_, s)| *s)
+            .unwrap();
         let id = format!("{short}-{i:05}");
         object.write(&root.join(&id), &id, category)?;
         objects.push(root.join(&id));
@@ -115,6 +196,109 @@ impl Mesh {
         let yc = (y0 + y1) / 2.0;
         self.append(&soup, |v| [v[0] + x, -v[2] + yc, v[1] + z])
     }
+    /// A cylinder along x (for bars and hinge pins) of `radius` from `x0` to `x1` at (y, z).
+    fn cylinder_x(&mut self, y: f64, z: f64, radius: f64, x0: f64, x1: f64) -> &mut Self {
+        self.rod([x0, y, z], [x1, y, z], radius)
+    }
+    /// A closed round rod of `radius` from `p0` to `p1` (16 sides): bar handles, bails, spouts.
+    fn rod(&mut self, p0: [f64; 3], p1: [f64; 3], radius: f64) -> &mut Self {
+        let d = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
+        let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let w = d.map(|c| c / length);
+        // Any unit vector across the rod, then the third completing a right-handed frame.
+        let helper = if w[2].abs() < 0.9 {
+            [0.0, 0.0, 1.0]
+        } else {
+            [1.0, 0.0, 0.0]
+        };
+        let u = normalize(cross(helper, w));
+        let v = cross(w, u);
+        let mid = [(p0[0] + p1[0]) / 2.0, (p0[1] + p1[1]) / 2.0, (p0[2] + p1[2]) / 2.0];
+        let soup = cylinder_soup(radius, length, 16);
+        self.append(&soup, |p| {
+            let mut out = mid;
+            for k in 0..3 {
+                out[k] += u[k] * p[0] + v[k] * p[1] + w[k] * p[2];
+            }
+            out
+        })
+    }
+    /// A box from `lo` to `hi` whose four edges along `axis` are bevelled by `bevel` (an
+    /// octagonal prism): bevelled grips and rounded panels.
+    fn bevelled_box(&mut self, lo: [f64; 3], hi: [f64; 3], axis: usize, bevel: f64) -> &mut Self {
+        let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+        let (a0, a1, b0, b1) = (lo[a], hi[a], lo[b], hi[b]);
+        let e = bevel.min((a1 - a0) / 2.0).min((b1 - b0) / 2.0);
+        let outline = [
+            [a0 + e, b0],
+            [a1 - e, b0],
+            [a1, b0 + e],
+            [a1, b1 - e],
+            [a1 - e, b1],
+            [a0 + e, b1],
+            [a0, b1 - e],
+            [a0, b0 + e],
+        ];
+        self.prism(axis, &outline, lo[axis], hi[axis])
+    }
+    /// A closed prism of the convex `outline` (counter-clockwise in the (axis + 1, axis + 2)
+    /// plane) from `s0` to `s1` along `axis`.
+    fn prism(&mut self, axis: usize, outline: &[[f64; 2]], s0: f64, s1: f64) -> &mut Self {
+        let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+        let base = self.vertices.len() as u32;
+        for s in [s0, s1] {
+            for q in outline {
+                let mut v = [0.0; 3];
+                (v[axis], v[a], v[b]) = (s, q[0], q[1]);
+                self.vertices.push(v);
+            }
+        }
+        let n = outline.len() as u32;
+        for i in 1..n - 1 {
+            self.triangles.push([base, base + i + 1, base + i]);
+            self.triangles.push([base + n, base + n + i, base + n + i + 1]);
+        }
+        for i in 0..n {
+            let j = (i + 1) % n;
+            self.triangles.push([base + i, base + j, base + n + i]);
+            self.triangles.push([base + n + i, base + j, base + n + j]);
+        }
+        self
+    }
+    /// The open side wall of a frustum about the vertical line at (x, y): radius `r0` at `z0`,
+    /// `r1` at `z1`, no caps (buckets, bowls).
+    fn wall_z(&mut self, x: f64, y: f64, r0: f64, r1: f64, z0: f64, z1: f64) -> &mut Self {
+        const SIDES: u32 = 32;
+        let base = self.vertices.len() as u32;
+        for i in 0..SIDES {
+            let t = std::f64::consts::TAU * i as f64 / SIDES as f64;
+            self.vertices.push([x + r0 * t.cos(), y + r0 * t.sin(), z0]);
+            self.vertices.push([x + r1 * t.cos(), y + r1 * t.sin(), z1]);
+        }
+        for i in 0..SIDES {
+            let (b0, t0) = (base + 2 * i, base + 2 * i + 1);
+            let (b1, t1) = (base + 2 * ((i + 1) % SIDES), base + 2 * ((i + 1) % SIDES) + 1);
+            self.triangles.extend([[b0, b1, t0], [t0, b1, t1]]);
+        }
+        self
+    }
+    /// A flat ring between radii `r_in` and `r_out` at height `z` about (x, y); a disc when
+    /// `r_in` is 0.
+    fn ring_z(&mut self, x: f64, y: f64, r_in: f64, r_out: f64, z: f64) -> &mut Self {
+        const SIDES: u32 = 32;
+        let base = self.vertices.len() as u32;
+        for i in 0..SIDES {
+            let t = std::f64::consts::TAU * i as f64 / SIDES as f64;
+            self.vertices.push([x + r_in * t.cos(), y + r_in * t.sin(), z]);
+            self.vertices.push([x + r_out * t.cos(), y + r_out * t.sin(), z]);
+        }
+        for i in 0..SIDES {
+            let (i0, o0) = (base + 2 * i, base + 2 * i + 1);
+            let (i1, o1) = (base + 2 * ((i + 1) % SIDES), base + 2 * ((i + 1) % SIDES) + 1);
+            self.triangles.extend([[i0, o0, i1], [i1, o0, o1]]);
+        }
+        self
+    }
     fn append(&mut self, soup: &crate::urdf::mesh::TriangleSoup, f: impl Fn([f64; 3]) -> [f64; 3]) -> &mut Self {
         let base = self.vertices.len() as u32;
         self.vertices
@@ -143,6 +327,19 @@ impl Mesh {
         }
         s
     }
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn normalize(a: [f64; 3]) -> [f64; 3] {
+    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    a.map(|c| c / n)
 }
 
 struct LinkSpec {
@@ -207,6 +404,14 @@ impl Object {
         };
         self.link(&name, mesh);
         self.joint(kind, parent, &name, xyz, rpy, axis, limits);
+        name
+    }
+    /// A new link fixed to `parent` in `parent`'s frame (a handle on its door): one part
+    /// with it.
+    fn attach(&mut self, parent: &str, mesh: Mesh) -> String {
+        let n = self.links.len() - 1;
+        let name = self.link(&format!("link_{n}"), Some(mesh));
+        self.joint("fixed", parent, &name, [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], None);
         name
     }
     #[allow(clippy::too_many_arguments)]
@@ -724,6 +929,101 @@ mod tests {
     use super::*;
     use crate::kinematics::{KinematicModel, Motion};
 
+    // The corpus's categories as the catalog builds them, against what the corpus shows
+    // (scripts/structure_table.py over ../shared/data/partnet-mobility-corpus): the motion
+    // types of their moving parts, how many parts, how deep the tree.
+    #[test]
+    fn every_category_has_the_structure_of_its_corpus_category() {
+        use Motion::{Rotating as R, Translating as T};
+        let tmp = tempfile::tempdir().unwrap();
+        let per = 12;
+        let categories: Vec<String> = category_names().map(str::to_string).collect();
+        let written = write_catalog(
+            tmp.path(),
+            &CatalogOptions {
+                objects: per * categories.len(),
+                seed: 3,
+                categories: categories.clone(),
+            },
+        )
+        .unwrap();
+        // (category, motion types its objects must show, and may, parts per object, deepest
+        // tree allowed)
+        type Expected<'a> = (
+            &'a str,
+            &'a [Motion],
+            &'a [Motion],
+            std::ops::RangeInclusive<usize>,
+            usize,
+        );
+        let expected: [Expected; 10] = [
+            ("Refrigerator", &[R], &[T], 2..=3, 1),
+            ("Oven", &[R], &[T], 2..=10, 1),
+            ("Microwave", &[R, T], &[], 2..=14, 1),
+            ("Dishwasher", &[R, T], &[], 2..=6, 1),
+            ("Safe", &[R], &[T], 3..=7, 2),
+            ("Table", &[R, T], &[], 2..=13, 2),
+            ("Laptop", &[R], &[], 2..=2, 1),
+            ("Box", &[R], &[], 2..=5, 2),
+            ("Bucket", &[R], &[], 2..=2, 1),
+            ("Faucet", &[R], &[], 2..=4, 1),
+        ];
+        let mut seen: std::collections::BTreeMap<String, (std::collections::BTreeSet<Motion>, Vec<usize>, usize)> =
+            Default::default();
+        for dir in &written.objects {
+            let urdf_path = dir.join("mobility.urdf");
+            let urdf = crate::urdf::read_file(&urdf_path, &Default::default()).unwrap();
+            let model = KinematicModel::from_urdf(&urdf).unwrap();
+            let category = crate::urdf::object::category(&urdf_path);
+            let entry = seen.entry(category).or_default();
+            entry.1.push(model.parts.len());
+            for p in &model.parts {
+                if p.parent.is_some() {
+                    entry.0.insert(p.motion);
+                }
+                let mut depth = 0;
+                let mut at = p;
+                while let Some(parent) = at.parent {
+                    at = &model.parts[parent.0];
+                    depth += 1;
+                }
+                entry.2 = entry.2.max(depth);
+            }
+        }
+        assert_eq!(seen.len(), 13, "{:?}", seen.keys());
+        for (category, must, may, parts, depth) in expected {
+            let (got_motions, got_parts, got_depth) = &seen[category];
+            assert_eq!(got_parts.len(), per);
+            assert!(
+                must.iter().all(|m| got_motions.contains(m)),
+                "{category}: {got_motions:?}"
+            );
+            assert!(
+                got_motions.iter().all(|m| must.contains(m) || may.contains(m)),
+                "{category}: {got_motions:?}"
+            );
+            assert!(got_parts.iter().all(|n| parts.contains(n)), "{category}: {got_parts:?}");
+            assert!((1..=depth).contains(got_depth), "{category}: depth {got_depth}");
+        }
+        // Every safe's door carries its dial or lever: two levels below the body each time.
+        assert!(written
+            .objects
+            .iter()
+            .filter(|d| d.to_string_lossy().contains("/safe-"))
+            .all(|d| {
+                let urdf = crate::urdf::read_file(&d.join("mobility.urdf"), &Default::default()).unwrap();
+                let model = KinematicModel::from_urdf(&urdf).unwrap();
+                model
+                    .parts
+                    .iter()
+                    .any(|p| p.parent.is_some_and(|q| model.parts[q.0].parent.is_some()))
+            }));
+        assert_eq!(parse_categories(&["all".into()]).unwrap(), categories);
+        assert!(parse_categories(&["Oven".into(), "Fridge".into()])
+            .unwrap_err()
+            .contains("'Fridge'"));
+    }
+
     // Every catalog object ingests through the real path, and the catalog covers all four
     // motion types and trees deeper than two levels.
     #[test]
@@ -765,7 +1065,7 @@ mod tests {
                 }
             }
             let cat = crate::urdf::object::category(&obj.urdf);
-            assert!(CATEGORIES.contains(&cat.as_str()));
+            assert!(DEFAULT_CATEGORIES.contains(&cat.as_str()));
         }
         assert_eq!(motions.len(), 4, "{motions:?}");
         assert!(motions.contains(&Motion::RotatingTranslating));
