@@ -306,6 +306,10 @@ pub struct EvalArgs {
     /// Seed of the per-part point draws given to the node encoder
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Segment each cloud from K draws of its points and merge the masks by consensus over
+    /// points (the method's multi-view consensus; 1: one draw)
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub consensus: u32,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

@@ -187,6 +187,45 @@ fn train_all_stages_then_eval_prints_the_tables() {
     ) {
         assert_success(&oracle, "seg_map.py");
     }
+    // Multi-view consensus over three draws of each cloud: the report says so, ground-truth
+    // rows do not move, and the oracle recomputes its mAP from its own dump (the first draw's
+    // points are the ones the dump names).
+    let (json3, dump3) = (tmp.path().join("eval3.json"), tmp.path().join("pred3.jsonl"));
+    let out = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--consensus",
+        "3",
+        "--json",
+        json3.to_str().unwrap(),
+        "--dump-predictions",
+        dump3.to_str().unwrap(),
+    ]);
+    assert_success(&out, "eval --consensus 3");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("consensus of 3 draws"));
+    let report3 = read_json(&json3);
+    assert_eq!(report3["consensus_draws"], 3);
+    assert_eq!(report["consensus_draws"], 1);
+    assert_eq!(report3["gt_segmentation"], report["gt_segmentation"]);
+    if let Some(oracle) = python_oracle(
+        "tests/oracle/seg_map.py",
+        &[data.to_str().unwrap(), dump3.to_str().unwrap(), json3.to_str().unwrap()],
+    ) {
+        assert_success(&oracle, "seg_map.py (consensus)");
+    }
+    let zero = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--consensus",
+        "0",
+    ]);
+    assert_eq!(zero.status.code(), Some(2));
     let bad = khfarm(&[
         "eval",
         "--run",

@@ -38,6 +38,8 @@ pub struct EvalReport {
     pub data: std::path::PathBuf,
     pub data_type: String,
     pub split: String,
+    /// Draws of each cloud's points segmented and merged by consensus (`--consensus`).
+    pub consensus_draws: u32,
     /// Graph network on ground-truth segmentation.
     pub gt_segmentation: BTreeMap<String, StructureRow>,
     /// Segmentation mAP at IoU 0.5 per category (absent with --gt-segmentation or without a
@@ -62,6 +64,11 @@ pub struct SegmentationRow {
 /// Minimum points and confidence of a predicted part.
 pub const MIN_PART_POINTS: usize = 8;
 pub const MIN_CONFIDENCE: f32 = 0.1;
+/// A further draw of a cloud for the consensus: its normalised points and their stored indices.
+type FurtherDraw = (Vec<[f32; 3]>, Vec<usize>);
+
+/// The IoU over which a draw's part joins a mask of the consensus (`--consensus`).
+const CONSENSUS_MIN_IOU: f64 = 0.3;
 
 /// Samples evaluated at a time: what eval holds, whatever the size of the split.
 const BLOCK: usize = 128;
@@ -176,6 +183,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         data: args.data.clone(),
         data_type: data_type.clone(),
         split: format!("{split:?}").to_lowercase(),
+        consensus_draws: args.consensus,
         gt_segmentation: gt.rows(&data_type, true),
         segmentation: None,
         predicted_segmentation: None,
@@ -215,6 +223,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             .collect();
         let structure_rows = e2e.structure.rows(&data_type, false);
         println!();
+        if args.consensus > 1 {
+            println!(
+                "Segmentation: consensus of {} draws of every cloud's points",
+                args.consensus
+            );
+        }
         print!("{}", format_segmentation(&seg_rows, &data_type));
         println!();
         print!("{}", format_structure(&structure_rows, &data_type, "Kinematic structure end to end, from predicted segmentation (percent; the paper reports no such table)"));
@@ -502,17 +516,29 @@ fn end_to_end(
     use crate::shard::reader::StoredSample;
 
     let GraphNet { encoder, ae, net, gnn } = *graph_net;
+    let draws = args.consensus.max(1) as usize;
+    // With --consensus K, each sample's K - 1 further draws of the network's points (their
+    // normalised points and stored indices) and its stored points, segmented below and
+    // merged onto the first draw by consensus.
+    let mut further: Vec<(Vec<[f32; 3]>, Vec<FurtherDraw>)> = Vec::new();
     // Each sample reduced to the segmentation network's points (object frame, labels kept),
     // with the indices of those points in the stored cloud.
     let subs: Vec<(StoredSample, Vec<[f32; 3]>, Vec<usize>)> = block
         .into_iter()
         .map(|sample| {
-            let (normalised, idx) = seg_sample(
-                &sample.cloud,
-                sample.record.parts.len(),
-                seg_config.points,
-                seg_seed(args.seed, &sample.record),
-            );
+            let seed = seg_seed(args.seed, &sample.record);
+            let (normalised, idx) = seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seed);
+            if draws > 1 {
+                let more = (1..draws)
+                    .map(|k| {
+                        let seed = crate::kinematics::pose::derive_seed(seed, &[k as u64]);
+                        let (drawn, idx) =
+                            seg_sample(&sample.cloud, sample.record.parts.len(), seg_config.points, seed);
+                        (drawn.points, idx)
+                    })
+                    .collect();
+                further.push((sample.cloud.points.clone(), more));
+            }
             let cloud = LabelledCloud {
                 points: idx.iter().map(|&i| sample.cloud.points[i]).collect(),
                 part: idx.iter().map(|&i| sample.cloud.part[i]).collect(),
@@ -530,8 +556,34 @@ fn end_to_end(
             )
         })
         .collect();
-    let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n, _)| n.as_slice()).collect();
-    let predicted = segment(seg, &clouds, seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
+    let predicted = if draws == 1 {
+        let clouds: Vec<&[[f32; 3]]> = subs.iter().map(|(_, n, _)| n.as_slice()).collect();
+        segment(seg, &clouds, seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device)
+    } else {
+        let clouds: Vec<&[[f32; 3]]> = subs
+            .iter()
+            .zip(&further)
+            .flat_map(|((_, n, _), (_, more))| {
+                std::iter::once(n.as_slice()).chain(more.iter().map(|(points, _)| points.as_slice()))
+            })
+            .collect();
+        let all = segment(seg, &clouds, seg_config, 16, MIN_PART_POINTS, MIN_CONFIDENCE, device);
+        subs.iter()
+            .zip(&further)
+            .zip(all.chunks(draws))
+            .map(|(((_, _, idx), (stored, more)), parts)| {
+                let views: Vec<crate::learn::seg::Draw> = std::iter::once(idx)
+                    .chain(more.iter().map(|(_, idx)| idx))
+                    .zip(parts)
+                    .map(|(index, parts)| crate::learn::seg::Draw { index, parts })
+                    .collect();
+                let mut merged = crate::learn::seg::consensus(stored, &views, MIN_PART_POINTS, CONSENSUS_MIN_IOU);
+                // A mask only a few draws find is as unsure as its summed confidence says.
+                merged.retain(|p| p.confidence >= MIN_CONFIDENCE);
+                merged
+            })
+            .collect()
+    };
 
     let mut truth_graphs = Vec::new();
     let mut pred_graphs = Vec::new();

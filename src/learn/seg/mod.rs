@@ -1,6 +1,7 @@
 //! The part segmentation network, one idea a file: `net` (the network and its `Config`),
 //! `features` (host-side neighbourhoods), `data` (samples, draws, the `Dataset`), `loss`,
-//! `train` (options and the loop) and `infer` (masks to parts).
+//! `train` (options and the loop), `infer` (masks to parts) and `consensus` (parts of several
+//! draws of one cloud merged by agreement over points).
 //!
 //! The part segmentation network (PartNet-style instance segmentation on a PointNet++
 //! backbone, sized for CPU training):
@@ -40,6 +41,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use super::matching::max_weight_assignment;
 use super::sampling::{ball_query, farthest_point_sampling, k_nearest};
 
+mod consensus;
 mod data;
 mod features;
 mod infer;
@@ -48,6 +50,7 @@ mod net;
 mod train;
 
 // Each file's items, for its siblings (`use super::*`) and, where public, for the crate.
+pub use consensus::*;
 pub use data::*;
 use features::*;
 pub use infer::*;
