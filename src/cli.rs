@@ -307,8 +307,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Segment each cloud from K draws of its points and merge the masks by consensus over
-    /// points (the method's multi-view consensus; 1: one draw)
-    #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    /// points (the method's multi-view consensus; 1: one draw, as before)
+    #[arg(long, value_name = "K", default_value_t = crate::learn::seg::CONSENSUS_DRAWS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub consensus: u32,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
@@ -343,9 +343,13 @@ pub struct InferArgs {
     /// joint leaves its axis, its pivot, or goes into its parent
     #[arg(long)]
     pub simulate: bool,
-    /// Seed of the segmentation network's point draw and the encoder's per-part draws
+    /// Seed of the segmentation network's point draws and the encoder's per-part draws
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Segment K draws of the cloud's points and merge the masks by consensus over points
+    /// (1: one draw)
+    #[arg(long, value_name = "K", default_value_t = crate::learn::seg::CONSENSUS_DRAWS, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub consensus: u32,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

@@ -231,6 +231,31 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[out.to_str().unwrap()]) {
         assert_success(&oracle, "urdf_yourdfpy.py on the networks' prediction");
     }
+    // With multi-view consensus over three draws: still one label per point and one joint
+    // per tree edge, in a URDF yourdfpy loads.
+    let consensus_out = tmp.path().join("o3");
+    let run3 = khfarm(&[
+        "infer",
+        scan_dir.join("fused.ply").to_str().unwrap(),
+        "--run",
+        run.to_str().unwrap(),
+        "--consensus",
+        "3",
+        "--out",
+        consensus_out.to_str().unwrap(),
+    ]);
+    assert_success(&run3, "infer --consensus 3");
+    let p3 = read_json(&consensus_out.join("prediction.json"));
+    let parts3 = p3["prediction"]["parts"].as_array().unwrap().len();
+    assert!(parts3 >= 1);
+    assert_eq!(
+        p3["prediction"]["labels"].as_array().unwrap().len(),
+        p3["points"].as_u64().unwrap() as usize
+    );
+    assert_eq!(p3["prediction"]["joints"].as_array().unwrap().len(), parts3 - 1);
+    if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[consensus_out.to_str().unwrap()]) {
+        assert_success(&oracle, "urdf_yourdfpy.py on the consensus prediction");
+    }
 
     let header = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\n{z}end_header\n";
     let cases = [

@@ -187,9 +187,11 @@ fn train_all_stages_then_eval_prints_the_tables() {
     ) {
         assert_success(&oracle, "seg_map.py");
     }
-    // Multi-view consensus over three draws of each cloud: the report says so, ground-truth
-    // rows do not move, and the oracle recomputes its mAP from its own dump (the first draw's
-    // points are the ones the dump names).
+    // The default is multi-view consensus over four draws of each cloud; one draw (the path
+    // before it) and three: the report says which, ground-truth rows do not move, and the
+    // oracle recomputes each mAP from its own dump (the first draw's points are the ones the
+    // dump names).
+    assert_eq!(report["consensus_draws"], 4);
     let (json3, dump3) = (tmp.path().join("eval3.json"), tmp.path().join("pred3.jsonl"));
     let out = khfarm(&[
         "eval",
@@ -208,7 +210,6 @@ fn train_all_stages_then_eval_prints_the_tables() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("consensus of 3 draws"));
     let report3 = read_json(&json3);
     assert_eq!(report3["consensus_draws"], 3);
-    assert_eq!(report["consensus_draws"], 1);
     assert_eq!(report3["gt_segmentation"], report["gt_segmentation"]);
     if let Some(oracle) = python_oracle(
         "tests/oracle/seg_map.py",
@@ -216,6 +217,22 @@ fn train_all_stages_then_eval_prints_the_tables() {
     ) {
         assert_success(&oracle, "seg_map.py (consensus)");
     }
+    let json1 = tmp.path().join("eval1.json");
+    let out = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--consensus",
+        "1",
+        "--json",
+        json1.to_str().unwrap(),
+    ]);
+    assert_success(&out, "eval --consensus 1");
+    let report1 = read_json(&json1);
+    assert_eq!(report1["consensus_draws"], 1);
+    assert_eq!(report1["gt_segmentation"], report["gt_segmentation"]);
     let zero = khfarm(&[
         "eval",
         "--run",

@@ -67,9 +67,6 @@ pub const MIN_CONFIDENCE: f32 = 0.1;
 /// A further draw of a cloud for the consensus: its normalised points and their stored indices.
 type FurtherDraw = (Vec<[f32; 3]>, Vec<usize>);
 
-/// The IoU over which a draw's part joins a mask of the consensus (`--consensus`).
-const CONSENSUS_MIN_IOU: f64 = 0.3;
-
 /// Samples evaluated at a time: what eval holds, whatever the size of the split.
 const BLOCK: usize = 128;
 
@@ -577,7 +574,8 @@ fn end_to_end(
                     .zip(parts)
                     .map(|(index, parts)| crate::learn::seg::Draw { index, parts })
                     .collect();
-                let mut merged = crate::learn::seg::consensus(stored, &views, MIN_PART_POINTS, CONSENSUS_MIN_IOU);
+                let mut merged =
+                    crate::learn::seg::consensus(stored, &views, MIN_PART_POINTS, crate::learn::seg::CONSENSUS_MIN_IOU);
                 // A mask only a few draws find is as unsure as its summed confidence says.
                 merged.retain(|p| p.confidence >= MIN_CONFIDENCE);
                 merged

@@ -35,7 +35,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
             let device = args.backend.device()?;
             let models = Models::load(run, &device)?;
             eprintln!("khfarm: inferring the kinematic model of {} points", points.len());
-            infer_cloud(&models, &points, args.seed, &device)?
+            infer_cloud(&models, &points, args.seed, args.consensus as usize, &device)?
         }
         _ => return Err(UsageError::new("give --run RUN_DIR (or --truth-structure with --data)").into()),
     };

@@ -176,22 +176,59 @@ pub fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
     (0..3).map(|k| ((hi[k] - lo[k]) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
-/// The whole method and the joints on one cloud (object frame, z up, metres).
-pub fn infer_cloud(models: &Models, points: &[[f32; 3]], seed: u64, device: &Device) -> anyhow::Result<Prediction> {
+/// The whole method and the joints on one cloud (object frame, z up, metres). The
+/// segmentation network sees `draws` seeded draws of the cloud's points, merged by consensus
+/// over points (`learn::seg::consensus`; 1: the one draw).
+pub fn infer_cloud(
+    models: &Models,
+    points: &[[f32; 3]],
+    seed: u64,
+    draws: usize,
+    device: &Device,
+) -> anyhow::Result<Prediction> {
     let n = points.len();
-    let idx = crate::learn::seg::draw_indices(n, models.seg_config.points, seed);
-    let mut drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
-    crate::learn::seg::normalise(&mut drawn);
-    let seg_parts = crate::learn::seg::segment(
+    let indices: Vec<Vec<usize>> = (0..draws.max(1))
+        .map(|k| {
+            let seed = if k == 0 {
+                seed
+            } else {
+                crate::kinematics::pose::derive_seed(seed, &[k as u64])
+            };
+            crate::learn::seg::draw_indices(n, models.seg_config.points, seed)
+        })
+        .collect();
+    let clouds: Vec<Vec<[f32; 3]>> = indices
+        .iter()
+        .map(|idx| {
+            let mut drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
+            crate::learn::seg::normalise(&mut drawn);
+            drawn
+        })
+        .collect();
+    let views: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
+    let per_draw = crate::learn::seg::segment(
         &models.seg,
-        &[drawn.as_slice()],
+        &views,
         &models.seg_config,
-        1,
+        views.len(),
         MIN_PART_POINTS,
         MIN_CONFIDENCE,
         device,
-    )
-    .remove(0);
+    );
+    let seg_parts = if per_draw.len() == 1 {
+        per_draw.into_iter().next().unwrap_or_default()
+    } else {
+        let draws: Vec<crate::learn::seg::Draw> = indices
+            .iter()
+            .zip(&per_draw)
+            .map(|(index, parts)| crate::learn::seg::Draw { index, parts })
+            .collect();
+        let mut merged =
+            crate::learn::seg::consensus(points, &draws, MIN_PART_POINTS, crate::learn::seg::CONSENSUS_MIN_IOU);
+        merged.retain(|p| p.confidence >= MIN_CONFIDENCE);
+        merged
+    };
+    let idx = &indices[0];
     anyhow::ensure!(
         !seg_parts.is_empty(),
         "the segmentation network found no part in the cloud"

@@ -9,6 +9,14 @@ use super::PredictedPart;
 use crate::learn::matching::max_weight_assignment;
 use crate::learn::metrics::iou;
 
+/// Draws `eval` and `infer` segment by default: on the 13-category catalog's clean and noisy
+/// test splits and the corpus's, four draws gave end-to-end Tree F1 1.7 to 2.1 more than one,
+/// mAP 0.001 to 0.007 more (README, "Multi-view consensus").
+pub const CONSENSUS_DRAWS: u32 = 4;
+
+/// The IoU over which a draw's part joins a mask of the consensus (eval's and infer's).
+pub const CONSENSUS_MIN_IOU: f64 = 0.3;
+
 /// One segmentation of a cloud: the stored-cloud index of each of the network's points and
 /// the parts predicted on them (point indices into `index`).
 pub struct Draw<'a> {
