@@ -163,26 +163,7 @@ pub(super) fn drawer(
     let tray_d = depth - GAP;
     let tray_h = tray_h.min(z1 - z0 - 2.0 * GAP);
     let mut m = Mesh::default();
-    m.cuboid(
-        [x0 + GAP, front - GAP - ft, z0 + GAP],
-        [x1 - GAP, front - GAP, z1 - GAP],
-    )
-    .cuboid(
-        [x0 + GAP, front - GAP, z0 + GAP],
-        [x1 - GAP, front + tray_d, z0 + GAP + 0.008],
-    )
-    .cuboid(
-        [x0 + GAP, front - GAP, z0 + GAP],
-        [x0 + GAP + 0.008, front + tray_d, z0 + GAP + tray_h],
-    )
-    .cuboid(
-        [x1 - GAP - 0.008, front - GAP, z0 + GAP],
-        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
-    )
-    .cuboid(
-        [x0 + GAP, front + tray_d - 0.008, z0 + GAP],
-        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
-    );
+    drawer_mesh(&mut m, opening, front, ft, tray_d, tray_h, 0.008);
     let length = (0.5 * (x1 - x0)).min(0.3);
     grip_mesh(&mut m, grip, xc, zc, front - GAP - ft, length, false);
     let origin = [xc, front, zc];
@@ -195,6 +176,33 @@ pub(super) fn drawer(
         [0.0, -1.0, 0.0],
         Some((0.0, travel)),
     )
+}
+
+/// A drawer's front panel (`ft` thick, just in front of y = `front`, closing `opening`) and
+/// its tray behind it (`tray_d` deep, `tray_h` high, walls `wall` thick), body coordinates.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn drawer_mesh(m: &mut Mesh, opening: Opening, front: f64, ft: f64, tray_d: f64, tray_h: f64, wall: f64) {
+    let Opening { x0, x1, z0, z1 } = opening;
+    m.cuboid(
+        [x0 + GAP, front - GAP - ft, z0 + GAP],
+        [x1 - GAP, front - GAP, z1 - GAP],
+    )
+    .cuboid(
+        [x0 + GAP, front - GAP, z0 + GAP],
+        [x1 - GAP, front + tray_d, z0 + GAP + wall],
+    )
+    .cuboid(
+        [x0 + GAP, front - GAP, z0 + GAP],
+        [x0 + GAP + wall, front + tray_d, z0 + GAP + tray_h],
+    )
+    .cuboid(
+        [x1 - GAP - wall, front - GAP, z0 + GAP],
+        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
+    )
+    .cuboid(
+        [x0 + GAP, front + tray_d - wall, z0 + GAP],
+        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
+    );
 }
 
 /// A round knob of `radius` standing `depth` out of the face y = `y_face` at (x, z), turning

@@ -542,26 +542,8 @@ fn storage<R: Rng>(rng: &mut R) -> Object {
                     let ft = 0.016;
                     let origin = [xc, front, zc];
                     let mut m = Mesh::default();
-                    m.cuboid(
-                        [x0 + GAP, front - GAP - ft, z0 + GAP],
-                        [x1 - GAP, front - GAP, z1 - GAP],
-                    )
-                    .cuboid(
-                        [x0 + GAP, front - GAP, z0 + GAP],
-                        [x1 - GAP, front + tray_d, z0 + GAP + 0.01],
-                    )
-                    .cuboid(
-                        [x0 + GAP, front - GAP, z0 + GAP],
-                        [x0 + GAP + 0.01, front + tray_d, z0 + GAP + tray_h],
-                    )
-                    .cuboid(
-                        [x1 - GAP - 0.01, front - GAP, z0 + GAP],
-                        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
-                    )
-                    .cuboid(
-                        [x0 + GAP, front + tray_d - 0.01, z0 + GAP],
-                        [x1 - GAP, front + tray_d, z0 + GAP + tray_h],
-                    );
+                    let opening = fronts::Opening { x0, x1, z0, z1 };
+                    fronts::drawer_mesh(&mut m, opening, front, ft, tray_d, tray_h, 0.01);
                     let drawer = o.child(
                         "prismatic",
                         "link_0",
