@@ -464,3 +464,35 @@ fn peak_memory_is_flat_in_the_number_of_objects() {
         "peak RSS grew from {small} KiB (10 objects) to {large} KiB (100 objects)"
     );
 }
+
+// Memory is flat in the number of poses too: an object's poses are split into work items of
+// at most six (its meshes and collision structures made once for all of them), so ten times
+// the poses of the same objects holds the same few items' samples. Before, every pose of an
+// object in flight was held: 4 -> 40 poses of 40,000 points took the peak from 24.6 to
+// 68.6 MB; now 25.6 to 29.6 MB.
+#[test]
+fn peak_memory_is_flat_in_the_number_of_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let peak = |poses: &str, out: &str| -> u64 {
+        let out = tmp.path().join(out);
+        let run = std::process::Command::new("python3")
+            .arg(repo_root().join("tests/oracle/peak_rss.py"))
+            .arg(khfarm_bin())
+            .args(["generate", "--objects", "3", "--poses", poses, "--points", "40000"])
+            .args(["--threads", "1", "--cache"])
+            .arg(&cache)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert_success(&run, "generate");
+        String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+    };
+    let (small, large) = (peak("4", "a"), peak("40", "b"));
+    eprintln!("peak RSS: {small} KiB for 4 poses, {large} KiB for 40");
+    assert!(
+        large < small + 16 * 1024,
+        "peak RSS grew from {small} KiB (4 poses) to {large} KiB (40 poses)"
+    );
+}

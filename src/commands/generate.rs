@@ -21,7 +21,8 @@ use crate::catalog::{write_catalog, CatalogOptions};
 use crate::cli::GenerateArgs;
 use crate::dataset::noisy::ScanOptions;
 use crate::dataset::{
-    assign_splits, object_samples, Cloud, ObjectInfo, ObjectSamples, SampleOptions, Split, StageTimes,
+    assign_splits, pose_samples, Cloud, ObjectInfo, ObjectSetup, ObjectTally, PoseSamples, SampleOptions, Split,
+    StageTimes,
 };
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
@@ -298,8 +299,48 @@ fn prepare_output(
 /// A parsed URDF: the model and the defaults ingest filled in.
 type ParsedObject = (KinematicModel, Vec<String>);
 
-/// One object's samples, or why it was skipped.
-type ObjectResult = Result<ObjectSamples, String>;
+/// A work item's samples, or why its object was skipped.
+type ItemResult = Result<PoseSamples, String>;
+
+/// Poses a work item holds at most: an object's poses are split into items of this many, so
+/// that memory holds a few items' samples whatever the number of poses (saved depth is about
+/// 10 MB a sample), while the object's set-up (meshes, collision structures) is made once.
+const POSES_PER_ITEM: usize = 6;
+
+/// A work item: poses `poses` of object `object` of unit `unit`, `last` when they are the
+/// object's last.
+#[derive(Clone)]
+struct Item {
+    unit: usize,
+    object: usize,
+    poses: std::ops::Range<u32>,
+    last: bool,
+}
+
+/// Every object's poses as work items, in plan order.
+fn work_items(plan: &Plan, units: &[usize], poses: usize) -> Vec<Item> {
+    let per = poses.div_ceil(poses.div_ceil(POSES_PER_ITEM).max(1)).max(1);
+    let mut items = Vec::new();
+    for &u in units {
+        for &i in &plan.job.units[u].objects {
+            let mut p0 = 0;
+            loop {
+                let p1 = (p0 + per).min(poses);
+                items.push(Item {
+                    unit: u,
+                    object: i,
+                    poses: p0 as u32..p1 as u32,
+                    last: p1 == poses,
+                });
+                if p1 == poses {
+                    break;
+                }
+                p0 = p1;
+            }
+        }
+    }
+    items
+}
 
 /// The job plan (`plan.json`) and, index for index with its objects, the parsed models.
 struct Plan {
@@ -504,11 +545,11 @@ fn run_plan(
         progress: &progress,
         units_done: 0,
         total_units: units.len(),
-        poses: config.poses,
         uploader,
         open: None,
+        tally: None,
     };
-    // Renderers (a GPU device each) are made once per worker and handed back after each object.
+    // Renderers (a GPU device each) are made once per worker and handed back after each item.
     let scan_opts = ScanOptions {
         views: config.views,
         distance_m: (config.distance_m[0], config.distance_m[1]),
@@ -517,6 +558,7 @@ fn run_plan(
         ..Default::default()
     };
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
+    let setup_times: Mutex<StageTimes> = Mutex::new(StageTimes::default());
     if config.noisy && !units.is_empty() {
         let first = open_renderer(config.renderer);
         eprintln!(
@@ -527,30 +569,43 @@ fn run_plan(
         );
         renderers.lock().unwrap().push(first);
     }
-    let compute = |objects: &[usize]| -> Vec<ObjectResult> {
-        objects
+    // An object's set-up, made once for all its items (the batch that holds its first item
+    // makes it, beside that batch's other new objects) and dropped after its last item.
+    let setup = |i: usize| -> Result<Arc<ObjectSetup>, String> {
+        let p = &plan.objects[i];
+        let mut roots = vec![p.source.root.clone()];
+        roots.extend(plan.mesh_roots.iter().cloned());
+        let clock = Instant::now();
+        let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
+        let load_meshes = clock.elapsed();
+        let setup = ObjectSetup::new(&p.model, geometry, &p.source.id, &sample_opts);
+        let mut times = setup_times.lock().unwrap();
+        times.load_meshes += load_meshes;
+        times.collision_setup += setup.collision_setup;
+        Ok(Arc::new(setup))
+    };
+    let compute = |items: &[Item], setups: &BTreeMap<usize, Result<Arc<ObjectSetup>, String>>| -> Vec<ItemResult> {
+        items
             .par_iter()
-            .map(|&i| {
-                let p = &plan.objects[i];
-                let mut roots = vec![p.source.root.clone()];
-                roots.extend(plan.mesh_roots.iter().cloned());
-                let clock = Instant::now();
-                let geometry = load_geometry(&p.model, &roots, &MeshLimits::default()).map_err(|e| e.to_string())?;
-                let load_meshes = clock.elapsed();
+            .map(|item| {
+                let p = &plan.objects[item.object];
+                let setup = setups[&item.object].as_ref().map_err(Clone::clone)?;
                 let info = ObjectInfo {
                     id: &p.source.id,
                     category: &p.category,
                     source: &p.rel_source,
                     split: p.split,
                 };
-                let mut result = if config.noisy {
+                let poses = item.poses.clone();
+                Ok(if config.noisy {
                     let taken = renderers.lock().unwrap().pop();
                     let mut renderer = taken.unwrap_or_else(|| open_renderer(config.renderer));
-                    let result = object_samples(
+                    let result = pose_samples(
                         &p.model,
-                        &geometry,
+                        setup,
                         &info,
                         &sample_opts,
+                        poses,
                         Cloud::Noisy {
                             opts: &scan_opts,
                             renderer: &mut renderer,
@@ -560,35 +615,46 @@ fn run_plan(
                     renderers.lock().unwrap().push(renderer);
                     result
                 } else {
-                    object_samples(&p.model, &geometry, &info, &sample_opts, Cloud::Clean)
-                };
-                result.times.load_meshes = load_meshes;
-                Ok(result)
+                    pose_samples(&p.model, setup, &info, &sample_opts, poses, Cloud::Clean)
+                })
             })
             .collect()
     };
-    // Batches of `batch` objects in plan order, across unit boundaries (saved depth is about
-    // 10 MB a sample: fewer objects in flight). Memory holds two batches' samples, whatever the
-    // size of the job or of its units.
+    // Batches of `batch` items in plan order, across object and unit boundaries. Memory holds
+    // two batches' samples and the set-ups of the objects they touch, whatever the size of the
+    // job, of its units or of its objects' pose counts.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let objects: Vec<UnitObject> = units
-        .iter()
-        .flat_map(|&u| plan.job.units[u].objects.iter().map(move |&i| (u, i)))
-        .collect();
+    let items = work_items(plan, units, config.poses);
+    let mut setups: BTreeMap<usize, Result<Arc<ObjectSetup>, String>> = BTreeMap::new();
     // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
-    let mut pending: Option<(&[UnitObject], Vec<ObjectResult>)> = None;
-    for objects in objects.chunks(batch) {
-        let indices: Vec<usize> = objects.iter().map(|&(_, i)| i).collect();
+    let mut pending: Option<(&[Item], Vec<ItemResult>)> = None;
+    for items in items.chunks(batch) {
         let (written, results) = rayon::join(
-            || pending.take().map_or(Ok(()), |(o, r)| state.write_objects(plan, o, r)),
-            || compute(&indices),
+            || pending.take().map_or(Ok(()), |(o, r)| state.write_items(plan, o, r)),
+            || {
+                let new: Vec<usize> = items
+                    .iter()
+                    .map(|item| item.object)
+                    .filter(|i| !setups.contains_key(i))
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .into_iter()
+                    .collect();
+                let made: Vec<_> = new.par_iter().map(|&i| (i, setup(i))).collect();
+                setups.extend(made);
+                let results = compute(items, &setups);
+                for item in items.iter().filter(|item| item.last) {
+                    setups.remove(&item.object);
+                }
+                results
+            },
         );
         written?;
-        pending = Some((objects, results));
+        pending = Some((items, results));
     }
     if let Some((o, r)) = pending.take() {
-        state.write_objects(plan, o, r)?;
+        state.write_items(plan, o, r)?;
     }
+    state.times += setup_times.into_inner().unwrap();
     debug_assert!(state.open.is_none(), "every unit finished");
     progress.finish_and_clear();
     Ok(RunOutput {
@@ -765,9 +831,6 @@ fn publish_manifest(remote: &Remote, staging: &Path, records: &[UnitRecord]) -> 
         .map_err(store_error)
 }
 
-/// A planned object of a unit: (unit, object) indices into the plan.
-type UnitObject = (usize, usize);
-
 /// What the writing side of the run accumulates, in plan order.
 struct RunState<'a> {
     out: &'a Path,
@@ -778,21 +841,23 @@ struct RunState<'a> {
     progress: &'a ProgressBar,
     units_done: usize,
     total_units: usize,
-    poses: usize,
     /// Takes each finished unit to the bucket (an output URL).
     uploader: Option<Uploader>,
     /// The unit being written (its shards open), when a batch ended inside it.
     open: Option<(SplitWriter, UnitRecord)>,
+    /// The object being written, when a batch ended inside it.
+    tally: Option<ObjectTally>,
 }
 
 impl RunState<'_> {
-    /// Writes a batch's objects (`(unit, object)` in plan order, `results` in the same order)
-    /// into their units' shards; a unit whose last object this writes is finished: its shards
-    /// closed, then its record written (and both handed to the uploader).
-    fn write_objects(&mut self, plan: &Plan, objects: &[UnitObject], results: Vec<ObjectResult>) -> anyhow::Result<()> {
-        for (&(u, i), result) in objects.iter().zip(results) {
-            let unit = &plan.job.units[u];
-            // (`write_object` needs `self` whole: the open unit is taken out meanwhile.)
+    /// Writes a batch's items (in plan order, `results` in the same order) into their units'
+    /// shards; an item that ends its object adds the object's entry to its unit's record, and
+    /// a unit whose last object that is is finished: its shards closed, then its record written
+    /// (and both handed to the uploader).
+    fn write_items(&mut self, plan: &Plan, items: &[Item], results: Vec<ItemResult>) -> anyhow::Result<()> {
+        for (item, result) in items.iter().zip(results) {
+            let unit = &plan.job.units[item.unit];
+            // (`write_item` needs `self` whole: the open unit is taken out meanwhile.)
             let (mut writer, mut record) = match self.open.take() {
                 Some(open) => open,
                 None => (
@@ -810,12 +875,12 @@ impl RunState<'_> {
             debug_assert_eq!(record.unit, unit.id, "a unit's objects are consecutive");
             debug_assert_eq!(
                 unit.objects[record.objects.len() + record.skipped_objects.len()],
-                i,
+                item.object,
                 "objects in plan order"
             );
-            self.write_object(&plan.objects[i], result, &mut writer, &mut record)?;
+            self.write_item(&plan.objects[item.object], item, result, &mut writer, &mut record)?;
             if record.objects.len() + record.skipped_objects.len() == unit.objects.len() {
-                self.finish_unit(u, writer, record)?;
+                self.finish_unit(item.unit, writer, record)?;
             } else {
                 self.open = Some((writer, record));
             }
@@ -848,69 +913,76 @@ impl RunState<'_> {
         Ok(())
     }
 
-    fn write_object(
+    fn write_item(
         &mut self,
         p: &Planned,
-        result: ObjectResult,
+        item: &Item,
+        result: ItemResult,
         writer: &mut SplitWriter,
         record: &mut UnitRecord,
     ) -> anyhow::Result<()> {
-        match result {
+        self.progress.inc(item.poses.len() as u64);
+        let tally = match result {
+            // Every item of a skipped object carries the reason: the last one records it.
             Err(reason) => {
-                self.progress
-                    .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
-                record.skipped_objects.push(SkippedObject {
-                    id: p.source.id.clone(),
-                    source: p.rel_source.clone(),
-                    reason,
-                });
+                if item.last {
+                    self.progress
+                        .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
+                    record.skipped_objects.push(SkippedObject {
+                        id: p.source.id.clone(),
+                        source: p.rel_source.clone(),
+                        reason,
+                    });
+                    self.tally = None;
+                }
+                return Ok(());
             }
-            Ok(mut result) => {
+            Ok(chunk) => {
+                let tally = self.tally.get_or_insert_with(ObjectTally::default);
                 let clock = Instant::now();
-                for sample in &result.samples {
+                for sample in &tally.add(chunk) {
                     writer
                         .write(sample)
                         .with_context(|| format!("writing {}", p.source.id))?;
                 }
-                result.times.write = clock.elapsed();
-                self.times += result.times;
-                for (pose, reason) in &result.skipped {
-                    record.skipped_samples.push(SkippedSample {
-                        object: p.source.id.clone(),
-                        pose: *pose,
-                        reason: reason.clone(),
-                    });
+                tally.times.write += clock.elapsed();
+                if !item.last {
+                    return Ok(());
                 }
-                for m in &result.missing_tree_edges {
-                    self.progress.suspend(|| {
-                        eprintln!(
-                            "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
-                            p.source.id,
-                            m.parent_link,
-                            m.child_link,
-                            m.samples,
-                            result.samples.len(),
-                            m.reason
-                        )
-                    });
-                }
-                record.objects.push(ObjectEntry {
-                    id: p.source.id.clone(),
-                    category: p.category.clone(),
-                    source: p.rel_source.clone(),
-                    split: p.split,
-                    parts: p.model.parts.len(),
-                    samples: result.samples.len() as u64,
-                    rejected_draws: result.rejected_draws,
-                    graph_violations: result.graph_violations,
-                    missing_tree_edges: result.missing_tree_edges.clone(),
-                    touching_pairs_at_rest: result.touching_pairs_at_rest,
-                    checked_pairs: result.checked_pairs,
-                    filled_defaults: p.filled_defaults.clone(),
-                });
+                self.tally.take().unwrap()
             }
+        };
+        self.times += tally.times;
+        for (pose, reason) in &tally.skipped {
+            record.skipped_samples.push(SkippedSample {
+                object: p.source.id.clone(),
+                pose: *pose,
+                reason: reason.clone(),
+            });
         }
-        self.progress.inc(self.poses as u64);
+        let missing_tree_edges = tally.missing_tree_edges(&p.model);
+        for m in &missing_tree_edges {
+            self.progress.suspend(|| {
+                eprintln!(
+                    "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
+                    p.source.id, m.parent_link, m.child_link, m.samples, tally.samples, m.reason
+                )
+            });
+        }
+        record.objects.push(ObjectEntry {
+            id: p.source.id.clone(),
+            category: p.category.clone(),
+            source: p.rel_source.clone(),
+            split: p.split,
+            parts: p.model.parts.len(),
+            samples: tally.samples,
+            rejected_draws: tally.rejected_draws,
+            graph_violations: tally.graph_violations,
+            missing_tree_edges,
+            touching_pairs_at_rest: tally.touching_pairs_at_rest,
+            checked_pairs: tally.checked_pairs,
+            filled_defaults: p.filled_defaults.clone(),
+        });
         Ok(())
     }
 }

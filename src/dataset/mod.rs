@@ -287,54 +287,182 @@ pub fn catalog_object_samples(
         source: "x/mobility.urdf",
         split: Split::Train,
     };
-    let samples = object_samples(&model, &geometry, &info, opts, Cloud::Clean).samples;
+    let samples = object_samples(&model, geometry, &info, opts, Cloud::Clean).samples;
     (model, samples)
 }
 
-/// Every pose of one object: pose draws with interpenetration re-draws (shared by clean and
-/// noisy data, so both pair up), then the cloud, the part graph and the record.
+/// What every pose of one object shares, set up once however its poses are split into work
+/// items: the posed meshes' source, the collision structures, the part graph's threshold.
+pub struct ObjectSetup {
+    pub geometry: ObjectGeometry,
+    checker: CollisionChecker,
+    threshold_m: f64,
+    motions: Vec<Motion>,
+    object_key: u64,
+    link_names: std::sync::Arc<[String]>,
+    link_parents: std::sync::Arc<[Option<usize>]>,
+    /// Time the collision structures took (thread time).
+    pub collision_setup: std::time::Duration,
+}
+
+impl ObjectSetup {
+    pub fn new(model: &KinematicModel, geometry: ObjectGeometry, id: &str, opts: &SampleOptions) -> Self {
+        let clock = std::time::Instant::now();
+        let checker = CollisionChecker::new(&geometry, model, opts.penetration_tolerance_rel);
+        let collision_setup = clock.elapsed();
+        // Relative to the object's size, but never below twice the mean point spacing: sparse
+        // clouds (few --points) would otherwise split touching parts apart.
+        let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
+        let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
+        Self {
+            checker,
+            threshold_m,
+            motions: model.parts.iter().map(|p| p.motion).collect(),
+            object_key: hash_str(id),
+            link_names: model.links.iter().map(|l| l.name.clone()).collect(),
+            link_parents: model
+                .links
+                .iter()
+                .map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0))
+                .collect(),
+            geometry,
+            collision_setup,
+        }
+    }
+}
+
+/// The samples of a range of one object's poses, with the range's per-pose trouble.
+#[derive(Debug, Default)]
+pub struct PoseSamples {
+    pub samples: Vec<Sample>,
+    /// (pose index, reason) of poses that produced no sample.
+    pub skipped: Vec<(u32, String)>,
+    pub rejected_draws: u64,
+    pub graph_violations: u64,
+    /// (parent, child) -> (samples missing it, closest approach of their points over them).
+    missing: BTreeMap<(u16, u16), (u32, Option<f64>)>,
+    pub times: StageTimes,
+    /// The object's part graph threshold (m) and collision pair counts, from its set-up.
+    pub threshold_m: f64,
+    pub touching_pairs_at_rest: usize,
+    pub checked_pairs: usize,
+}
+
+/// An object's totals over its pose ranges, added in pose order: what its entry in the unit
+/// record holds. The samples themselves go on to the writer range by range.
+#[derive(Debug, Default)]
+pub struct ObjectTally {
+    pub samples: u64,
+    pub skipped: Vec<(u32, String)>,
+    pub rejected_draws: u64,
+    pub graph_violations: u64,
+    missing: BTreeMap<(u16, u16), (u32, Option<f64>)>,
+    pub times: StageTimes,
+    pub threshold_m: f64,
+    pub touching_pairs_at_rest: usize,
+    pub checked_pairs: usize,
+}
+
+impl ObjectTally {
+    /// Adds a pose range's counts; returns its samples.
+    pub fn add(&mut self, chunk: PoseSamples) -> Vec<Sample> {
+        self.samples += chunk.samples.len() as u64;
+        self.skipped.extend(chunk.skipped);
+        self.rejected_draws += chunk.rejected_draws;
+        self.graph_violations += chunk.graph_violations;
+        for (edge, (samples, gap_m)) in chunk.missing {
+            let entry = self.missing.entry(edge).or_insert((0, None));
+            entry.0 += samples;
+            entry.1 = match (entry.1, gap_m) {
+                (Some(x), Some(y)) => Some(x.min(y)),
+                (x, y) => x.or(y),
+            };
+        }
+        self.times += chunk.times;
+        self.threshold_m = chunk.threshold_m;
+        self.touching_pairs_at_rest = chunk.touching_pairs_at_rest;
+        self.checked_pairs = chunk.checked_pairs;
+        chunk.samples
+    }
+
+    /// Every ground-truth tree edge missing from some sample's part graph, explained.
+    pub fn missing_tree_edges(&self, model: &KinematicModel) -> Vec<MissingTreeEdge> {
+        let name = |p: u16| model.links[model.parts[p as usize].frame_link().0].name.clone();
+        self.missing
+            .iter()
+            .map(|(&(parent, child), &(samples, gap_m))| MissingTreeEdge {
+                parent,
+                child,
+                parent_link: name(parent),
+                child_link: name(child),
+                samples,
+                reason: match gap_m {
+                    None => "one of the two parts has no point in the cloud".into(),
+                    Some(gap) => format!(
+                        "their closest points are {:.1} mm apart, over the {:.1} mm proximity threshold",
+                        gap * 1e3,
+                        self.threshold_m * 1e3
+                    ),
+                },
+                closest_gap_m: gap_m,
+            })
+            .collect()
+    }
+}
+
+/// Every pose of one object: `ObjectSetup`, `pose_samples` over all poses, and the tally.
 pub fn object_samples(
     model: &KinematicModel,
-    geometry: &ObjectGeometry,
+    geometry: ObjectGeometry,
     info: &ObjectInfo,
     opts: &SampleOptions,
-    mut cloud_kind: Cloud,
+    cloud: Cloud,
 ) -> ObjectSamples {
-    let clock = std::time::Instant::now();
-    let checker = CollisionChecker::new(geometry, model, opts.penetration_tolerance_rel);
-    let mut times = StageTimes {
-        collision_setup: clock.elapsed(),
+    let setup = ObjectSetup::new(model, geometry, info.id, opts);
+    let mut tally = ObjectTally::default();
+    let samples = tally.add(pose_samples(model, &setup, info, opts, 0..opts.poses as u32, cloud));
+    tally.times.collision_setup = setup.collision_setup;
+    ObjectSamples {
+        samples,
+        missing_tree_edges: tally.missing_tree_edges(model),
+        skipped: tally.skipped,
+        rejected_draws: tally.rejected_draws,
+        graph_violations: tally.graph_violations,
+        touching_pairs_at_rest: tally.touching_pairs_at_rest,
+        checked_pairs: tally.checked_pairs,
+        times: tally.times,
+    }
+}
+
+/// Poses `poses` of one object: pose draws with interpenetration re-draws (shared by clean and
+/// noisy data, so both pair up), then the cloud, the part graph and the record. Every pose is
+/// seeded on its own (object, pose, draw), so the samples of a pose are the same whatever
+/// range it is computed in.
+pub fn pose_samples(
+    model: &KinematicModel,
+    setup: &ObjectSetup,
+    info: &ObjectInfo,
+    opts: &SampleOptions,
+    poses: std::ops::Range<u32>,
+    mut cloud_kind: Cloud,
+) -> PoseSamples {
+    let mut times = StageTimes::default();
+    let mut out = PoseSamples {
+        threshold_m: setup.threshold_m,
+        touching_pairs_at_rest: setup.checker.touching_at_rest,
+        checked_pairs: setup.checker.checked_pairs(),
         ..Default::default()
     };
-    let motions: Vec<Motion> = model.parts.iter().map(|p| p.motion).collect();
-    // Relative to the object's size, but never below twice the mean point spacing: sparse
-    // clouds (few --points) would otherwise split touching parts apart.
-    let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
-    let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
-    let object_key = hash_str(info.id);
-    let link_names: std::sync::Arc<[String]> = model.links.iter().map(|l| l.name.clone()).collect();
-    let link_parents: std::sync::Arc<[Option<usize>]> = model
-        .links
-        .iter()
-        .map(|l| l.parent_joint.map(|j| model.joints[j.0].parent.0))
-        .collect();
-    let mut out = ObjectSamples {
-        touching_pairs_at_rest: checker.touching_at_rest,
-        checked_pairs: checker.checked_pairs(),
-        ..Default::default()
-    };
-    // (parent, child) -> (samples missing it, closest approach of their points over them).
-    let mut missing: BTreeMap<(u16, u16), (u32, Option<f64>)> = BTreeMap::new();
-    for pose in 0..opts.poses as u64 {
+    for pose in poses.start as u64..poses.end as u64 {
         let clock = std::time::Instant::now();
         let mut accepted = None;
         let mut rejected = 0u32;
         let mut culprits: BTreeMap<(usize, usize), usize> = BTreeMap::new();
         for draw in 0..opts.max_draws as u64 {
-            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[object_key, pose, draw]));
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[setup.object_key, pose, draw]));
             let q = sample_joint_values(model, &mut rng);
             let world_from_link = model.forward(&q);
-            if let Some(pair) = checker.collision(&model.part_poses(&world_from_link)) {
+            if let Some(pair) = setup.checker.collision(&model.part_poses(&world_from_link)) {
                 rejected += 1;
                 *culprits.entry(pair).or_default() += 1;
                 continue;
@@ -364,15 +492,15 @@ pub fn object_samples(
         };
         let clock = std::time::Instant::now();
         let world_from_part = model.part_poses(&world_from_link);
-        let sample_seed = derive_seed(opts.seed, &[object_key, pose, u64::MAX]);
+        let sample_seed = derive_seed(opts.seed, &[setup.object_key, pose, u64::MAX]);
         let mut saved = Vec::new();
         let (cloud, floor, noisy_info) = match &mut cloud_kind {
             Cloud::Clean => {
                 let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
                 let (cloud, floor) = sample_surface(
-                    geometry,
+                    &setup.geometry,
                     &world_from_part,
-                    &motions,
+                    &setup.motions,
                     opts.points,
                     opts.min_part_points,
                     &mut rng,
@@ -384,9 +512,9 @@ pub fn object_samples(
                 renderer,
                 save_depth,
             } => {
-                let motion_codes: Vec<u8> = motions.iter().map(|m| *m as u8).collect();
+                let motion_codes: Vec<u8> = setup.motions.iter().map(|m| *m as u8).collect();
                 match noisy::scan_pose(
-                    geometry,
+                    &setup.geometry,
                     &world_from_part,
                     &motion_codes,
                     opts.points,
@@ -425,13 +553,13 @@ pub fn object_samples(
         let pairs = graph::connect_components(
             &cloud,
             model.parts.len(),
-            &graph::proximity_pairs(&cloud, model.parts.len(), threshold_m),
+            &graph::proximity_pairs(&cloud, model.parts.len(), setup.threshold_m),
         );
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
         out.graph_violations += violations as u64;
         for (parent, child) in graph::missing_tree_edges(&pairs, &tree) {
             let gap_m = graph::part_gap_m(&cloud, parent, child);
-            let entry = missing.entry((parent, child)).or_insert((0, None));
+            let entry = out.missing.entry((parent, child)).or_insert((0, None));
             entry.0 += 1;
             entry.1 = match (entry.1, gap_m) {
                 (Some(x), Some(y)) => Some(x.min(y)),
@@ -447,9 +575,9 @@ pub fn object_samples(
             &q,
             &world_from_link,
             &cloud,
-            geometry.rest_diagonal_m,
+            setup.geometry.rest_diagonal_m,
             graph_edges,
-            threshold_m,
+            setup.threshold_m,
             violations as u32,
             rejected,
         );
@@ -462,32 +590,12 @@ pub fn object_samples(
             record,
             cloud,
             world_from_link,
-            link_names: link_names.clone(),
-            link_parents: link_parents.clone(),
+            link_names: setup.link_names.clone(),
+            link_parents: setup.link_parents.clone(),
             views: saved,
         });
         times.records += clock.elapsed();
     }
-    let name = |p: u16| model.links[model.parts[p as usize].frame_link().0].name.clone();
-    out.missing_tree_edges = missing
-        .into_iter()
-        .map(|((parent, child), (samples, gap_m))| MissingTreeEdge {
-            parent,
-            child,
-            parent_link: name(parent),
-            child_link: name(child),
-            samples,
-            reason: match gap_m {
-                None => "one of the two parts has no point in the cloud".into(),
-                Some(gap) => format!(
-                    "their closest points are {:.1} mm apart, over the {:.1} mm proximity threshold",
-                    gap * 1e3,
-                    threshold_m * 1e3
-                ),
-            },
-            closest_gap_m: gap_m,
-        })
-        .collect();
     out.times = times;
     out
 }
@@ -621,5 +729,54 @@ mod tests {
             a,
             "a different seed should move some object"
         );
+    }
+
+    // A pose's sample is the same whatever range of poses it is computed in (generate splits
+    // an object's poses into work items), and the tallies of the ranges add up to the whole.
+    #[test]
+    fn pose_ranges_give_the_samples_of_the_whole_object() {
+        let tmp = tempfile::tempdir().unwrap();
+        let catalog = crate::catalog::CatalogOptions {
+            objects: 2,
+            seed: 4,
+            ..Default::default()
+        };
+        let root = crate::catalog::write_catalog(tmp.path(), &catalog).unwrap().root;
+        let obj = &crate::urdf::object::discover(&root).unwrap()[0];
+        let model =
+            KinematicModel::from_urdf(&crate::urdf::read_file(&obj.urdf, &Default::default()).unwrap()).unwrap();
+        let load =
+            || crate::scene::load_geometry(&model, std::slice::from_ref(&obj.root), &Default::default()).unwrap();
+        let info = ObjectInfo {
+            id: &obj.id,
+            category: "StorageFurniture",
+            source: "x/mobility.urdf",
+            split: Split::Train,
+        };
+        let opts = SampleOptions {
+            poses: 5,
+            points: 1500,
+            ..Default::default()
+        };
+        let whole = object_samples(&model, load(), &info, &opts, Cloud::Clean);
+        assert_eq!(whole.samples.len(), 5);
+        let setup = ObjectSetup::new(&model, load(), &obj.id, &opts);
+        let mut tally = ObjectTally::default();
+        let mut samples = Vec::new();
+        for poses in [0..2, 2..3, 3..5] {
+            samples.extend(tally.add(pose_samples(&model, &setup, &info, &opts, poses, Cloud::Clean)));
+        }
+        assert_eq!(samples.len(), whole.samples.len());
+        for (a, b) in samples.iter().zip(&whole.samples) {
+            assert_eq!(a.record, b.record);
+            assert_eq!(a.cloud.points, b.cloud.points);
+            assert_eq!(a.cloud.part, b.cloud.part);
+        }
+        assert_eq!(tally.samples, 5);
+        assert_eq!(tally.rejected_draws, whole.rejected_draws);
+        assert_eq!(tally.graph_violations, whole.graph_violations);
+        assert_eq!(tally.skipped, whole.skipped);
+        assert_eq!(tally.missing_tree_edges(&model), whole.missing_tree_edges);
+        assert_eq!(tally.checked_pairs, whole.checked_pairs);
     }
 }
