@@ -226,6 +226,11 @@ pub struct GenerateArgs {
     /// [default: StorageFurniture,Lamp,Chair]
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
+    /// How the catalog builds storage furniture: method (a grid of cells, the measured tables),
+    /// kitchen (the real corpus's proportions: one or two large doors, shallow drawers) or
+    /// mixed (half each) [default: method]
+    #[arg(long, value_name = "STYLE")]
+    pub storage_style: Option<crate::catalog::StorageStyle>,
     /// Write simulated multi-view depth scans (data type noisy) instead of clean samples
     #[arg(long)]
     pub noisy: bool,

@@ -17,6 +17,7 @@ pub struct JobSpec {
     pub input: Option<Vec<PathBuf>>,
     pub out: Option<PathBuf>,
     pub categories: Option<Vec<String>>,
+    pub storage_style: Option<crate::catalog::StorageStyle>,
     pub objects: Option<usize>,
     pub poses: Option<usize>,
     pub points: Option<usize>,
@@ -63,6 +64,9 @@ pub struct GenerateConfig {
     #[serde(skip)]
     pub remote: Option<crate::store::RemoteUrl>,
     pub categories: Vec<String>,
+    /// Recorded only when not the default, so earlier manifests are what they were.
+    #[serde(skip_serializing_if = "crate::catalog::StorageStyle::is_default")]
+    pub storage_style: crate::catalog::StorageStyle,
     pub objects: Option<usize>,
     pub poses: usize,
     pub points: usize,
@@ -130,6 +134,7 @@ impl GenerateConfig {
                     .map(|s| s.to_string())
                     .collect()
             })),
+            storage_style: args.storage_style.or(job.storage_style).unwrap_or_default(),
             objects: args.objects.or(job.objects),
             poses: args.poses.or(job.poses).unwrap_or(18),
             points: args.points.or(job.points).unwrap_or(10_000),

@@ -97,7 +97,9 @@ pub(super) fn grip_mesh(m: &mut Mesh, grip: Grip, x: f64, z: f64, y_face: f64, l
 
 /// A door `ft` thick closing `opening` just in front of the plane y = `front`, hinged on
 /// `hinge` and opening up to `upper` rad, with its grip on the edge away from the hinge.
-/// Returns the door's link and its pivot (the link's origin, body coordinates).
+/// Returns the door's link and its pivot (the link's origin, body coordinates). The hinge
+/// line is on the door's back face: past about 100 degrees the door's edge would meet the
+/// body's side, so a door opening wider is hinged on its front face (`wide_door`).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn door(
     o: &mut Object,
@@ -109,9 +111,39 @@ pub(super) fn door(
     upper: f64,
     grip: Grip,
 ) -> (String, [f64; 3]) {
+    door_hinged_at(o, parent, opening, front, ft, hinge, upper, grip, front - GAP)
+}
+
+/// A door as `door`, hinged on the line of its front face so that it swings clear of the
+/// body up to a half turn (kitchen units' doors open to 180 degrees).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn wide_door(
+    o: &mut Object,
+    parent: (&str, [f64; 3]),
+    opening: Opening,
+    front: f64,
+    ft: f64,
+    hinge: Hinge,
+    upper: f64,
+    grip: Grip,
+) -> (String, [f64; 3]) {
+    door_hinged_at(o, parent, opening, front, ft, hinge, upper, grip, front - GAP - ft)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn door_hinged_at(
+    o: &mut Object,
+    parent: (&str, [f64; 3]),
+    opening: Opening,
+    front: f64,
+    ft: f64,
+    hinge: Hinge,
+    upper: f64,
+    grip: Grip,
+    pivot_y: f64,
+) -> (String, [f64; 3]) {
     let Opening { x0, x1, z0, z1 } = opening;
     let (xc, zc) = (opening.xc(), opening.zc());
-    let pivot_y = front - GAP;
     let (pivot, axis) = match hinge {
         Hinge::Left => ([x0 + GAP, pivot_y, zc], [0.0, 0.0, -1.0]),
         Hinge::Right => ([x1 - GAP, pivot_y, zc], [0.0, 0.0, 1.0]),

@@ -6,7 +6,9 @@
 //!
 //! - StorageFurniture: a body with an R x C grid of cells, each a drawer (prismatic), a door
 //!   (revolute, hinged left, right, top or bottom) or open; handles are separate links fixed to
-//!   their drawer or door; some doors carry a nested rotating knob.
+//!   their drawer or door; some doors carry a nested rotating knob. `StorageStyle::Kitchen`
+//!   builds it with the corpus's proportions instead (`cabinets`: one or two large doors,
+//!   shallow drawers), `Mixed` half of each.
 //! - Lamp: a base, optionally a swivelling turret (continuous), 1 to 4 chained revolute arms,
 //!   optionally a prismatic telescoping sleeve, and a head that rotates.
 //! - Chair: a base (star with optional swivel casters, or four legs), a seat that lifts
@@ -22,6 +24,7 @@
 //! object's front faces -y, lengths are metres.
 
 mod appliances;
+mod cabinets;
 mod fronts;
 mod household;
 
@@ -97,6 +100,26 @@ pub fn parse_categories(list: &[String]) -> Result<Vec<String>, String> {
     Ok(out)
 }
 
+/// How the catalog builds storage furniture (`generate --storage-style`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum StorageStyle {
+    /// The method's generator: a grid of cells, each a drawer, a door or open (ids
+    /// `storage-N`; the measured tables of the three-category catalog use it).
+    #[default]
+    Method,
+    /// Kitchen units with the PartNet-Mobility corpus's proportions (ids `cabinet-N`).
+    Kitchen,
+    /// Each storage object either, by a seeded coin per object.
+    Mixed,
+}
+
+impl StorageStyle {
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// Options of the catalog. Every field documents its default.
 #[derive(Debug, Clone)]
 pub struct CatalogOptions {
@@ -106,6 +129,8 @@ pub struct CatalogOptions {
     pub seed: u64,
     /// Categories to build, names of `CATEGORIES`. Default: `DEFAULT_CATEGORIES`.
     pub categories: Vec<String>,
+    /// How storage furniture is built. Default: `StorageStyle::Method`.
+    pub storage_style: StorageStyle,
 }
 
 impl Default for CatalogOptions {
@@ -114,6 +139,7 @@ impl Default for CatalogOptions {
             objects: 30,
             seed: 0,
             categories: DEFAULT_CATEGORIES.iter().map(|s| s.to_string()).collect(),
+            storage_style: StorageStyle::Method,
         }
     }
 }
@@ -134,7 +160,17 @@ pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result
     for i in 0..opts.objects {
         let category = opts.categories[i % opts.categories.len()].as_str();
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[hash_str("catalog"), i as u64]));
+        let kitchen = category == "StorageFurniture"
+            && match opts.storage_style {
+                StorageStyle::Method => false,
+                StorageStyle::Kitchen => true,
+                StorageStyle::Mixed => {
+                    ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, &[hash_str("storage-style"), i as u64]))
+                        .random_bool(0.5)
+                }
+            };
         let object = match category {
+            "StorageFurniture" if kitchen => cabinets::kitchen_cabinet(&mut rng),
             "StorageFurniture" => storage(&mut rng),
             "Lamp" => lamp(&mut rng),
             "Chair" => chair(&mut rng),
@@ -158,11 +194,16 @@ pub fn write_catalog(cache_dir: &Path, opts: &CatalogOptions) -> std::io::Result
                 ))
             }
         };
-        let short = CATEGORIES
-            .iter()
-            .find(|(name, _)| *name == category)
-            .map(|(_, s)| *s)
-            .unwrap();
+        // A kitchen unit has its own ids: the cache folder is shared by every style.
+        let short = if kitchen {
+            "cabinet"
+        } else {
+            CATEGORIES
+                .iter()
+                .find(|(name, _)| *name == category)
+                .map(|(_, s)| *s)
+                .unwrap()
+        };
         let id = format!("{short}-{i:05}");
         object.write(&root.join(&id), &id, category)?;
         objects.push(root.join(&id));
@@ -926,6 +967,7 @@ mod tests {
                 objects: per * categories.len(),
                 seed: 3,
                 categories: categories.clone(),
+                ..Default::default()
             },
         )
         .unwrap();
@@ -1004,6 +1046,65 @@ mod tests {
         assert!(parse_categories(&["Oven".into(), "Fridge".into()])
             .unwrap_err()
             .contains("'Fridge'"));
+    }
+
+    // Kitchen-style storage furniture has the corpus's structure (scripts/structure_table.py:
+    // 2.9 parts an object, 2 to 5, 81 % of moving parts rotating, one level) and ingests;
+    // mixed builds both styles, each under its own ids.
+    #[test]
+    fn kitchen_cabinets_have_the_structure_of_the_corpus_storage_furniture() {
+        let tmp = tempfile::tempdir().unwrap();
+        let opts = |style, objects| CatalogOptions {
+            objects,
+            seed: 11,
+            categories: vec!["StorageFurniture".into()],
+            storage_style: style,
+        };
+        let written = write_catalog(tmp.path(), &opts(StorageStyle::Kitchen, 60)).unwrap();
+        let (mut parts, mut rotating, mut moving) = (Vec::new(), 0usize, 0usize);
+        for dir in &written.objects {
+            assert!(dir.file_name().unwrap().to_string_lossy().starts_with("cabinet-"));
+            let urdf_path = dir.join("mobility.urdf");
+            let urdf = crate::urdf::read_file(&urdf_path, &Default::default()).unwrap();
+            assert_eq!(crate::urdf::object::category(&urdf_path), "StorageFurniture");
+            let model = KinematicModel::from_urdf(&urdf).unwrap();
+            parts.push(model.parts.len());
+            for p in &model.parts {
+                if let Some(parent) = p.parent {
+                    assert!(
+                        model.parts[parent.0].parent.is_none(),
+                        "{}: a second level",
+                        dir.display()
+                    );
+                    moving += 1;
+                    rotating += usize::from(p.motion == Motion::Rotating);
+                    assert!(matches!(p.motion, Motion::Rotating | Motion::Translating));
+                }
+            }
+        }
+        assert!(parts.iter().all(|n| (2..=5).contains(n)), "{parts:?}");
+        let mean = parts.iter().sum::<usize>() as f64 / parts.len() as f64;
+        assert!((2.4..=3.4).contains(&mean), "parts per object {mean}");
+        let share = rotating as f64 / moving as f64;
+        assert!((0.7..=0.92).contains(&share), "rotating share {share}");
+        let mixed = write_catalog(tmp.path(), &opts(StorageStyle::Mixed, 20)).unwrap();
+        let kitchen = mixed
+            .objects
+            .iter()
+            .filter(|d| d.file_name().unwrap().to_string_lossy().starts_with("cabinet-"))
+            .count();
+        assert!((4..=16).contains(&kitchen), "{kitchen} of 20 kitchen units");
+        // The method's objects of a mixed catalog are the method catalog's objects of the same
+        // index, byte for byte.
+        let method = write_catalog(&tmp.path().join("m"), &opts(StorageStyle::Method, 20)).unwrap();
+        for (a, b) in mixed.objects.iter().zip(&method.objects) {
+            if a.file_name() == b.file_name() {
+                assert_eq!(
+                    std::fs::read(a.join("mobility.urdf")).unwrap(),
+                    std::fs::read(b.join("mobility.urdf")).unwrap()
+                );
+            }
+        }
     }
 
     // Every catalog object ingests through the real path, and the catalog covers all four

@@ -370,6 +370,7 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
             objects: config.objects.unwrap_or(DEFAULT_CATALOG_OBJECTS),
             seed: config.seed,
             categories: config.categories.clone(),
+            storage_style: config.storage_style,
         };
         let written = write_catalog(&config.cache, &opts)
             .with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
