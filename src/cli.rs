@@ -315,6 +315,11 @@ pub struct EvalArgs {
     /// points (the method's multi-view consensus; 1: one draw, as before)
     #[arg(long, value_name = "K", default_value_t = crate::learn::seg::CONSENSUS_DRAWS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub consensus: u32,
+    /// Turn every test sample about the object frame's z axis (up) by DEG degrees first, points
+    /// and ground truth alike: the object seen at another heading, as a user's scan may be
+    /// [default: 0]
+    #[arg(long, value_name = "DEG", default_value_t = 0.0, allow_negative_numbers = true)]
+    pub turn_deg: f64,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

@@ -40,6 +40,9 @@ pub struct EvalReport {
     pub split: String,
     /// Draws of each cloud's points segmented and merged by consensus (`--consensus`).
     pub consensus_draws: u32,
+    /// Every sample was turned about z by this many degrees first (`--turn-deg`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub turn_deg: f64,
     /// Graph network on ground-truth segmentation.
     pub gt_segmentation: BTreeMap<String, StructureRow>,
     /// Segmentation mAP at IoU 0.5 per category (absent with --gt-segmentation or without a
@@ -69,6 +72,10 @@ type FurtherDraw = (Vec<[f32; 3]>, Vec<usize>);
 
 /// Samples evaluated at a time: what eval holds, whatever the size of the split.
 const BLOCK: usize = 128;
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
 
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     use burn::data::dataset::Dataset;
@@ -110,7 +117,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let mut data_type: Option<String> = None;
     let indices: Vec<usize> = (0..data.len()).collect();
     for block in indices.chunks(BLOCK) {
-        let samples = block.iter().map(|&i| data.get(i)).collect::<Result<Vec<_>, _>>()?;
+        let mut samples = block.iter().map(|&i| data.get(i)).collect::<Result<Vec<_>, _>>()?;
+        if args.turn_deg != 0.0 {
+            for sample in &mut samples {
+                crate::learn::data::turn_about_z(sample, args.turn_deg.to_radians());
+            }
+        }
         for sample in &samples {
             if data_type.is_none() {
                 check_data_type(&sample.record.data_type, args)?;
@@ -181,6 +193,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         data_type: data_type.clone(),
         split: format!("{split:?}").to_lowercase(),
         consensus_draws: args.consensus,
+        turn_deg: args.turn_deg,
         gt_segmentation: gt.rows(&data_type, true),
         segmentation: None,
         predicted_segmentation: None,

@@ -184,6 +184,26 @@ pub fn epoch_order(len: usize, seed: u64, key: &[u64], epoch: usize) -> Vec<usiz
     order
 }
 
+/// Turns a stored sample about the object frame's z axis (up) by `angle_rad`: its points and
+/// every part's and joint's axis and origin, so that it is the same object seen standing at
+/// another heading (`eval --turn-deg`). Labels, tree and graph are unchanged.
+pub fn turn_about_z(sample: &mut crate::shard::reader::StoredSample, angle_rad: f64) {
+    let (sin, cos) = angle_rad.sin_cos();
+    let turn = |v: [f64; 3]| [cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]];
+    let (sin32, cos32) = (sin as f32, cos as f32);
+    for p in &mut sample.cloud.points {
+        *p = [cos32 * p[0] - sin32 * p[1], sin32 * p[0] + cos32 * p[1], p[2]];
+    }
+    for part in &mut sample.record.parts {
+        part.axis = part.axis.map(turn);
+        part.origin = part.origin.map(turn);
+        for joint in &mut part.joints {
+            joint.axis = turn(joint.axis);
+            joint.origin = turn(joint.origin);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -212,6 +212,31 @@ mod tests {
         }
     }
 
+    // `eval --turn-deg`: a quarter turn about z takes x to y for points, axes and origins alike
+    // and leaves z, labels and the tree; four of them give the sample back.
+    #[test]
+    fn turning_a_sample_about_z_turns_its_points_and_joints() {
+        let mut s = sample();
+        s.record.parts[2].axis = Some([1.0, 0.0, 0.0]);
+        s.record.parts[2].origin = Some([1.0, 0.0, 0.5]);
+        let original = s.clone();
+        crate::learn::data::turn_about_z(&mut s, std::f64::consts::FRAC_PI_2);
+        let near = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9);
+        assert!(near(s.record.parts[2].axis.unwrap(), [0.0, 1.0, 0.0]));
+        assert!(near(s.record.parts[2].origin.unwrap(), [0.0, 1.0, 0.5]));
+        let p = s.cloud.points[10];
+        assert!((p[0] - 0.0).abs() < 1e-6 && (p[1] - 1.0).abs() < 1e-6, "{p:?}");
+        assert_eq!(s.cloud.part, original.cloud.part);
+        assert_eq!(s.record.tree_edges, original.record.tree_edges);
+        for _ in 0..3 {
+            crate::learn::data::turn_about_z(&mut s, std::f64::consts::FRAC_PI_2);
+        }
+        for (a, b) in s.cloud.points.iter().zip(&original.cloud.points) {
+            assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5), "{a:?} {b:?}");
+        }
+        assert!(near(s.record.parts[2].axis.unwrap(), [1.0, 0.0, 0.0]));
+    }
+
     /// Parts 0 -> 1 -> 2 and 0 -> 3; part 1 has no points.
     fn sample() -> StoredSample {
         let mut cloud = LabelledCloud::default();
