@@ -434,6 +434,24 @@ fn every_compression_holds_the_same_samples() {
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
 }
 
+/// Peak RSS (KiB, getrusage of the child through tests/oracle/peak_rss.py) of one catalog
+/// `generate` run with `args`, writing to `out`.
+fn generate_peak_rss_kib(cache: &Path, out: &Path, args: &[&str]) -> u64 {
+    let run = std::process::Command::new("python3")
+        .arg(repo_root().join("tests/oracle/peak_rss.py"))
+        .arg(khfarm_bin())
+        .arg("generate")
+        .args(args)
+        .arg("--cache")
+        .arg(cache)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert_success(&run, "generate");
+    String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+}
+
 // Memory is flat in the number of objects: the run holds two batches of a few objects' samples
 // (never a whole work unit, whose size is --shard-samples), so ten times the objects, whose
 // units fill up, adds only the plan's parsed models and the records (a few KiB an object).
@@ -442,20 +460,18 @@ fn every_compression_holds_the_same_samples() {
 fn peak_memory_is_flat_in_the_number_of_objects() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
-    let peak = |objects: &str, out: &str| -> u64 {
-        let out = tmp.path().join(out);
-        let run = std::process::Command::new("python3")
-            .arg(repo_root().join("tests/oracle/peak_rss.py"))
-            .arg(khfarm_bin())
-            .args(["generate", "--objects", objects, "--poses", "4", "--points", "4000"])
-            .args(["--threads", "2", "--cache"])
-            .arg(&cache)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert_success(&run, "generate");
-        String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+    let peak = |objects: &str, out: &str| {
+        let args = [
+            "--objects",
+            objects,
+            "--poses",
+            "4",
+            "--points",
+            "4000",
+            "--threads",
+            "2",
+        ];
+        generate_peak_rss_kib(&cache, &tmp.path().join(out), &args)
     };
     let (small, large) = (peak("10", "a"), peak("100", "b"));
     eprintln!("peak RSS: {small} KiB for 10 objects, {large} KiB for 100");
@@ -474,20 +490,18 @@ fn peak_memory_is_flat_in_the_number_of_objects() {
 fn peak_memory_is_flat_in_the_number_of_poses() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
-    let peak = |poses: &str, out: &str| -> u64 {
-        let out = tmp.path().join(out);
-        let run = std::process::Command::new("python3")
-            .arg(repo_root().join("tests/oracle/peak_rss.py"))
-            .arg(khfarm_bin())
-            .args(["generate", "--objects", "3", "--poses", poses, "--points", "40000"])
-            .args(["--threads", "1", "--cache"])
-            .arg(&cache)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert_success(&run, "generate");
-        String::from_utf8_lossy(&run.stdout).trim().parse().unwrap()
+    let peak = |poses: &str, out: &str| {
+        let args = [
+            "--objects",
+            "3",
+            "--poses",
+            poses,
+            "--points",
+            "40000",
+            "--threads",
+            "1",
+        ];
+        generate_peak_rss_kib(&cache, &tmp.path().join(out), &args)
     };
     let (small, large) = (peak("4", "a"), peak("40", "b"));
     eprintln!("peak RSS: {small} KiB for 4 poses, {large} KiB for 40");

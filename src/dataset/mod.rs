@@ -331,10 +331,18 @@ impl ObjectSetup {
     }
 }
 
-/// The samples of a range of one object's poses, with the range's per-pose trouble.
+/// The samples of a range of one object's poses and the range's tally.
 #[derive(Debug, Default)]
 pub struct PoseSamples {
     pub samples: Vec<Sample>,
+    pub tally: ObjectTally,
+}
+
+/// Counts and per-pose trouble over some of an object's poses (one range, or all its ranges
+/// added in pose order): what its entry in the unit record holds.
+#[derive(Debug, Default)]
+pub struct ObjectTally {
+    pub samples: u64,
     /// (pose index, reason) of poses that produced no sample.
     pub skipped: Vec<(u32, String)>,
     pub rejected_draws: u64,
@@ -348,41 +356,33 @@ pub struct PoseSamples {
     pub checked_pairs: usize,
 }
 
-/// An object's totals over its pose ranges, added in pose order: what its entry in the unit
-/// record holds. The samples themselves go on to the writer range by range.
-#[derive(Debug, Default)]
-pub struct ObjectTally {
-    pub samples: u64,
-    pub skipped: Vec<(u32, String)>,
-    pub rejected_draws: u64,
-    pub graph_violations: u64,
-    missing: BTreeMap<(u16, u16), (u32, Option<f64>)>,
-    pub times: StageTimes,
-    pub threshold_m: f64,
-    pub touching_pairs_at_rest: usize,
-    pub checked_pairs: usize,
-}
-
 impl ObjectTally {
-    /// Adds a pose range's counts; returns its samples.
+    /// Adds a pose range's tally; returns its samples (they go on to the writer range by range).
     pub fn add(&mut self, chunk: PoseSamples) -> Vec<Sample> {
-        self.samples += chunk.samples.len() as u64;
-        self.skipped.extend(chunk.skipped);
-        self.rejected_draws += chunk.rejected_draws;
-        self.graph_violations += chunk.graph_violations;
-        for (edge, (samples, gap_m)) in chunk.missing {
-            let entry = self.missing.entry(edge).or_insert((0, None));
-            entry.0 += samples;
-            entry.1 = match (entry.1, gap_m) {
-                (Some(x), Some(y)) => Some(x.min(y)),
-                (x, y) => x.or(y),
-            };
+        let t = chunk.tally;
+        self.samples += t.samples;
+        self.skipped.extend(t.skipped);
+        self.rejected_draws += t.rejected_draws;
+        self.graph_violations += t.graph_violations;
+        for (edge, (samples, gap_m)) in t.missing {
+            self.note_missing(edge, samples, gap_m);
         }
-        self.times += chunk.times;
-        self.threshold_m = chunk.threshold_m;
-        self.touching_pairs_at_rest = chunk.touching_pairs_at_rest;
-        self.checked_pairs = chunk.checked_pairs;
+        self.times += t.times;
+        self.threshold_m = t.threshold_m;
+        self.touching_pairs_at_rest = t.touching_pairs_at_rest;
+        self.checked_pairs = t.checked_pairs;
         chunk.samples
+    }
+
+    /// Tree edge `edge` missing from `samples` more part graphs, its parts' points `gap_m` apart
+    /// at the closest (None: a part had no point).
+    fn note_missing(&mut self, edge: (u16, u16), samples: u32, gap_m: Option<f64>) {
+        let entry = self.missing.entry(edge).or_insert((0, None));
+        entry.0 += samples;
+        entry.1 = match (entry.1, gap_m) {
+            (Some(x), Some(y)) => Some(x.min(y)),
+            (x, y) => x.or(y),
+        };
     }
 
     /// Every ground-truth tree edge missing from some sample's part graph, explained.
@@ -448,10 +448,13 @@ pub fn pose_samples(
 ) -> PoseSamples {
     let mut times = StageTimes::default();
     let mut out = PoseSamples {
-        threshold_m: setup.threshold_m,
-        touching_pairs_at_rest: setup.checker.touching_at_rest,
-        checked_pairs: setup.checker.checked_pairs(),
-        ..Default::default()
+        samples: Vec::new(),
+        tally: ObjectTally {
+            threshold_m: setup.threshold_m,
+            touching_pairs_at_rest: setup.checker.touching_at_rest,
+            checked_pairs: setup.checker.checked_pairs(),
+            ..Default::default()
+        },
     };
     for pose in poses.start as u64..poses.end as u64 {
         let clock = std::time::Instant::now();
@@ -470,7 +473,7 @@ pub fn pose_samples(
             accepted = Some((q, world_from_link));
             break;
         }
-        out.rejected_draws += rejected as u64;
+        out.tally.rejected_draws += rejected as u64;
         times.poses += clock.elapsed();
         let Some((q, world_from_link)) = accepted else {
             let ((a, b), n) = culprits
@@ -479,7 +482,7 @@ pub fn pose_samples(
                 .map(|(p, n)| (*p, *n))
                 .unwrap();
             let name = |p: usize| &model.links[model.parts[p].frame_link().0].name;
-            out.skipped.push((
+            out.tally.skipped.push((
                 pose as u32,
                 format!(
                     "every one of {} pose draws interpenetrates (parts {a} '{}' and {b} '{}' in {n} of them)",
@@ -536,14 +539,15 @@ pub fn pose_samples(
                         (cloud, floor, Some(info))
                     }
                     Err(reason) => {
-                        out.skipped.push((pose as u32, reason));
+                        out.tally.skipped.push((pose as u32, reason));
                         continue;
                     }
                 }
             }
         };
         if cloud.points.is_empty() {
-            out.skipped
+            out.tally
+                .skipped
                 .push((pose as u32, "the object has no surface to sample".into()));
             continue;
         }
@@ -556,15 +560,10 @@ pub fn pose_samples(
             &graph::proximity_pairs(&cloud, model.parts.len(), setup.threshold_m),
         );
         let (graph_edges, violations) = graph::label_edges(&pairs, &tree);
-        out.graph_violations += violations as u64;
+        out.tally.graph_violations += violations as u64;
         for (parent, child) in graph::missing_tree_edges(&pairs, &tree) {
             let gap_m = graph::part_gap_m(&cloud, parent, child);
-            let entry = out.missing.entry((parent, child)).or_insert((0, None));
-            entry.0 += 1;
-            entry.1 = match (entry.1, gap_m) {
-                (Some(x), Some(y)) => Some(x.min(y)),
-                (x, y) => x.or(y),
-            };
+            out.tally.note_missing((parent, child), 1, gap_m);
         }
         times.graph += clock.elapsed();
         let clock = std::time::Instant::now();
@@ -596,7 +595,8 @@ pub fn pose_samples(
         });
         times.records += clock.elapsed();
     }
-    out.times = times;
+    out.tally.times = times;
+    out.tally.samples = out.samples.len() as u64;
     out
 }
 
