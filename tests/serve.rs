@@ -391,7 +391,12 @@ fn a_killed_service_resumes_its_job_and_a_follower_rides_out_the_outage() {
         said.contains(&format!("resuming at byte {}", shard_bytes.len() / 2)),
         "{said}"
     );
-    assert!(said.contains("retrying"), "the follower never saw the outage:\n{said}");
+    // The outage reaches the follower while it polls the manifest ("retrying") or while it is
+    // mid-shard ("resuming"): both are a failed attempt it rode out.
+    assert!(
+        said.contains("; retrying (") || said.contains("; resuming ("),
+        "the follower never saw the outage:\n{said}"
+    );
 
     let status = get(&second.addr, &format!("/jobs/{id}")).json();
     assert_eq!(status["state"], "done", "{status}");
