@@ -88,7 +88,9 @@ pub enum Stage {
     Gnn,
     /// The part segmentation network (PointNet++ backbone, 24 instance masks, motion types).
     Seg,
-    /// Every stage in order: ae, gnn, seg.
+    /// The learned joint head (an MLP scoring candidate axes and pivots) on ground-truth parts.
+    Joint,
+    /// Every stage in order: ae, gnn, seg, joint.
     All,
 }
 
@@ -320,9 +322,24 @@ pub struct EvalArgs {
     /// [default: 0]
     #[arg(long, value_name = "DEG", default_value_t = 0.0, allow_negative_numbers = true)]
     pub turn_deg: f64,
+    /// How matched tree edges get their joints: the run's learned joint head when it has one
+    /// (auto), the geometric rules, or the head (an error without one)
+    #[arg(long, value_enum, default_value = "auto")]
+    pub joints: JointChoice,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,
+}
+
+/// Which joint estimator `eval` and `infer` use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum JointChoice {
+    /// The run's joint head (`train --stage joint`) when it has one, else the rules.
+    Auto,
+    /// The geometric rules of `infer::joint` alone.
+    Rules,
+    /// The learned joint head choosing among the candidates of `infer::learned_joint`.
+    Learned,
 }
 
 #[derive(Debug, Args)]
@@ -336,13 +353,18 @@ pub struct InferArgs {
     /// The stored sample, as OBJECT_ID:POSE
     #[arg(long, value_name = "OBJECT_ID:POSE", requires = "data")]
     pub sample: Option<String>,
-    /// A run folder written by `khfarm train` with all three stages
+    /// A run folder written by `khfarm train` with the ae, gnn and seg stages (with
+    /// --truth-structure, only its joint head is used, if it has one)
     #[arg(long, value_name = "RUN_DIR", required_unless_present = "truth_structure")]
     pub run: Option<PathBuf>,
     /// With --data: the sample's true parts, tree and motion types instead of the networks'
     /// (only the joints are estimated), to check the joint estimator and the URDF alone
-    #[arg(long, requires = "data", conflicts_with = "run")]
+    #[arg(long, requires = "data")]
     pub truth_structure: bool,
+    /// How tree edges get their axes and pivots: the run's learned joint head when it has one
+    /// (auto), the geometric rules, or the head (an error without one)
+    #[arg(long, value_enum, default_value = "auto")]
+    pub joints: JointChoice,
     /// Output folder: object.urdf, meshes/, prediction.json
     #[arg(long, value_name = "OUT_DIR")]
     pub out: PathBuf,

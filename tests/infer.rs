@@ -231,6 +231,31 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[out.to_str().unwrap()]) {
         assert_success(&oracle, "urdf_yourdfpy.py on the networks' prediction");
     }
+    // `train --stage all` trained the joint head, so it estimated the joints.
+    assert_eq!(prediction["joint_estimator"], "learned head");
+    // The true structure with the run's head: the joints of the stored sample, in a URDF
+    // yourdfpy loads.
+    let stored = read_json(&data.join("manifest.json"));
+    let first = stored["objects"][0]["id"].as_str().unwrap().to_string();
+    let truth_out = tmp.path().join("ot");
+    let truth_run = khfarm(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--sample",
+        &format!("{first}:0"),
+        "--truth-structure",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        truth_out.to_str().unwrap(),
+    ]);
+    assert_success(&truth_run, "infer --truth-structure --run");
+    let pt = read_json(&truth_out.join("prediction.json"));
+    assert_eq!(pt["joint_estimator"], "learned head");
+    if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[truth_out.to_str().unwrap()]) {
+        assert_success(&oracle, "urdf_yourdfpy.py on the learned head's joints");
+    }
     // With multi-view consensus over three draws: still one label per point and one joint
     // per tree edge, in a URDF yourdfpy loads.
     let consensus_out = tmp.path().join("o3");

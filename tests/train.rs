@@ -112,7 +112,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     );
     let out = train_small(&data, &run, tmp.path(), "");
     assert_success(&out, "train --stage all");
-    for stage in ["ae", "gnn", "seg"] {
+    for stage in ["ae", "gnn", "seg", "joint"] {
         assert!(run.join(stage).join("model.bpk").is_file(), "{stage} checkpoint");
         assert!(stderr(&out).contains(&format!("{stage} epoch 0:")), "{}", stderr(&out));
         // The stage's on-disk dataset goes when the stage ends.
@@ -192,6 +192,29 @@ fn train_all_stages_then_eval_prints_the_tables() {
     // oracle recomputes each mAP from its own dump (the first draw's points are the ones the
     // dump names).
     assert_eq!(report["consensus_draws"], 4);
+    // The run's joint head estimates the joints unless the rules are asked for; the structure
+    // rows do not depend on it, and both score the same matched edges.
+    assert_eq!(report["joint_estimator"], "learned head");
+    let json_rules = tmp.path().join("eval-rules.json");
+    let out = khfarm(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--gt-segmentation",
+        "--joints",
+        "rules",
+        "--json",
+        json_rules.to_str().unwrap(),
+    ]);
+    assert_success(&out, "eval --joints rules");
+    let rules = read_json(&json_rules);
+    assert_eq!(rules["joint_estimator"], "rules");
+    assert_eq!(rules["gt_segmentation"], report["gt_segmentation"]);
+    let edges = |r: &serde_json::Value| r["joints_gt_segmentation"]["Overall"]["edges"].as_u64().unwrap();
+    assert!(edges(&rules) > 0);
+    assert_eq!(edges(&rules), edges(&report));
     let (json3, dump3) = (tmp.path().join("eval3.json"), tmp.path().join("pred3.jsonl"));
     let out = khfarm(&[
         "eval",

@@ -50,8 +50,10 @@ pub struct EvalReport {
     pub segmentation: Option<BTreeMap<String, SegmentationRow>>,
     /// End to end: the graph network on the predicted parts.
     pub predicted_segmentation: Option<BTreeMap<String, StructureRow>>,
-    /// Joints (`infer`'s geometric estimates) over matched tree edges, with ground-truth and
-    /// with predicted segmentation.
+    /// What estimated the joints: "rules" or "learned head" (`--joints`).
+    pub joint_estimator: &'static str,
+    /// Joints (`infer`'s estimates) over matched tree edges, with ground-truth and with
+    /// predicted segmentation.
     pub joints_gt_segmentation: BTreeMap<String, JointRow>,
     pub joints_predicted_segmentation: Option<BTreeMap<String, JointRow>>,
 }
@@ -101,11 +103,15 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         );
         None
     };
+    let head = crate::learn::joint_head::load_joint_head(&args.run, &device)?;
+    let joints = crate::infer::learned_joint::choose(args.joints, head.as_ref(), &device, &args.run)?;
+    eprintln!("khfarm: joints from the {}", joints.name());
     let graph_net = GraphNet {
         encoder: &encoder,
         ae: &ae,
         net: &net,
         gnn: &gnn,
+        joints,
     };
     let mut dumps = match &args.dump_predictions {
         Some(path) => Some(DumpWriter::create(path)?),
@@ -162,6 +168,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         {
             gt.add(example, prediction);
             gt_joints.add(
+                &joints,
                 &sample.record,
                 &sample.cloud.points,
                 &sample.cloud.part,
@@ -197,6 +204,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         gt_segmentation: gt.rows(&data_type, true),
         segmentation: None,
         predicted_segmentation: None,
+        joint_estimator: joints.name(),
         joints_gt_segmentation: gt_joints.rows(),
         joints_predicted_segmentation: None,
     };
@@ -213,7 +221,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         "{}",
         format_joints(
             &report.joints_gt_segmentation,
-            "Joints over matched tree edges, ground-truth segmentation (infer's geometric estimates; axis error sign-free)"
+            &format!(
+                "Joints over matched tree edges, ground-truth segmentation (joints from the {}; axis error sign-free)",
+                report.joint_estimator
+            )
         )
     );
     if seg.is_some() {
@@ -491,6 +502,7 @@ struct GraphNet<'a> {
     ae: &'a crate::learn::ae::AeConfig,
     net: &'a crate::learn::gnn::KinematicGnn,
     gnn: &'a crate::learn::gnn::GnnConfig,
+    joints: crate::infer::learned_joint::JointEstimator<'a>,
 }
 
 /// The end-to-end metrics accumulated block by block: segmentation AP per category (and
@@ -525,7 +537,9 @@ fn end_to_end(
     use crate::scene::LabelledCloud;
     use crate::shard::reader::StoredSample;
 
-    let GraphNet { encoder, ae, net, gnn } = *graph_net;
+    let GraphNet {
+        encoder, ae, net, gnn, ..
+    } = *graph_net;
     let draws = args.consensus.max(1) as usize;
     // With --consensus K, each sample's K - 1 further draws of the network's points (their
     // normalised points and stored indices) and its stored points, segmented below and
@@ -726,6 +740,7 @@ fn end_to_end(
             }
         }
         totals.joints.add(
+            &graph_net.joints,
             &sample.record,
             &sample.cloud.points,
             &labels,

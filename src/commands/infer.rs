@@ -6,6 +6,9 @@ use anyhow::Context;
 
 use super::{Outcome, UsageError};
 use crate::cli::InferArgs;
+use std::path::Path;
+
+use crate::infer::learned_joint::choose;
 use crate::infer::{infer_cloud, prediction_from_truth, Models};
 
 /// Mesh voxels as a fraction of the cloud's bounding-box diagonal.
@@ -26,16 +29,41 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         }
         _ => return Err(UsageError::new("give a CLOUD file, or --data DIR with --sample OBJECT_ID:POSE").into()),
     };
-    let prediction = match (&args.run, &stored) {
-        (_, Some(s)) if args.truth_structure => {
-            eprintln!("khfarm: joints of the true structure of {} points", points.len());
-            prediction_from_truth(&s.record, &s.cloud.points, &s.cloud.part)
+    let device = args.backend.device()?;
+    let (prediction, estimator) = match (&args.run, &stored) {
+        (run, Some(s)) if args.truth_structure => {
+            let head = match run {
+                Some(run) => crate::learn::joint_head::load_joint_head(run, &device)?,
+                None => None,
+            };
+            let joints = choose(
+                args.joints,
+                head.as_ref(),
+                &device,
+                run.as_deref().unwrap_or(Path::new("--run")),
+            )?;
+            eprintln!(
+                "khfarm: joints of the true structure of {} points ({})",
+                points.len(),
+                joints.name()
+            );
+            (
+                prediction_from_truth(&s.record, &s.cloud.points, &s.cloud.part, joints),
+                joints.name(),
+            )
         }
         (Some(run), _) => {
-            let device = args.backend.device()?;
             let models = Models::load(run, &device)?;
-            eprintln!("khfarm: inferring the kinematic model of {} points", points.len());
-            infer_cloud(&models, &points, args.seed, args.consensus as usize, &device)?
+            let joints = choose(args.joints, models.joint.as_ref(), &device, run)?;
+            eprintln!(
+                "khfarm: inferring the kinematic model of {} points (joints: {})",
+                points.len(),
+                joints.name()
+            );
+            (
+                infer_cloud(&models, &points, args.seed, args.consensus as usize, joints, &device)?,
+                joints.name(),
+            )
         }
         _ => return Err(UsageError::new("give --run RUN_DIR (or --truth-structure with --data)").into()),
     };
@@ -78,6 +106,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
     let json = serde_json::json!({
         "khfarm": env!("CARGO_PKG_VERSION"),
         "input": source,
+        "joint_estimator": estimator,
         "run": args.run,
         "truth_structure": args.truth_structure,
         "seed": args.seed,

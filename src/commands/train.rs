@@ -12,7 +12,8 @@
 //!
 //! Stages: `ae`, the part autoencoder whose encoder gives the graph network its node
 //! features; `gnn`, the kinematic graph network on ground-truth parts (frozen encoder);
-//! `seg`, the part segmentation network.
+//! `seg`, the part segmentation network; `joint`, the learned joint head on ground-truth parts
+//! (candidate axes and pivots scored by an MLP).
 
 use std::io::IsTerminal;
 
@@ -34,10 +35,11 @@ use burn::data::dataset::Dataset;
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     let stages: &[Stage] = match args.stage {
-        Stage::All => &[Stage::Ae, Stage::Gnn, Stage::Seg],
+        Stage::All => &[Stage::Ae, Stage::Gnn, Stage::Seg, Stage::Joint],
         Stage::Ae => &[Stage::Ae],
         Stage::Gnn => &[Stage::Gnn],
         Stage::Seg => &[Stage::Seg],
+        Stage::Joint => &[Stage::Joint],
     };
     let config = resolve(args)?;
     // Datasets in buckets are mirrored into the cache now; service jobs are followed from now
@@ -63,6 +65,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
             Stage::Ae => train_ae_stage(args, &sources, &config)?,
             Stage::Gnn => train_gnn_stage(args, &sources, &config)?,
             Stage::Seg => train_seg_stage(args, &sources, &config)?,
+            Stage::Joint => train_joint_stage(args, &sources, &config)?,
             Stage::All => unreachable!("expanded above"),
         }
     }
@@ -80,10 +83,20 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     };
     if let Some(epochs) = args.epochs {
         anyhow::ensure!(epochs > 0, super::UsageError::new("--epochs must be at least 1"));
-        (config.ae.train.epochs, config.gnn.train.epochs, config.seg.train.epochs) = (epochs, epochs, epochs);
+        (
+            config.ae.train.epochs,
+            config.gnn.train.epochs,
+            config.seg.train.epochs,
+            config.joint.train.epochs,
+        ) = (epochs, epochs, epochs, epochs);
     }
     if let Some(seed) = args.seed {
-        (config.ae.train.seed, config.gnn.train.seed, config.seg.train.seed) = (seed, seed, seed);
+        (
+            config.ae.train.seed,
+            config.gnn.train.seed,
+            config.seg.train.seed,
+            config.joint.train.seed,
+        ) = (seed, seed, seed, seed);
     }
     Ok(config)
 }
@@ -364,6 +377,64 @@ fn train_seg_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
     for log in &logs {
         let [m, i, c, a] = log.parts;
         eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}, assignment {a:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
+    }
+    Ok(())
+}
+
+fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -> anyhow::Result<()> {
+    use crate::learn::joint_head::{sample_examples, train_joint_head};
+    let (config, opts) = (&resolved.joint.model, &resolved.joint.train);
+    if already_trained(args, "joint", config, opts.epochs)? {
+        return Ok(());
+    }
+    let clock = std::time::Instant::now();
+    let mut writer = DiskWriter::create(&stage_file(args, "joint", "joints.tmp")?)?;
+    let mut left_out = 0;
+    sources.for_each_sample(Split::Train, |sample| {
+        let (examples, missed) = sample_examples(&sample, opts.max_cost);
+        left_out += missed;
+        for example in &examples {
+            writer.push(example)?;
+        }
+        Ok(())
+    })?;
+    let examples = writer.finish()?;
+    eprintln!(
+        "khfarm: {} joints with their candidates in {:.1} s ({left_out} left out: no candidate within joint.train.max_cost {})",
+        examples.len(),
+        clock.elapsed().as_secs_f64(),
+        opts.max_cost
+    );
+    record_config(
+        args,
+        "joint",
+        serde_json::json!({ "model": config, "train": opts, "joints": examples.len(), "left_out": left_out }),
+    )?;
+    eprintln!(
+        "khfarm: training the joint head on {} joints ({} epochs, batch {}, Adam lr {})",
+        examples.len(),
+        opts.epochs,
+        opts.batch,
+        opts.lr
+    );
+    let bar = StageBar::new("joint", examples.len(), opts.batch, opts.epochs);
+    let logs = train_joint_head(
+        &examples,
+        config,
+        opts,
+        &args.out,
+        &args.backend.device()?,
+        |e, s, l| bar.step(e, s, l),
+    )?;
+    bar.finish();
+    for log in &logs {
+        eprintln!(
+            "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} % ({:.0} joints/s)",
+            log.epoch,
+            log.loss,
+            100.0 * log.accuracy,
+            log.edges_per_s
+        );
     }
     Ok(())
 }

@@ -111,121 +111,274 @@ pub struct JointEstimate {
 }
 
 /// The joint that moves `child` relative to `parent`, given the child's motion class (1
-/// rotating, 2 translating, 3 both). `None` for a static child or a part without points.
+/// rotating, 2 translating, 3 both), by the rules above. `None` for a static child or a part
+/// without points.
 pub fn estimate_joint(parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Option<JointEstimate> {
-    if parent.is_empty() || child.is_empty() || !(ROTATING..=BOTH).contains(&motion) {
+    if !(ROTATING..=BOTH).contains(&motion) {
         return None;
     }
-    let parent: Vec<Vector3<f64>> = parent.iter().map(to_v).collect();
-    let child: Vec<Vector3<f64>> = child.iter().map(to_v).collect();
-    let frame = parent_frame(&parent);
-    let pbox = BoxInFrame::of(&parent, &frame);
-    let cbox = BoxInFrame::of(&child, &frame);
-    let diag = {
-        let lo = pbox.lo.inf(&cbox.lo);
-        let hi = pbox.hi.sup(&cbox.hi);
-        (hi - lo).norm().max(1e-9)
-    };
-    let contact_m = CONTACT_FRACTION * diag;
-    let mut touching = touching_points(&parent, &child, contact_m);
-    let mut contact_points = touching.iter().filter(|&&t| t).count();
-    if contact_points == 0 {
-        // Apart (a gap at the joint, or a part seen from one side only): the child's points
-        // nearest the parent stand in for the contact.
-        let gap: Vec<f64> = child
-            .iter()
-            .map(|q| {
-                parent
-                    .iter()
-                    .map(|p| (p - q).norm_squared())
-                    .fold(f64::INFINITY, f64::min)
-                    .sqrt()
-            })
-            .collect();
-        let nearest = gap.iter().copied().fold(f64::INFINITY, f64::min);
-        touching = gap.iter().map(|&g| g <= nearest + contact_m).collect();
-        contact_points = touching.iter().filter(|&&t| t).count();
+    Some(EdgeGeometry::new(parent, child)?.rule_estimate(motion))
+}
+
+/// What every estimate of one joint starts from: the two parts' points, the parent's frame,
+/// both boxes in it, and where the child touches the parent.
+pub(super) struct EdgeGeometry {
+    pub parent: Vec<Vector3<f64>>,
+    pub child: Vec<Vector3<f64>>,
+    pub frame: Frame,
+    pub pbox: BoxInFrame,
+    pub cbox: BoxInFrame,
+    /// Per child point: within the contact distance of the parent (or, apart, among the
+    /// nearest to it).
+    pub touching: Vec<bool>,
+    pub contact_points: usize,
+    pub contact_m: f64,
+    /// Box centres in the object frame.
+    pub child_centre: Vector3<f64>,
+    pub parent_centre: Vector3<f64>,
+}
+
+impl EdgeGeometry {
+    /// `None` when either part has no points.
+    pub fn new(parent: &[[f32; 3]], child: &[[f32; 3]]) -> Option<Self> {
+        if parent.is_empty() || child.is_empty() {
+            return None;
+        }
+        let parent: Vec<Vector3<f64>> = parent.iter().map(to_v).collect();
+        let child: Vec<Vector3<f64>> = child.iter().map(to_v).collect();
+        let frame = parent_frame(&parent);
+        let pbox = BoxInFrame::of(&parent, &frame);
+        let cbox = BoxInFrame::of(&child, &frame);
+        let diag = {
+            let lo = pbox.lo.inf(&cbox.lo);
+            let hi = pbox.hi.sup(&cbox.hi);
+            (hi - lo).norm().max(1e-9)
+        };
+        let contact_m = CONTACT_FRACTION * diag;
+        let mut touching = touching_points(&parent, &child, contact_m);
+        let mut contact_points = touching.iter().filter(|&&t| t).count();
+        if contact_points == 0 {
+            // Apart (a gap at the joint, or a part seen from one side only): the child's points
+            // nearest the parent stand in for the contact.
+            let gap: Vec<f64> = child
+                .iter()
+                .map(|q| {
+                    parent
+                        .iter()
+                        .map(|p| (p - q).norm_squared())
+                        .fold(f64::INFINITY, f64::min)
+                        .sqrt()
+                })
+                .collect();
+            let nearest = gap.iter().copied().fold(f64::INFINITY, f64::min);
+            touching = gap.iter().map(|&g| g <= nearest + contact_m).collect();
+            contact_points = touching.iter().filter(|&&t| t).count();
+        }
+        let child_centre = frame_point(&frame, &cbox.centre());
+        let parent_centre = frame_point(&frame, &pbox.centre());
+        Some(Self {
+            parent,
+            child,
+            frame,
+            pbox,
+            cbox,
+            touching,
+            contact_points,
+            contact_m,
+            child_centre,
+            parent_centre,
+        })
     }
-    let child_centre = frame_point(&frame, &cbox.centre());
-    let parent_centre = frame_point(&frame, &pbox.centre());
-    // Screw caps, swivelling seats, knobs, wheels: the axis of symmetry when the child has a
-    // clear one (its confidence the child's roundness), else the vertical (gravity) as a prior,
-    // about which seats, caps and casters turn; signed outward.
-    let round_axis = || {
-        let (sym, unlike) = symmetry(&child);
-        if unlike < MAX_UNLIKE {
-            (
-                outward(snap(sym, &frame), &child_centre, &parent_centre),
-                1.0 - unlike / MAX_UNLIKE,
-            )
-        } else {
-            (outward(Vector3::z(), &child_centre, &parent_centre), 0.0)
+
+    /// A rotating child under a quarter of its parent's size turns without limits (knobs,
+    /// wheels); a larger one is a revolute joint.
+    fn kind(&self, motion: u8) -> JointKind {
+        match motion {
+            TRANSLATING => JointKind::Prismatic,
+            BOTH => JointKind::PrismaticContinuous,
+            _ if (self.cbox.hi - self.cbox.lo).max() < KNOB_FRACTION * (self.pbox.hi - self.pbox.lo).max() => {
+                JointKind::Continuous
+            }
+            _ => JointKind::Revolute,
         }
-    };
-    let (kind, axis, pivot, limits, limit_source, axis_confidence) = match motion {
-        TRANSLATING => {
-            let small = (cbox.hi - cbox.lo).max() < KNOB_FRACTION * (pbox.hi - pbox.lo).max();
-            let (axis, protrude, confidence) = slide_direction(&frame, &pbox, &cbox, !small);
-            let k = frame.iter().position(|f| f.dot(&axis).abs() > 0.999).unwrap_or(0);
-            let depth = cbox.hi[k] - cbox.lo[k];
-            let out = protrude.max(0.0).min(depth);
-            (
-                JointKind::Prismatic,
-                axis,
-                child_centre,
-                Some([-out, (0.9 * depth - out).max(0.0)]),
-                LimitSource::ObservedExtent,
-                confidence,
-            )
-        }
-        BOTH => {
-            let (axis, confidence) = round_axis();
-            let k = principal_extent(&child, &axis);
-            (
-                JointKind::PrismaticContinuous,
-                axis,
-                child_centre,
-                Some([0.0, 0.5 * k]),
-                LimitSource::ObservedExtent,
-                confidence,
-            )
-        }
-        _ => {
-            let parent_size = (pbox.hi - pbox.lo).max();
-            let child_size = (cbox.hi - cbox.lo).max();
-            if child_size < KNOB_FRACTION * parent_size {
-                let (axis, confidence) = round_axis();
+    }
+
+    /// The rules of this module's header.
+    pub fn rule_estimate(&self, motion: u8) -> JointEstimate {
+        let Self {
+            child,
+            frame,
+            pbox,
+            cbox,
+            touching,
+            child_centre,
+            parent_centre,
+            ..
+        } = self;
+        let (frame, pbox, cbox, child_centre, parent_centre) = (*frame, pbox, cbox, *child_centre, *parent_centre);
+        let touching = touching.as_slice();
+        // Screw caps, swivelling seats, knobs, wheels: the axis of symmetry when the child has a
+        // clear one (its confidence the child's roundness), else the vertical (gravity) as a prior,
+        // about which seats, caps and casters turn; signed outward.
+        let round_axis = || {
+            let (sym, unlike) = symmetry(child);
+            if unlike < MAX_UNLIKE {
                 (
-                    JointKind::Continuous,
-                    axis,
-                    child_centre,
-                    None,
-                    LimitSource::None,
-                    confidence,
+                    outward(snap(sym, &frame), &child_centre, &parent_centre),
+                    1.0 - unlike / MAX_UNLIKE,
                 )
             } else {
-                let (axis, pivot, opening, confidence) = hinge(&frame, &cbox, &child, &touching, &parent_centre);
+                (outward(Vector3::z(), &child_centre, &parent_centre), 0.0)
+            }
+        };
+        let (kind, axis, pivot, limits, limit_source, axis_confidence) = match motion {
+            TRANSLATING => {
+                let small = (cbox.hi - cbox.lo).max() < KNOB_FRACTION * (pbox.hi - pbox.lo).max();
+                let (axis, protrude, confidence) = slide_direction(&frame, pbox, cbox, !small);
+                let k = frame.iter().position(|f| f.dot(&axis).abs() > 0.999).unwrap_or(0);
+                let depth = cbox.hi[k] - cbox.lo[k];
+                let out = protrude.max(0.0).min(depth);
                 (
-                    JointKind::Revolute,
+                    JointKind::Prismatic,
                     axis,
-                    pivot,
-                    Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
-                    LimitSource::QuarterTurnPrior,
+                    child_centre,
+                    Some([-out, (0.9 * depth - out).max(0.0)]),
+                    LimitSource::ObservedExtent,
                     confidence,
                 )
             }
+            BOTH => {
+                let (axis, confidence) = round_axis();
+                let k = principal_extent(child, &axis);
+                (
+                    JointKind::PrismaticContinuous,
+                    axis,
+                    child_centre,
+                    Some([0.0, 0.5 * k]),
+                    LimitSource::ObservedExtent,
+                    confidence,
+                )
+            }
+            _ => {
+                let parent_size = (pbox.hi - pbox.lo).max();
+                let child_size = (cbox.hi - cbox.lo).max();
+                if child_size < KNOB_FRACTION * parent_size {
+                    let (axis, confidence) = round_axis();
+                    (
+                        JointKind::Continuous,
+                        axis,
+                        child_centre,
+                        None,
+                        LimitSource::None,
+                        confidence,
+                    )
+                } else {
+                    let (axis, pivot, opening, confidence) = hinge(&frame, cbox, child, touching, &parent_centre);
+                    (
+                        JointKind::Revolute,
+                        axis,
+                        pivot,
+                        Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
+                        LimitSource::QuarterTurnPrior,
+                        confidence,
+                    )
+                }
+            }
+        };
+        JointEstimate {
+            kind,
+            axis: [axis.x, axis.y, axis.z],
+            pivot_m: [pivot.x, pivot.y, pivot.z],
+            limits,
+            limit_source,
+            axis_confidence,
+            contact_points: self.contact_points,
+            contact_m: self.contact_m,
         }
-    };
-    Some(JointEstimate {
-        kind,
-        axis: [axis.x, axis.y, axis.z],
-        pivot_m: [pivot.x, pivot.y, pivot.z],
-        limits,
-        limit_source,
-        axis_confidence,
-        contact_points,
-        contact_m,
-    })
+    }
+
+    /// The joint of the child's motion class about `axis` (unit, either sign) through `pivot`
+    /// (object frame): signed so that positive motion opens (a rotation moves the child's
+    /// centre away from the parent's, a slide goes the way the child reaches furthest beyond
+    /// the parent), limits as the rules take them for that axis.
+    pub fn joint_on(&self, motion: u8, axis: Vector3<f64>, pivot: Vector3<f64>, confidence: f64) -> JointEstimate {
+        let axis = axis.normalize();
+        let kind = self.kind(motion);
+        let (lo, hi) = range_along(&self.child, &axis);
+        let (plo, phi) = range_along(&self.parent, &axis);
+        let (axis, pivot, limits, limit_source) = match kind {
+            JointKind::Prismatic => {
+                let (out_plus, out_minus) = (hi - phi, plo - lo);
+                let axis = if out_minus > out_plus { -axis } else { axis };
+                let depth = hi - lo;
+                let out = out_plus.max(out_minus).max(0.0).min(depth);
+                (
+                    axis,
+                    self.child_centre,
+                    Some([-out, (0.9 * depth - out).max(0.0)]),
+                    LimitSource::ObservedExtent,
+                )
+            }
+            JointKind::PrismaticContinuous => (
+                outward(axis, &self.child_centre, &self.parent_centre),
+                pivot,
+                Some([0.0, 0.5 * (hi - lo)]),
+                LimitSource::ObservedExtent,
+            ),
+            JointKind::Continuous | JointKind::Revolute => {
+                let turned = rotate_about(&self.child_centre, &pivot, &axis, 0.3);
+                let axis = if (turned - self.parent_centre).norm() < (self.child_centre - self.parent_centre).norm() {
+                    -axis
+                } else {
+                    axis
+                };
+                if kind == JointKind::Continuous {
+                    (axis, pivot, None, LimitSource::None)
+                } else {
+                    // The child's thin direction's angle from the nearest of the two directions
+                    // across the axis that the parent's frame gives (0: a closed door).
+                    let thin = principal_axes(&self.child).2;
+                    let e1 = self
+                        .frame
+                        .iter()
+                        .map(|f| f - axis * f.dot(&axis))
+                        .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+                        .expect("three frame axes")
+                        .normalize();
+                    let e2 = axis.cross(&e1);
+                    let opening = [e1, e2]
+                        .iter()
+                        .map(|e| e.dot(&thin).abs().min(1.0).acos())
+                        .fold(f64::INFINITY, f64::min)
+                        .min(std::f64::consts::FRAC_PI_2);
+                    (
+                        axis,
+                        pivot,
+                        Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
+                        LimitSource::QuarterTurnPrior,
+                    )
+                }
+            }
+        };
+        JointEstimate {
+            kind,
+            axis: [axis.x, axis.y, axis.z],
+            pivot_m: [pivot.x, pivot.y, pivot.z],
+            limits,
+            limit_source,
+            axis_confidence: confidence,
+            contact_points: self.contact_points,
+            contact_m: self.contact_m,
+        }
+    }
+}
+
+/// The points' lowest and highest coordinate along `axis`.
+pub(super) fn range_along(points: &[Vector3<f64>], axis: &Vector3<f64>) -> (f64, f64) {
+    points
+        .iter()
+        .map(|p| p.dot(axis))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| (lo.min(s), hi.max(s)))
 }
 
 /// The angle between two axes in degrees, whatever their signs (0 to 90).
@@ -252,14 +405,14 @@ pub fn pivot_distance_m(
     (d - b * d.dot(&b)).norm()
 }
 
-fn to_v(p: &[f32; 3]) -> Vector3<f64> {
+pub(super) fn to_v(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 /// Columns: the ground-plane heading u, v = z x u, and z.
-type Frame = [Vector3<f64>; 3];
+pub(super) type Frame = [Vector3<f64>; 3];
 
-fn frame_point(frame: &Frame, c: &Vector3<f64>) -> Vector3<f64> {
+pub(super) fn frame_point(frame: &Frame, c: &Vector3<f64>) -> Vector3<f64> {
     frame[0] * c.x + frame[1] * c.y + frame[2] * c.z
 }
 
@@ -331,9 +484,9 @@ fn convex_hull_2d(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
 }
 
 /// An axis-aligned box in a frame's coordinates.
-struct BoxInFrame {
-    lo: Vector3<f64>,
-    hi: Vector3<f64>,
+pub(super) struct BoxInFrame {
+    pub lo: Vector3<f64>,
+    pub hi: Vector3<f64>,
 }
 
 impl BoxInFrame {
@@ -348,7 +501,7 @@ impl BoxInFrame {
         Self { lo, hi }
     }
 
-    fn centre(&self) -> Vector3<f64> {
+    pub fn centre(&self) -> Vector3<f64> {
         (self.lo + self.hi) * 0.5
     }
 }
@@ -533,13 +686,13 @@ fn hinge(
     (axis, pivot, opening, confidence)
 }
 
-fn rotate_about(p: &Vector3<f64>, pivot: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Vector3<f64> {
+pub(super) fn rotate_about(p: &Vector3<f64>, pivot: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Vector3<f64> {
     let r = parry3d::na::Rotation3::from_axis_angle(&parry3d::na::Unit::new_normalize(*axis), angle);
     pivot + r * (p - pivot)
 }
 
 /// Principal axes of the points, by decreasing spread.
-fn principal_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+pub(super) fn principal_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
     let n = points.len().max(1) as f64;
     let mean = points.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
     let mut cov = Matrix3::zeros();

@@ -1,13 +1,14 @@
 //! Joint metrics over matched tree edges (`eval`): a predicted tree edge whose parent and child
-//! are the true parent and child gets a joint from `joint::estimate_joint` (with the predicted
-//! motion type), compared with the true joint: type, axis angle (degrees, sign-free), and for
+//! are the true parent and child gets a joint from the estimator (the rules or the learned
+//! head, with the predicted motion type), compared with the true joint: type, axis angle (degrees, sign-free), and for
 //! rotating joints the pivot line's distance from the true axis at the child part (m).
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use super::joint::{axis_angle_deg, estimate_joint, pivot_distance_m, JointKind};
+use super::joint::{axis_angle_deg, pivot_distance_m, JointKind};
+use super::learned_joint::JointEstimator;
 use crate::dataset::KinematicsRecord;
 
 /// The true joint's type as `JointKind::name` spells it: a chain of a prismatic and a rotating
@@ -50,8 +51,10 @@ impl JointTable {
     /// One sample: `parts[n]` is node n's part id, `parent` the predicted tree over nodes,
     /// `motion` the predicted motion per node; points and labels from the cloud the nodes came
     /// from (part ids as labels).
+    #[allow(clippy::too_many_arguments)]
     pub fn add(
         &mut self,
+        joints: &JointEstimator,
         record: &KinematicsRecord,
         points: &[[f32; 3]],
         labels: &[u16],
@@ -79,7 +82,7 @@ impl JointTable {
             let (Some(pp_pts), Some(cp_pts)) = (members.get(&pp), members.get(&cp)) else {
                 continue;
             };
-            let estimate = estimate_joint(pp_pts, cp_pts, motion[child]);
+            let estimate = joints.estimate(pp_pts, cp_pts, motion[child]);
             for key in [record.category.as_str(), crate::learn::metrics::OVERALL] {
                 let acc = self.rows.entry(key.to_string()).or_default();
                 acc.edges += 1;

@@ -6,12 +6,14 @@
 //! cloud (object frame, z up, m) ──► seg points drawn (seeded) ──► SegNet ──► parts
 //!   ──► labels of every point (nearest segmented point) ──► part graph (proximity, connected)
 //!   ──► encoder + KinematicGnn ──► motion types, root, p_exist ──► MST tree
-//!   ──► per tree edge: joint::estimate_joint(parent points, child points, motion)
+//!   ──► per tree edge: a joint from the two parts' points and the motion type
+//!       (joint: the rules; learned_joint: candidates the learned head chooses among)
 //!   ──► Prediction ──► object.urdf + meshes/ (urdf_out) ──► rapier check (simulate)
 //! ```
 
 pub mod cloud;
 pub mod joint;
+pub mod learned_joint;
 pub mod metrics;
 pub mod simulate;
 pub mod urdf_out;
@@ -25,7 +27,8 @@ use crate::learn::backend::Device;
 use crate::learn::graph_data::{nodes_from_cloud, GraphExample, NodeInput};
 use crate::learn::hierarchy::Tree;
 use crate::scene::LabelledCloud;
-use joint::{estimate_joint, JointEstimate};
+use joint::JointEstimate;
+use learned_joint::JointEstimator;
 
 /// Masks with fewer points or a lower confidence are not parts (as `eval` scores them).
 pub const MIN_PART_POINTS: usize = 8;
@@ -42,6 +45,8 @@ pub struct Models {
     pub gnn: crate::learn::gnn::GnnConfig,
     pub seg: crate::learn::seg::SegNet,
     pub seg_config: crate::learn::seg::SegConfig,
+    /// The learned joint head, when the run has a `joint` stage.
+    pub joint: Option<crate::learn::joint_head::JointHead>,
 }
 
 impl Models {
@@ -61,6 +66,7 @@ impl Models {
             gnn,
             seg,
             seg_config,
+            joint: crate::learn::joint_head::load_joint_head(run, device)?,
         })
     }
 }
@@ -184,6 +190,7 @@ pub fn infer_cloud(
     points: &[[f32; 3]],
     seed: u64,
     draws: usize,
+    joints: JointEstimator,
     device: &Device,
 ) -> anyhow::Result<Prediction> {
     let n = points.len();
@@ -293,7 +300,7 @@ pub fn infer_cloud(
                 child,
                 p_exist,
                 p_direction,
-                estimate: estimate_joint(&members[parent], &members[child], p.motion[child]),
+                estimate: joints.estimate(&members[parent], &members[child], p.motion[child]),
             }
         })
         .collect();
@@ -335,6 +342,7 @@ pub fn prediction_from_truth(
     record: &crate::dataset::KinematicsRecord,
     points: &[[f32; 3]],
     part: &[u16],
+    joints: JointEstimator,
 ) -> Prediction {
     let parts = record.parts.len();
     let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
@@ -380,7 +388,7 @@ pub fn prediction_from_truth(
             child,
             p_exist: 1.0,
             p_direction: 1.0,
-            estimate: estimate_joint(&members[parent], &members[child], motion),
+            estimate: joints.estimate(&members[parent], &members[child], motion),
         })
         .collect();
     Prediction {

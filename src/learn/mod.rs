@@ -1,5 +1,5 @@
 //! The learning half of the method: datasets streamed from the shards, the part autoencoder,
-//! the kinematic graph network and the segmentation network (burn), their training loops and
+//! the kinematic graph network, the segmentation network and the joint head (burn), their training loops and
 //! checkpoints, the minimum-spanning-tree hierarchy, Hungarian matching and the method's
 //! metrics. Only this module knows burn.
 
@@ -11,6 +11,7 @@ pub mod gnn;
 pub mod gnn_train;
 pub mod graph_data;
 pub mod hierarchy;
+pub mod joint_head;
 pub mod matching;
 pub mod metrics;
 pub mod paper;

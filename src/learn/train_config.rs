@@ -17,6 +17,7 @@ use serde_json::Value;
 use super::ae::{AeConfig, AeTrainOptions};
 use super::gnn::GnnConfig;
 use super::gnn_train::GnnTrainOptions;
+use super::joint_head::{JointHeadConfig, JointTrainOptions};
 use super::seg::{SegConfig, SegTrainOptions};
 
 /// One stage's network and training settings.
@@ -32,6 +33,7 @@ pub struct TrainConfig {
     pub ae: StageConfig<AeConfig, AeTrainOptions>,
     pub gnn: StageConfig<GnnConfig, GnnTrainOptions>,
     pub seg: StageConfig<SegConfig, SegTrainOptions>,
+    pub joint: StageConfig<JointHeadConfig, JointTrainOptions>,
 }
 
 impl<M: Default, T: Default> Default for StageConfig<M, T> {
@@ -44,7 +46,13 @@ impl<M: Default, T: Default> Default for StageConfig<M, T> {
 }
 
 /// Keys a file may not set, with what sets them instead.
-const DERIVED_KEYS: &[(&str, &str)] = &[("gnn.model.latent", "the trained autoencoder's ae.model.latent")];
+const DERIVED_KEYS: &[(&str, &str)] = &[
+    ("gnn.model.latent", "the trained autoencoder's ae.model.latent"),
+    (
+        "joint.model.features",
+        "the number of candidate features this khfarm computes",
+    ),
+];
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigFileError {
@@ -236,7 +244,7 @@ mod tests {
         assert!(err.contains("seg.train.redraw,"), "{err}");
         let err = read("[segment]\nepochs = 3\n").unwrap_err().to_string();
         assert!(
-            err.contains("unknown key `segment.epochs` (known here: ae, gnn, seg)"),
+            err.contains("unknown key `segment.epochs` (known here: ae, gnn, joint, seg)"),
             "{err}"
         );
     }

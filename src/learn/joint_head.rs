@@ -1,0 +1,361 @@
+//! The learned joint head: an MLP that scores each candidate axis and pivot of a tree edge
+//! (`infer::learned_joint`: the candidates and their features) with a softmax over the edge's
+//! candidates, trained on ground-truth parts to pick the candidate nearest the true joint
+//! (cross-entropy against that candidate). It replaces the rules' choice of axis and pivot;
+//! the joint's type and limits stay the rules' (`EdgeGeometry::joint_on`).
+
+use burn::config::Config;
+use burn::data::dataset::Dataset;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::checkpoint::{append_line, seeded, Checkpoint};
+use super::data::epoch_order;
+use super::gnn::cross_entropy;
+use crate::infer::learned_joint::{Candidates, FEATURES};
+use crate::kinematics::pose::derive_seed;
+
+/// Sizes of the joint head (`[joint.model]` of a train config file). Every field documents its
+/// default.
+#[derive(Config, Debug, PartialEq)]
+pub struct JointHeadConfig {
+    /// Features per candidate: `infer::learned_joint::FEATURES` (a run trained on another
+    /// feature set is refused). Default: 39.
+    #[config(default = 39)]
+    pub features: usize,
+    /// Width of the two hidden layers. Default: 64.
+    #[config(default = 64)]
+    pub hidden: usize,
+}
+
+impl Default for JointHeadConfig {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// How the joint head is trained (`[joint.train]`). Every field documents its default.
+#[derive(Config, Debug, PartialEq)]
+pub struct JointTrainOptions {
+    /// Default: 30.
+    #[config(default = 30)]
+    pub epochs: usize,
+    /// Tree edges per step. Default: 64.
+    #[config(default = 64)]
+    pub batch: usize,
+    /// Adam's learning rate. Default: 1e-3.
+    #[config(default = 1e-3)]
+    pub lr: f64,
+    /// Edges whose nearest candidate costs more than this (axis angle / 5 degrees + pivot
+    /// distance / a tenth of the child) are left out: no candidate is the joint. Default: 6.
+    #[config(default = 6.0)]
+    pub max_cost: f64,
+    /// Default: 0.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl Default for JointTrainOptions {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct JointHead {
+    first: Linear,
+    second: Linear,
+    score: Linear,
+}
+
+impl JointHead {
+    pub fn new(config: &JointHeadConfig, device: &Device) -> Self {
+        Self {
+            first: LinearConfig::new(config.features, config.hidden).init(device),
+            second: LinearConfig::new(config.hidden, config.hidden).init(device),
+            score: LinearConfig::new(config.hidden, 1).init(device),
+        }
+    }
+
+    /// Scores [rows, 1] of candidate features [rows, features].
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        self.score
+            .forward(relu(self.second.forward(relu(self.first.forward(x)))))
+    }
+
+    /// The softmax over one edge's candidates.
+    pub fn probabilities(&self, candidates: &Candidates, device: &Device) -> Vec<f64> {
+        let rows = candidates.list.len();
+        let x = Tensor::<2>::from_data(TensorData::new(candidates.feature_rows(), [rows, FEATURES]), device);
+        let scores: Vec<f32> = self.forward(x).into_data().try_to_vec().expect("f32");
+        let top = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let e: Vec<f64> = scores.iter().map(|&s| ((s - top) as f64).exp()).collect();
+        let sum: f64 = e.iter().sum();
+        e.iter().map(|v| v / sum).collect()
+    }
+}
+
+/// One tree edge for training: its candidates' features (candidates x FEATURES) and the index
+/// of the one nearest the true joint.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JointExample {
+    pub category: String,
+    pub features: Vec<f32>,
+    pub target: usize,
+}
+
+impl JointExample {
+    pub fn candidates(&self) -> usize {
+        self.features.len() / FEATURES
+    }
+}
+
+/// The example of one true joint, or `None` when no candidate comes within `max_cost` of it.
+pub fn joint_example(
+    category: &str,
+    candidates: &Candidates,
+    truth_motion: u8,
+    axis: [f64; 3],
+    origin: [f64; 3],
+    max_cost: f64,
+) -> Option<JointExample> {
+    let costs = candidates.costs(truth_motion, axis, origin);
+    let (target, cost) = costs
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, &c)| (i, c))?;
+    (cost <= max_cost).then(|| JointExample {
+        category: category.to_string(),
+        features: candidates.feature_rows(),
+        target,
+    })
+}
+
+/// The training examples of one stored sample: every moving part with a true joint, its
+/// candidates from the sample's ground-truth parts; also how many were left out (no candidate
+/// within `max_cost`).
+pub fn sample_examples(sample: &crate::shard::reader::StoredSample, max_cost: f64) -> (Vec<JointExample>, usize) {
+    let record = &sample.record;
+    let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); record.parts.len()];
+    for (p, &l) in sample.cloud.points.iter().zip(&sample.cloud.part) {
+        if let Some(m) = members.get_mut(l as usize) {
+            m.push(*p);
+        }
+    }
+    let (mut out, mut left_out) = (Vec::new(), 0);
+    for part in &record.parts {
+        let (Some(parent), Some(axis), Some(origin)) = (part.parent, part.axis, part.origin) else {
+            continue;
+        };
+        if part.motion == 0 {
+            continue;
+        }
+        let Some(set) = Candidates::new(&members[parent as usize], &members[part.id as usize], part.motion) else {
+            continue;
+        };
+        match joint_example(&record.category, &set, part.motion, axis, origin, max_cost) {
+            Some(example) => out.push(example),
+            None => left_out += 1,
+        }
+    }
+    (out, left_out)
+}
+
+struct Batch {
+    x: Tensor<2>,
+    /// 0 where a candidate is padding, 1 elsewhere: [edges, most candidates].
+    mask: Tensor<2>,
+    target: Tensor<2>,
+    edges: usize,
+    width: usize,
+    targets: Vec<usize>,
+}
+
+fn batch(items: &[JointExample], device: &Device) -> Batch {
+    let width = items.iter().map(JointExample::candidates).max().unwrap_or(1).max(1);
+    let edges = items.len();
+    let mut x = vec![0f32; edges * width * FEATURES];
+    let mut mask = vec![0f32; edges * width];
+    let mut target = vec![0f32; edges * width];
+    for (i, item) in items.iter().enumerate() {
+        let k = item.candidates();
+        x[i * width * FEATURES..(i * width + k) * FEATURES].copy_from_slice(&item.features);
+        mask[i * width..i * width + k].fill(1.0);
+        target[i * width + item.target] = 1.0;
+    }
+    Batch {
+        x: Tensor::<2>::from_data(TensorData::new(x, [edges * width, FEATURES]), device),
+        mask: Tensor::<2>::from_data(TensorData::new(mask, [edges, width]), device),
+        target: Tensor::<2>::from_data(TensorData::new(target, [edges, width]), device),
+        edges,
+        width,
+        targets: items.iter().map(|i| i.target).collect(),
+    }
+}
+
+/// Cross-entropy over each edge's candidates (padding masked out), and how many edges the
+/// head gets right.
+fn batch_loss(head: &JointHead, b: &Batch) -> (Tensor<1>, usize) {
+    let scores = head.forward(b.x.clone()).reshape([b.edges, b.width]);
+    let masked = scores + (b.mask.clone() - 1.0).mul_scalar(1e9);
+    let picked: Vec<f32> = masked.clone().into_data().try_to_vec().expect("f32");
+    let right = (0..b.edges)
+        .filter(|&i| super::gnn_train::argmax(&picked[i * b.width..(i + 1) * b.width]) == b.targets[i])
+        .count();
+    (cross_entropy(masked, b.target.clone()), right)
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct JointEpochLog {
+    pub stage: String,
+    pub epoch: usize,
+    pub loss: f64,
+    /// Share of training edges whose best-scored candidate is the nearest one.
+    pub accuracy: f64,
+    pub steps: usize,
+    pub edges_per_s: f64,
+}
+
+/// Trains (or resumes) the joint head in `run_dir/joint/`; one `JointEpochLog` per epoch to
+/// `run_dir/metrics.jsonl`.
+pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
+    examples: &impl Dataset<JointExample, E>,
+    config: &JointHeadConfig,
+    opts: &JointTrainOptions,
+    run_dir: &std::path::Path,
+    device: &Device,
+    mut on_step: impl FnMut(usize, usize, f64),
+) -> anyhow::Result<Vec<JointEpochLog>> {
+    anyhow::ensure!(
+        config.features == FEATURES,
+        "joint.model.features is {} but this khfarm's candidates have {FEATURES}",
+        config.features
+    );
+    anyhow::ensure!(
+        !examples.is_empty(),
+        "no training joints: the dataset's train split has no moving part with a joint"
+    );
+    const KEY: u64 = 0x6a6f696e74;
+    let checkpoint = Checkpoint::create(run_dir, "joint")?;
+    let device = device.clone().autodiff();
+    let head = seeded(&device, derive_seed(opts.seed, &[KEY]), || {
+        JointHead::new(config, &device)
+    });
+    let optim = burn::optim::AdamConfig::new().init();
+    let (mut head, mut optim, start) = checkpoint.resume(head, optim, config)?;
+    let mut logs = Vec::new();
+    for epoch in start..opts.epochs {
+        let clock = std::time::Instant::now();
+        let (mut sum, mut right, mut steps) = (0.0, 0usize, 0usize);
+        for chunk in epoch_order(examples.len(), opts.seed, &[KEY], epoch).chunks(opts.batch.max(1)) {
+            let items = chunk.iter().map(|&i| examples.get(i)).collect::<Result<Vec<_>, E>>()?;
+            let b = batch(&items, &device);
+            let (loss, r) = batch_loss(&head, &b);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &head);
+            head = optim.step(opts.lr, head, grads);
+            sum += value;
+            right += r;
+            steps += 1;
+            on_step(epoch, steps, value);
+        }
+        let log = JointEpochLog {
+            stage: "joint".into(),
+            epoch,
+            loss: sum / steps.max(1) as f64,
+            accuracy: right as f64 / examples.len().max(1) as f64,
+            steps,
+            edges_per_s: examples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9),
+        };
+        checkpoint.save(&head, &optim, config, epoch + 1)?;
+        append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        logs.push(log);
+    }
+    Ok(logs)
+}
+
+/// The trained joint head of `run_dir`, or `None` when the run has no `joint` stage.
+pub fn load_joint_head(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<Option<JointHead>> {
+    if !run_dir.join("joint").join("state.json").exists() {
+        return Ok(None);
+    }
+    let (head, config, _) =
+        Checkpoint::load_trained(run_dir, "joint", |c: &JointHeadConfig| JointHead::new(c, device))?;
+    anyhow::ensure!(
+        config.features == FEATURES,
+        "{}: its joint head scores {} features per candidate, this khfarm's {FEATURES}: retrain it with `khfarm train --stage joint`",
+        run_dir.display(),
+        config.features
+    );
+    Ok(Some(head))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::data::dataset::InMemDataset;
+
+    /// Edges whose right candidate is the one whose first feature is largest, among 3 to 8.
+    fn examples(n: usize) -> Vec<JointExample> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        (0..n)
+            .map(|_| {
+                let k = rng.random_range(3..=8);
+                let features: Vec<f32> = (0..k * FEATURES).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let target = (0..k)
+                    .max_by(|&a, &b| features[a * FEATURES].total_cmp(&features[b * FEATURES]))
+                    .unwrap();
+                JointExample {
+                    category: "Test".into(),
+                    features,
+                    target,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn learns_to_pick_the_candidate_its_features_single_out_and_resumes() {
+        let tmp = tempfile::tempdir().unwrap();
+        let items = examples(256);
+        let data = InMemDataset::new(items.clone());
+        let device = crate::learn::backend::Backend::Flex.device().unwrap();
+        let opts = JointTrainOptions {
+            epochs: 40,
+            lr: 3e-3,
+            ..JointTrainOptions::default()
+        };
+        let logs = train_joint_head(
+            &data,
+            &JointHeadConfig::default(),
+            &opts,
+            tmp.path(),
+            &device,
+            |_, _, _| {},
+        )
+        .unwrap();
+        assert_eq!(logs.len(), 40);
+        assert!(logs[39].accuracy > 0.9, "{:?}", logs.last());
+        assert!(logs[39].loss < 0.5 * logs[0].loss, "{:?} {:?}", logs[0], logs[39]);
+        // Finished: nothing more to train; the loaded head gives the same picks.
+        let again = train_joint_head(
+            &data,
+            &JointHeadConfig::default(),
+            &opts,
+            tmp.path(),
+            &device,
+            |_, _, _| {},
+        )
+        .unwrap();
+        assert!(again.is_empty());
+        let head = load_joint_head(tmp.path(), &device).unwrap().unwrap();
+        let b = batch(&items[..64], &device);
+        let (_, right) = batch_loss(&head, &b);
+        assert!(right > 56, "{right} of 64");
+        assert!(load_joint_head(&tmp.path().join("none"), &device).unwrap().is_none());
+    }
+}
