@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
 """Round trip: stored scans -> `khfarm infer` -> URDF -> compared with the original object.
 
-usage: infer_roundtrip.py --khfarm BIN --data DIR [--data DIR ...] [--run RUN_DIR]
-                          [--split test|train] [--poses K] [--simulate]
+usage: infer_roundtrip.py --khfarm BIN --data DIR [--data DIR ...] [--run RUN_DIR | --joint-run RUN_DIR]
+                          [--joints auto|rules|learned] [--split test|train] [--poses K] [--simulate]
 
 For every object of the split (its first K poses), runs `khfarm infer --data DIR --sample
 OBJECT:POSE` with the sample's true structure (`--truth-structure`, the default: the joint
-estimator and the URDF alone) or, with --run, the trained networks; with --simulate also the
-rapier3d check. For each joint of the true structure it reads prediction.json and reports:
+estimator and the URDF alone; with --joint-run, the true structure with that run's learned joint
+head, `--truth-structure --run RUN_DIR`) or, with --run, the trained networks; `--joints` is passed
+on; with --simulate also the rapier3d check. For each joint of the true structure it reads prediction.json and reports:
 type right, axis error (degrees, sign-free), pivot distance of rotating joints (m), and whether
 the joint *sweeps the same part positions* as the original: the child's mesh vertices moved by
 the estimated joint and by the true one over the true joint's whole range (from the observed
@@ -52,6 +53,8 @@ def main():
     ap.add_argument("--khfarm", required=True)
     ap.add_argument("--data", action="append", required=True)
     ap.add_argument("--run")
+    ap.add_argument("--joint-run")
+    ap.add_argument("--joints", default="auto")
     ap.add_argument("--split", default="test")
     ap.add_argument("--poses", type=int, default=1)
     ap.add_argument("--simulate", action="store_true")
@@ -69,7 +72,11 @@ def main():
             for pose in range(min(args.poses, obj["samples"])):
                 with tempfile.TemporaryDirectory() as out:
                     cmd = [args.khfarm, "infer", "--data", data, "--sample", f"{obj['id']}:{pose}", "--out", out]
-                    cmd += ["--run", args.run] if args.run else ["--truth-structure"]
+                    if args.run:
+                        cmd += ["--run", args.run]
+                    else:
+                        cmd += ["--truth-structure"] + (["--run", args.joint_run] if args.joint_run else [])
+                    cmd += ["--joints", args.joints]
                     if args.simulate:
                         cmd.append("--simulate")
                     t = time.time()
