@@ -19,7 +19,9 @@ pub struct SegTrainOptions {
     #[config(default = 1e-3)]
     pub lr: f64,
     /// Rotate each cloud about z by a random angle and jitter its scale per axis in [0.9, 1.1].
-    /// Default: false (not measured at 40 epochs; scale jitter alone lost 0.011 mAP).
+    /// Default: false (scale jitter alone lost 0.011 mAP; turned for 10 epochs on the
+    /// 13-category catalog it lost 0.231 mAP on the catalog's split and 0.035 on real objects
+    /// against 20 unturned epochs: README, "Real objects").
     #[config(default = false)]
     pub augment: bool,
     /// Without `augment`: scale each cloud per axis by a random factor in [1 - j, 1 + j] (seeded
