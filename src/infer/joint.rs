@@ -231,15 +231,15 @@ impl EdgeGeometry {
                 (outward(Vector3::z(), &child_centre, &parent_centre), 0.0)
             }
         };
-        let (kind, axis, pivot, limits, limit_source, axis_confidence) = match motion {
-            TRANSLATING => {
+        let kind = self.kind(motion);
+        let (axis, pivot, limits, limit_source, axis_confidence) = match kind {
+            JointKind::Prismatic => {
                 let small = (cbox.hi - cbox.lo).max() < KNOB_FRACTION * (pbox.hi - pbox.lo).max();
                 let (axis, protrude, confidence) = slide_direction(&frame, pbox, cbox, !small);
                 let k = frame.iter().position(|f| f.dot(&axis).abs() > 0.999).unwrap_or(0);
                 let depth = cbox.hi[k] - cbox.lo[k];
                 let out = protrude.max(0.0).min(depth);
                 (
-                    JointKind::Prismatic,
                     axis,
                     child_centre,
                     Some([-out, (0.9 * depth - out).max(0.0)]),
@@ -247,11 +247,10 @@ impl EdgeGeometry {
                     confidence,
                 )
             }
-            BOTH => {
+            JointKind::PrismaticContinuous => {
                 let (axis, confidence) = round_axis();
                 let k = principal_extent(child, &axis);
                 (
-                    JointKind::PrismaticContinuous,
                     axis,
                     child_centre,
                     Some([0.0, 0.5 * k]),
@@ -259,32 +258,34 @@ impl EdgeGeometry {
                     confidence,
                 )
             }
-            _ => {
-                let parent_size = (pbox.hi - pbox.lo).max();
-                let child_size = (cbox.hi - cbox.lo).max();
-                if child_size < KNOB_FRACTION * parent_size {
-                    let (axis, confidence) = round_axis();
-                    (
-                        JointKind::Continuous,
-                        axis,
-                        child_centre,
-                        None,
-                        LimitSource::None,
-                        confidence,
-                    )
-                } else {
-                    let (axis, pivot, opening, confidence) = hinge(&frame, cbox, child, touching, &parent_centre);
-                    (
-                        JointKind::Revolute,
-                        axis,
-                        pivot,
-                        Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
-                        LimitSource::QuarterTurnPrior,
-                        confidence,
-                    )
-                }
+            JointKind::Continuous => {
+                let (axis, confidence) = round_axis();
+                (axis, child_centre, None, LimitSource::None, confidence)
+            }
+            JointKind::Revolute => {
+                let (axis, pivot, opening, confidence) = hinge(&frame, cbox, child, touching, &parent_centre);
+                (
+                    axis,
+                    pivot,
+                    Some([-opening, std::f64::consts::FRAC_PI_2 - opening]),
+                    LimitSource::QuarterTurnPrior,
+                    confidence,
+                )
             }
         };
+        self.estimate(kind, axis, pivot, limits, limit_source, axis_confidence)
+    }
+
+    /// An estimate with this edge's contact.
+    fn estimate(
+        &self,
+        kind: JointKind,
+        axis: Vector3<f64>,
+        pivot: Vector3<f64>,
+        limits: Option<[f64; 2]>,
+        limit_source: LimitSource,
+        axis_confidence: f64,
+    ) -> JointEstimate {
         JointEstimate {
             kind,
             axis: [axis.x, axis.y, axis.z],
@@ -360,16 +361,7 @@ impl EdgeGeometry {
                 }
             }
         };
-        JointEstimate {
-            kind,
-            axis: [axis.x, axis.y, axis.z],
-            pivot_m: [pivot.x, pivot.y, pivot.z],
-            limits,
-            limit_source,
-            axis_confidence: confidence,
-            contact_points: self.contact_points,
-            contact_m: self.contact_m,
-        }
+        self.estimate(kind, axis, pivot, limits, limit_source, confidence)
     }
 }
 
@@ -754,11 +746,11 @@ fn outward(axis: Vector3<f64>, child_centre: &Vector3<f64>, parent_centre: &Vect
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     /// Points on the surface of an axis-aligned box, `n` per unit of area (deterministic grid).
-    fn box_surface(lo: [f64; 3], hi: [f64; 3], step: f64) -> Vec<[f32; 3]> {
+    pub(in crate::infer) fn box_surface(lo: [f64; 3], hi: [f64; 3], step: f64) -> Vec<[f32; 3]> {
         let mut out = Vec::new();
         for k in 0..3 {
             let (i, j) = ((k + 1) % 3, (k + 2) % 3);

@@ -110,9 +110,9 @@ impl Candidates {
         let rule = g.rule_estimate(motion);
         let mut list = Vec::new();
         let edge = EdgeFeatures::of(&g, motion);
-        for (axis, across, is_frame) in axes(&g) {
+        for (axis, across, is_frame) in axes(&g, &edge) {
             let along = AxisFeatures::of(&g, &edge, axis, across, is_frame);
-            for (pivot, kind) in pivots(&g, &along, motion) {
+            for (pivot, kind) in pivots(&edge, &along, motion) {
                 list.push(candidate(&g, &edge, &along, axis, pivot, kind, &rule));
             }
         }
@@ -239,12 +239,15 @@ struct EdgeFeatures {
     values: [f32; EDGE_FEATURES],
     child_size: f64,
     parent_size: f64,
-    /// The child's principal axes (long, middle, thin).
+    /// The child's principal axes (long, middle, thin), and its extent along the long one.
     principal: [Vector3<f64>; 3],
+    long: f64,
     touched: Vec<Vector3<f64>>,
     contact_centroid: Vector3<f64>,
-    /// Every k-th child point (at most 64) for the swing test.
+    /// Every k-th child point (at most 64) for the swing test, and the share of them inside
+    /// the parent's box at rest.
     probe: Vec<Vector3<f64>>,
+    probe_inside: f64,
 }
 
 impl EdgeFeatures {
@@ -287,14 +290,17 @@ impl EdgeFeatures {
         ]
         .map(|v| v as f32);
         let stride = g.child.len().div_ceil(64).max(1);
+        let probe: Vec<Vector3<f64>> = g.child.iter().step_by(stride).copied().collect();
         Self {
             values,
             child_size,
             parent_size,
             principal: [a1, a2, a3],
+            long,
             touched,
             contact_centroid,
-            probe: g.child.iter().step_by(stride).copied().collect(),
+            probe_inside: inside_parent(g, &probe),
+            probe,
         }
     }
 }
@@ -304,12 +310,11 @@ const SNAP_COS: f64 = 0.939_692_620_785_908_4;
 
 /// The candidate axes: the parent's frame, then the child's principal axes that `snap` does
 /// not take to one of its directions; each with two unit directions across it.
-fn axes(g: &EdgeGeometry) -> Vec<(Vector3<f64>, [Vector3<f64>; 2], bool)> {
+fn axes(g: &EdgeGeometry, e: &EdgeFeatures) -> Vec<(Vector3<f64>, [Vector3<f64>; 2], bool)> {
     let mut out: Vec<(Vector3<f64>, [Vector3<f64>; 2], bool)> = (0..3)
         .map(|k| (g.frame[k], [g.frame[(k + 1) % 3], g.frame[(k + 2) % 3]], true))
         .collect();
-    let (a1, a2, a3) = principal_axes(&g.child);
-    let principal = [a1.normalize(), a2.normalize(), a3.normalize()];
+    let principal = e.principal.map(|a| a.normalize());
     for k in 0..3 {
         let a = principal[k];
         // Within 20 degrees of a frame direction, `snap` (the rules) would take that one.
@@ -344,7 +349,7 @@ impl AxisFeatures {
             range_along(&g.child, &across[1]),
         ];
         let (plo, phi) = range_along(&g.parent, &axis);
-        let long = (range_along(&g.child, &e.principal[0]).1 - range_along(&g.child, &e.principal[0]).0).max(1e-9);
+        let long = e.long;
         let along = ranges[0].1 - ranges[0].0;
         let (x1, x2) = (ranges[1].1 - ranges[1].0, ranges[2].1 - ranges[2].0);
         let (wide, narrow) = (x1.max(x2), x1.min(x2));
@@ -386,22 +391,14 @@ impl AxisFeatures {
     }
 }
 
-fn pivots(g: &EdgeGeometry, along: &AxisFeatures, motion: u8) -> Vec<(Vector3<f64>, PivotKind)> {
+fn pivots(e: &EdgeFeatures, along: &AxisFeatures, motion: u8) -> Vec<(Vector3<f64>, PivotKind)> {
     let [(t0, t1), (a0, a1), (b0, b1)] = along.ranges;
     let (t, a, b) = (0.5 * (t0 + t1), 0.5 * (a0 + a1), 0.5 * (b0 + b1));
     let centre = along.point(t, a, b);
     if motion != ROTATING {
         return vec![(centre, PivotKind::Centre)];
     }
-    let touched: Vec<&Vector3<f64>> = g
-        .child
-        .iter()
-        .zip(&g.touching)
-        .filter(|(_, &x)| x)
-        .map(|(p, _)| p)
-        .collect();
-    let contact = touched.iter().fold(Vector3::zeros(), |s, p| s + **p) / touched.len().max(1) as f64;
-    let mut out = vec![(centre, PivotKind::Centre), (contact, PivotKind::Contact)];
+    let mut out = vec![(centre, PivotKind::Centre), (e.contact_centroid, PivotKind::Contact)];
     for (ea, eb) in [(a0, b0), (a0, b1), (a1, b0), (a1, b1)] {
         out.push((along.point(t, ea, eb), PivotKind::BoxEdge));
     }
@@ -458,12 +455,11 @@ fn candidate(
         && rule_axis.norm() > 0.0;
     // The child turned a little both ways about the line: how much more of it is then inside
     // the parent's box than at rest (a hinge on the wrong side swings into the body).
-    let rest = inside_parent(g, &e.probe);
     let swung: Vec<f64> = [0.4, -0.4]
         .iter()
         .map(|&angle| {
             let turned: Vec<Vector3<f64>> = e.probe.iter().map(|p| rotate_about(p, &pivot, &axis, angle)).collect();
-            inside_parent(g, &turned) - rest
+            inside_parent(g, &turned) - e.probe_inside
         })
         .collect();
     let pivot_features = [
@@ -495,41 +491,9 @@ fn candidate(
 
 #[cfg(test)]
 mod tests {
+    use super::super::joint::tests::box_surface;
     use super::*;
-
-    fn box_surface(lo: [f64; 3], hi: [f64; 3], step: f64) -> Vec<[f32; 3]> {
-        let mut out = Vec::new();
-        for k in 0..3 {
-            let (i, j) = ((k + 1) % 3, (k + 2) % 3);
-            for face in [lo[k], hi[k]] {
-                let mut a = lo[i];
-                while a <= hi[i] + 1e-9 {
-                    let mut b = lo[j];
-                    while b <= hi[j] + 1e-9 {
-                        let mut p = [0.0; 3];
-                        p[k] = face;
-                        p[i] = a;
-                        p[j] = b;
-                        out.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-                        b += step;
-                    }
-                    a += step;
-                }
-            }
-        }
-        out
-    }
-
-    fn turned(points: &[[f32; 3]], angle: f64) -> Vec<[f32; 3]> {
-        let (s, c) = angle.sin_cos();
-        points
-            .iter()
-            .map(|p| {
-                let (x, y) = (p[0] as f64, p[1] as f64);
-                [(c * x - s * y) as f32, (s * x + c * y) as f32, p[2]]
-            })
-            .collect()
-    }
+    use crate::learn::graph_data::rotated_about_z;
 
     #[test]
     fn auto_falls_back_to_the_rules_and_learned_needs_a_head() {
@@ -605,7 +569,12 @@ mod tests {
         let drawer = box_surface([-0.16, -0.25, 0.5], [0.29, 0.25, 0.7], 0.02);
         let base = Candidates::new(&body, &drawer, TRANSLATING).unwrap();
         let angle = 0.7;
-        let scaled = |p: &[[f32; 3]]| turned(p, angle).iter().map(|q| q.map(|v| 2.0 * v)).collect::<Vec<_>>();
+        let scaled = |p: &[[f32; 3]]| {
+            rotated_about_z(p, angle)
+                .iter()
+                .map(|q| q.map(|v| 2.0 * v))
+                .collect::<Vec<_>>()
+        };
         let other = Candidates::new(&scaled(&body), &scaled(&drawer), TRANSLATING).unwrap();
         assert_eq!(base.list.len(), other.list.len());
         for (a, b) in base.list.iter().zip(&other.list) {
