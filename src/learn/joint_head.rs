@@ -329,28 +329,23 @@ mod tests {
             lr: 3e-3,
             ..JointTrainOptions::default()
         };
-        let logs = train_joint_head(
-            &data,
-            &JointHeadConfig::default(),
-            &opts,
-            tmp.path(),
-            &device,
-            |_, _, _| {},
-        )
-        .unwrap();
+        let train = || {
+            train_joint_head(
+                &data,
+                &JointHeadConfig::default(),
+                &opts,
+                tmp.path(),
+                &device,
+                |_, _, _| {},
+            )
+            .unwrap()
+        };
+        let logs = train();
         assert_eq!(logs.len(), 40);
         assert!(logs[39].accuracy > 0.9, "{:?}", logs.last());
         assert!(logs[39].loss < 0.5 * logs[0].loss, "{:?} {:?}", logs[0], logs[39]);
         // Finished: nothing more to train; the loaded head gives the same picks.
-        let again = train_joint_head(
-            &data,
-            &JointHeadConfig::default(),
-            &opts,
-            tmp.path(),
-            &device,
-            |_, _, _| {},
-        )
-        .unwrap();
+        let again = train();
         assert!(again.is_empty());
         let head = load_joint_head(tmp.path(), &device).unwrap().unwrap();
         let b = batch(&items[..64], &device);
