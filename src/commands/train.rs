@@ -429,10 +429,11 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
     bar.finish();
     for log in &logs {
         eprintln!(
-            "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} % ({:.0} joints/s)",
+            "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} %, continuous or revolute right for {:.1} % of rotating joints ({:.0} joints/s)",
             log.epoch,
             log.loss,
             100.0 * log.accuracy,
+            100.0 * log.kind_accuracy,
             log.edges_per_s
         );
     }

@@ -104,6 +104,10 @@ pub struct JointEstimate {
     /// runner-up, the winning hinge edge's lead in touching points, a knob's roundness; 0 for
     /// the vertical taken as a prior.
     pub axis_confidence: f64,
+    /// The learned head's probability of the joint's type (continuous or revolute) for a
+    /// rotating child; absent where the type is the rules' (or the only one the motion allows).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kind_confidence: Option<f64>,
     /// Child points within the contact distance of the parent (or, when none is, of the
     /// nearest child point's distance plus it), and that distance (m).
     pub contact_points: usize,
@@ -293,18 +297,19 @@ impl EdgeGeometry {
             limits,
             limit_source,
             axis_confidence,
+            kind_confidence: None,
             contact_points: self.contact_points,
             contact_m: self.contact_m,
         }
     }
 
-    /// The joint of the child's motion class about `axis` (unit, either sign) through `pivot`
-    /// (object frame): signed so that positive motion opens (a rotation moves the child's
-    /// centre away from the parent's, a slide goes the way the child reaches furthest beyond
-    /// the parent), limits as the rules take them for that axis.
-    pub fn joint_on(&self, motion: u8, axis: Vector3<f64>, pivot: Vector3<f64>, confidence: f64) -> JointEstimate {
+    /// The joint of type `kind` (the motion's; for a rotating child the rules' size test or the
+    /// learned head's call) about `axis` (unit, either sign) through `pivot` (object frame):
+    /// signed so that positive motion opens (a rotation moves the child's centre away from the
+    /// parent's, a slide goes the way the child reaches furthest beyond the parent), limits as
+    /// the rules take them for that axis.
+    pub fn joint_of(&self, kind: JointKind, axis: Vector3<f64>, pivot: Vector3<f64>, confidence: f64) -> JointEstimate {
         let axis = axis.normalize();
-        let kind = self.kind(motion);
         let (lo, hi) = range_along(&self.child, &axis);
         let (plo, phi) = range_along(&self.parent, &axis);
         let (axis, pivot, limits, limit_source) = match kind {

@@ -1,6 +1,7 @@
 //! The learned joint head's side of a joint: candidate axes and pivots of one tree edge, each
 //! with a feature vector that the head (`learn::joint_head`) scores; the best-scored candidate
-//! becomes the joint (`EdgeGeometry::joint_on`: sign, type and limits as the rules take them).
+//! becomes the joint (`EdgeGeometry::joint_of`: sign and limits as the rules take them; for a
+//! rotating child the head's continuous-or-revolute call, for the others the motion's type).
 //!
 //! Candidates, from the two parts' points (object frame, z up, m):
 //! - axes: the parent frame's three directions (its heading, across it, z), and each of the
@@ -21,8 +22,8 @@
 use parry3d::na::Vector3;
 
 use super::joint::{
-    axis_angle_deg, pivot_distance_m, principal_axes, range_along, rotate_about, EdgeGeometry, JointEstimate, BOTH,
-    ROTATING, TRANSLATING,
+    axis_angle_deg, pivot_distance_m, principal_axes, range_along, rotate_about, EdgeGeometry, JointEstimate,
+    JointKind, BOTH, ROTATING, TRANSLATING,
 };
 
 /// The names of the features, in order (edge, then axis, then pivot features).
@@ -141,16 +142,31 @@ impl Candidates {
         self.list.iter().flat_map(|c| c.features).collect()
     }
 
-    /// The joint of candidate `k`, with `confidence` (the head's probability of it).
-    pub fn joint(&self, k: usize, confidence: f64) -> JointEstimate {
-        if k == self.rule_index {
-            return JointEstimate {
+    /// The joint of candidate `k`, with `confidence` (the head's probability of it); for a
+    /// rotating child, `continuous` (the head's probability that the joint is continuous)
+    /// makes the type, else the rules' size test does.
+    pub fn joint(&self, k: usize, confidence: f64, continuous: Option<f64>) -> JointEstimate {
+        let continuous = continuous.filter(|_| self.motion == ROTATING);
+        let kind = match continuous {
+            Some(p) if p > 0.5 => JointKind::Continuous,
+            Some(_) => JointKind::Revolute,
+            None => self.rule.kind,
+        };
+        let mut joint = if k == self.rule_index && kind == self.rule.kind {
+            JointEstimate {
                 axis_confidence: confidence,
                 ..self.rule.clone()
-            };
-        }
-        let c = &self.list[k];
-        self.geometry.joint_on(self.motion, c.axis, c.pivot_m, confidence)
+            }
+        } else if k == self.rule_index {
+            let rule = &self.rule;
+            self.geometry
+                .joint_of(kind, rule.axis.into(), rule.pivot_m.into(), confidence)
+        } else {
+            let c = &self.list[k];
+            self.geometry.joint_of(kind, c.axis, c.pivot_m, confidence)
+        };
+        joint.kind_confidence = continuous.map(|p| p.max(1.0 - p));
+        joint
     }
 
     /// How far each candidate is from the true joint (`truth_motion` its motion class; axis and
@@ -196,11 +212,16 @@ impl JointEstimator<'_> {
             JointEstimator::Rules => super::joint::estimate_joint(parent, child, motion),
             JointEstimator::Learned { head, device } => {
                 let set = Candidates::new(parent, child, motion)?;
-                let p = head.probabilities(&set, device);
+                let scores = head.scores(&set, device);
+                let p = &scores.candidate;
                 let best = (0..p.len())
                     .max_by(|&a, &b| p[a].total_cmp(&p[b]))
                     .unwrap_or(set.rule_index);
-                Some(set.joint(best, p.get(best).copied().unwrap_or(0.0)))
+                Some(set.joint(
+                    best,
+                    p.get(best).copied().unwrap_or(0.0),
+                    scores.continuous.get(best).copied(),
+                ))
             }
         }
     }
@@ -448,7 +469,7 @@ fn candidate(
         }
         hit as f64 / all.max(1) as f64
     };
-    let rotates = rule.kind.rotates() && rule.kind != super::joint::JointKind::PrismaticContinuous;
+    let rotates = rule.kind.rotates() && rule.kind != JointKind::PrismaticContinuous;
     let rule_axis = Vector3::from(rule.axis);
     let matches_rule = axis_angle_deg(axis.into(), rule.axis) < 2.0
         && (!rotates || line_distance(&Vector3::from(rule.pivot_m), &pivot, &axis) < 0.02 * e.child_size)
@@ -555,12 +576,17 @@ mod tests {
             .filter(|&i| set.list[i].features[FEATURE_RULE_MATCH] > 0.5)
             .collect();
         assert!(flagged.contains(&set.rule_index), "{flagged:?}");
-        assert_eq!(set.joint(set.rule_index, set.rule.axis_confidence), set.rule);
+        assert_eq!(set.joint(set.rule_index, set.rule.axis_confidence, None), set.rule);
         // Any candidate's joint is a revolute joint on that candidate's line, opening outward.
-        let j = set.joint(best, 0.9);
+        let j = set.joint(best, 0.9, Some(0.2));
         assert_eq!(j.kind, super::super::joint::JointKind::Revolute);
         assert!(axis_angle_deg(j.axis, [0.0, 0.0, 1.0]) < 1e-6);
         assert!(j.limits.unwrap()[0].abs() < 1e-6 && (j.axis_confidence - 0.9).abs() < 1e-12);
+        assert_eq!(j.kind_confidence, Some(0.8));
+        // The head's continuous call makes the type: no limits then, the same line.
+        let c = set.joint(best, 0.9, Some(0.7));
+        assert_eq!(c.kind, super::super::joint::JointKind::Continuous);
+        assert!(c.limits.is_none() && c.pivot_m == j.pivot_m && c.kind_confidence == Some(0.7));
     }
 
     #[test]

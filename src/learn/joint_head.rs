@@ -1,9 +1,12 @@
 //! The learned joint head: an MLP that scores each candidate axis and pivot of a tree edge
 //! (`infer::learned_joint`: the candidates and their features) with a softmax over the edge's
 //! candidates, trained on ground-truth parts to pick the candidate nearest the true joint
-//! (cross-entropy against that candidate). It replaces the rules' choice of axis and pivot;
-//! the joint's type and limits stay the rules' (`EdgeGeometry::joint_on`).
+//! (cross-entropy against that candidate). It replaces the rules' choice of axis and pivot, and
+//! for a rotating child their continuous-or-revolute call: a second output per candidate, the
+//! logit of a continuous joint about that candidate's line, trained (binary cross-entropy) on
+//! the candidate nearest the true joint. Limits stay the rules' (`EdgeGeometry::joint_of`).
 
+use anyhow::Context;
 use burn::config::Config;
 use burn::data::dataset::Dataset;
 use burn::module::Module;
@@ -14,6 +17,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::checkpoint::{append_line, seeded, Checkpoint};
 use super::data::epoch_order;
 use super::gnn::cross_entropy;
+use crate::infer::joint::ROTATING;
 use crate::infer::learned_joint::{Candidates, FEATURES};
 use crate::kinematics::pose::derive_seed;
 
@@ -68,6 +72,15 @@ pub struct JointHead {
     first: Linear,
     second: Linear,
     score: Linear,
+    continuous: Linear,
+}
+
+/// The head's reading of one edge: per candidate, the softmax probability that it is the
+/// joint, and the probability that a rotating joint on its line is continuous.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EdgeScores {
+    pub candidate: Vec<f64>,
+    pub continuous: Vec<f64>,
 }
 
 impl JointHead {
@@ -76,34 +89,42 @@ impl JointHead {
             first: LinearConfig::new(config.features, config.hidden).init(device),
             second: LinearConfig::new(config.hidden, config.hidden).init(device),
             score: LinearConfig::new(config.hidden, 1).init(device),
+            continuous: LinearConfig::new(config.hidden, 1).init(device),
         }
     }
 
-    /// Scores [rows, 1] of candidate features [rows, features].
-    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        self.score
-            .forward(relu(self.second.forward(relu(self.first.forward(x)))))
+    /// Scores [rows, 1] and continuous-joint logits [rows, 1] of candidate features [rows,
+    /// features].
+    pub fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let hidden = relu(self.second.forward(relu(self.first.forward(x))));
+        (self.score.forward(hidden.clone()), self.continuous.forward(hidden))
     }
 
-    /// The softmax over one edge's candidates.
-    pub fn probabilities(&self, candidates: &Candidates, device: &Device) -> Vec<f64> {
+    /// The softmax over one edge's candidates, and each one's continuous-joint probability.
+    pub fn scores(&self, candidates: &Candidates, device: &Device) -> EdgeScores {
         let rows = candidates.list.len();
         let x = Tensor::<2>::from_data(TensorData::new(candidates.feature_rows(), [rows, FEATURES]), device);
-        let scores: Vec<f32> = self.forward(x).into_data().try_to_vec().expect("f32");
+        let (scores, logits) = self.forward(x);
+        let scores: Vec<f32> = scores.into_data().try_to_vec().expect("f32");
+        let logits: Vec<f32> = logits.into_data().try_to_vec().expect("f32");
         let top = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         let e: Vec<f64> = scores.iter().map(|&s| ((s - top) as f64).exp()).collect();
         let sum: f64 = e.iter().sum();
-        e.iter().map(|v| v / sum).collect()
+        EdgeScores {
+            candidate: e.iter().map(|v| v / sum).collect(),
+            continuous: logits.iter().map(|&l| 1.0 / (1.0 + (-(l as f64)).exp())).collect(),
+        }
     }
 }
 
-/// One tree edge for training: its candidates' features (candidates x FEATURES) and the index
-/// of the one nearest the true joint.
+/// One tree edge for training: its candidates' features (candidates x FEATURES), the index
+/// of the one nearest the true joint, and for a rotating joint whether it is continuous.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct JointExample {
     pub category: String,
     pub features: Vec<f32>,
     pub target: usize,
+    pub continuous: Option<bool>,
 }
 
 impl JointExample {
@@ -112,11 +133,13 @@ impl JointExample {
     }
 }
 
-/// The example of one true joint, or `None` when no candidate comes within `max_cost` of it.
+/// The example of one true joint (`truth_kind` as `infer::metrics::truth_kind` names it), or
+/// `None` when no candidate comes within `max_cost` of it.
 pub fn joint_example(
     category: &str,
     candidates: &Candidates,
     truth_motion: u8,
+    truth_kind: &str,
     axis: [f64; 3],
     origin: [f64; 3],
     max_cost: f64,
@@ -131,6 +154,11 @@ pub fn joint_example(
         category: category.to_string(),
         features: candidates.feature_rows(),
         target,
+        continuous: match truth_kind {
+            "continuous" if truth_motion == ROTATING => Some(true),
+            "revolute" if truth_motion == ROTATING => Some(false),
+            _ => None,
+        },
     })
 }
 
@@ -156,7 +184,8 @@ pub fn sample_examples(sample: &crate::shard::reader::StoredSample, max_cost: f6
         let Some(set) = Candidates::new(&members[parent as usize], &members[part.id as usize], part.motion) else {
             continue;
         };
-        match joint_example(&record.category, &set, part.motion, axis, origin, max_cost) {
+        let kind = crate::infer::metrics::truth_kind(&part.joint_type);
+        match joint_example(&record.category, &set, part.motion, kind, axis, origin, max_cost) {
             Some(example) => out.push(example),
             None => left_out += 1,
         }
@@ -169,9 +198,14 @@ struct Batch {
     /// 0 where a candidate is padding, 1 elsewhere: [edges, most candidates].
     mask: Tensor<2>,
     target: Tensor<2>,
+    /// Per candidate: 1 for the target of a continuous joint, 0 elsewhere; and 1 where that
+    /// counts (the target of a rotating joint), 0 elsewhere: [edges, most candidates].
+    continuous: Tensor<2>,
+    continuous_mask: Tensor<2>,
     edges: usize,
     width: usize,
     targets: Vec<usize>,
+    kinds: Vec<Option<bool>>,
 }
 
 fn batch(items: &[JointExample], device: &Device) -> Batch {
@@ -180,32 +214,70 @@ fn batch(items: &[JointExample], device: &Device) -> Batch {
     let mut x = vec![0f32; edges * width * FEATURES];
     let mut mask = vec![0f32; edges * width];
     let mut target = vec![0f32; edges * width];
+    let mut continuous = vec![0f32; edges * width];
+    let mut continuous_mask = vec![0f32; edges * width];
     for (i, item) in items.iter().enumerate() {
         let k = item.candidates();
         x[i * width * FEATURES..(i * width + k) * FEATURES].copy_from_slice(&item.features);
         mask[i * width..i * width + k].fill(1.0);
         target[i * width + item.target] = 1.0;
+        if let Some(c) = item.continuous {
+            continuous[i * width + item.target] = c as u8 as f32;
+            continuous_mask[i * width + item.target] = 1.0;
+        }
     }
+    let grid = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [edges, width]), device);
     Batch {
         x: Tensor::<2>::from_data(TensorData::new(x, [edges * width, FEATURES]), device),
-        mask: Tensor::<2>::from_data(TensorData::new(mask, [edges, width]), device),
-        target: Tensor::<2>::from_data(TensorData::new(target, [edges, width]), device),
+        mask: grid(mask),
+        target: grid(target),
+        continuous: grid(continuous),
+        continuous_mask: grid(continuous_mask),
         edges,
         width,
         targets: items.iter().map(|i| i.target).collect(),
+        kinds: items.iter().map(|i| i.continuous).collect(),
     }
 }
 
-/// Cross-entropy over each edge's candidates (padding masked out), and how many edges the
-/// head gets right.
-fn batch_loss(head: &JointHead, b: &Batch) -> (Tensor<1>, usize) {
-    let scores = head.forward(b.x.clone()).reshape([b.edges, b.width]);
-    let masked = scores + (b.mask.clone() - 1.0).mul_scalar(1e9);
+/// What one batch scores.
+struct BatchOutcome {
+    loss: Tensor<1>,
+    /// Edges whose best-scored candidate is the target.
+    right: usize,
+    /// Rotating edges, and those whose target's continuous-or-revolute call is right.
+    rotating: usize,
+    kind_right: usize,
+}
+
+/// Cross-entropy over each edge's candidates (padding masked out) plus, for rotating joints,
+/// binary cross-entropy of the target candidate's continuous logit.
+fn batch_loss(head: &JointHead, b: &Batch) -> BatchOutcome {
+    let (scores, logits) = head.forward(b.x.clone());
+    let masked = scores.reshape([b.edges, b.width]) + (b.mask.clone() - 1.0).mul_scalar(1e9);
     let picked: Vec<f32> = masked.clone().into_data().try_to_vec().expect("f32");
     let right = (0..b.edges)
         .filter(|&i| super::gnn_train::argmax(&picked[i * b.width..(i + 1) * b.width]) == b.targets[i])
         .count();
-    (cross_entropy(masked, b.target.clone()), right)
+    let logits = logits.reshape([b.edges, b.width]);
+    let values: Vec<f32> = logits.clone().into_data().try_to_vec().expect("f32");
+    let (mut rotating, mut kind_right) = (0, 0);
+    for (i, kind) in b.kinds.iter().enumerate() {
+        if let Some(c) = kind {
+            rotating += 1;
+            kind_right += ((values[i * b.width + b.targets[i]] > 0.0) == *c) as usize;
+        }
+    }
+    // Binary cross-entropy from logits in its stable form: max(l, 0) - y l + log(1 + e^-|l|).
+    let bce =
+        logits.clone().clamp_min(0.0) - logits.clone() * b.continuous.clone() + (logits.abs().neg().exp() + 1.0).log();
+    let kind_loss = (bce * b.continuous_mask.clone()).sum() / (rotating.max(1) as f64);
+    BatchOutcome {
+        loss: cross_entropy(masked, b.target.clone()) + kind_loss,
+        right,
+        rotating,
+        kind_right,
+    }
 }
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -215,6 +287,9 @@ pub struct JointEpochLog {
     pub loss: f64,
     /// Share of training edges whose best-scored candidate is the nearest one.
     pub accuracy: f64,
+    /// Share of rotating training edges whose nearest candidate gets the right continuous or
+    /// revolute call.
+    pub kind_accuracy: f64,
     pub steps: usize,
     pub edges_per_s: f64,
 }
@@ -250,15 +325,18 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
     for epoch in start..opts.epochs {
         let clock = std::time::Instant::now();
         let (mut sum, mut right, mut steps) = (0.0, 0usize, 0usize);
+        let (mut rotating, mut kind_right) = (0usize, 0usize);
         for chunk in epoch_order(examples.len(), opts.seed, &[KEY], epoch).chunks(opts.batch.max(1)) {
             let items = chunk.iter().map(|&i| examples.get(i)).collect::<Result<Vec<_>, E>>()?;
             let b = batch(&items, &device);
-            let (loss, r) = batch_loss(&head, &b);
-            let value = loss.clone().into_scalar::<f32>() as f64;
-            let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &head);
+            let outcome = batch_loss(&head, &b);
+            let value = outcome.loss.clone().into_scalar::<f32>() as f64;
+            let grads = burn::optim::GradientsParams::from_grads(outcome.loss.backward(), &head);
             head = optim.step(opts.lr, head, grads);
             sum += value;
-            right += r;
+            right += outcome.right;
+            rotating += outcome.rotating;
+            kind_right += outcome.kind_right;
             steps += 1;
             on_step(epoch, steps, value);
         }
@@ -267,6 +345,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
             epoch,
             loss: sum / steps.max(1) as f64,
             accuracy: right as f64 / examples.len().max(1) as f64,
+            kind_accuracy: kind_right as f64 / rotating.max(1) as f64,
             steps,
             edges_per_s: examples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9),
         };
@@ -282,8 +361,13 @@ pub fn load_joint_head(run_dir: &std::path::Path, device: &Device) -> anyhow::Re
     if !run_dir.join("joint").join("state.json").exists() {
         return Ok(None);
     }
-    let (head, config, _) =
-        Checkpoint::load_trained(run_dir, "joint", |c: &JointHeadConfig| JointHead::new(c, device))?;
+    let (head, config, _) = Checkpoint::load_trained(run_dir, "joint", |c: &JointHeadConfig| JointHead::new(c, device))
+        .with_context(|| {
+            format!(
+                "{}: its joint head does not load in this khfarm (trained by another version?): retrain it with `khfarm train --stage joint`",
+                run_dir.display()
+            )
+        })?;
     anyhow::ensure!(
         config.features == FEATURES,
         "{}: its joint head scores {} features per candidate, this khfarm's {FEATURES}: retrain it with `khfarm train --stage joint`",
@@ -309,10 +393,14 @@ mod tests {
                 let target = (0..k)
                     .max_by(|&a, &b| features[a * FEATURES].total_cmp(&features[b * FEATURES]))
                     .unwrap();
+                // Rotating joints (two in three) are continuous where the target's second
+                // feature is positive.
+                let continuous = (rng.random_range(0..3) > 0).then(|| features[target * FEATURES + 1] > 0.0);
                 JointExample {
                     category: "Test".into(),
                     features,
                     target,
+                    continuous,
                 }
             })
             .collect()
@@ -343,14 +431,21 @@ mod tests {
         let logs = train();
         assert_eq!(logs.len(), 40);
         assert!(logs[39].accuracy > 0.9, "{:?}", logs.last());
+        assert!(logs[39].kind_accuracy > 0.9, "{:?}", logs.last());
         assert!(logs[39].loss < 0.5 * logs[0].loss, "{:?} {:?}", logs[0], logs[39]);
         // Finished: nothing more to train; the loaded head gives the same picks.
         let again = train();
         assert!(again.is_empty());
         let head = load_joint_head(tmp.path(), &device).unwrap().unwrap();
         let b = batch(&items[..64], &device);
-        let (_, right) = batch_loss(&head, &b);
-        assert!(right > 56, "{right} of 64");
+        let outcome = batch_loss(&head, &b);
+        assert!(outcome.right > 56, "{} of 64", outcome.right);
+        assert!(
+            outcome.kind_right as f64 > 0.85 * outcome.rotating as f64,
+            "{} of {}",
+            outcome.kind_right,
+            outcome.rotating
+        );
         assert!(load_joint_head(&tmp.path().join("none"), &device).unwrap().is_none());
     }
 }
