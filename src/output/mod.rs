@@ -11,6 +11,8 @@ use crate::render::{Frame, FLOOR, NO_PART};
 use crate::scene::LabelledCloud;
 use crate::shard::write_atomic;
 
+pub mod exr_zip;
+
 /// How a depth EXR's scan lines are compressed (all lossless, all read by OpenEXR).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum DepthCompression {
@@ -26,6 +28,7 @@ pub enum DepthCompression {
 }
 
 impl DepthCompression {
+    /// The exr crate's encoding of the choices `exr_zip` does not write.
     fn exr(self) -> exr::compression::Compression {
         use exr::compression::Compression;
         match self {
@@ -38,8 +41,17 @@ impl DepthCompression {
 }
 
 pub fn write_depth_exr(path: &Path, frame: &Frame, compression: DepthCompression) -> anyhow::Result<()> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let zip = match compression {
+        DepthCompression::Zip => Some(exr_zip::Zip::Lines16),
+        DepthCompression::Zip1 => Some(exr_zip::Zip::Lines1),
+        DepthCompression::Rle | DepthCompression::None => None,
+    };
+    if let Some(zip) = zip {
+        let bytes = exr_zip::encode(w, h, &frame.depth_m, zip, exr_zip::LEVEL);
+        return write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()));
+    }
     use exr::prelude::*;
-    let w = frame.width as usize;
     let channels = SpecificChannels::build()
         .with_channel("Z")
         .with_pixel_fn(|p: Vec2<usize>| (frame.depth_m[p.y() * w + p.x()],));
