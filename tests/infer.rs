@@ -253,6 +253,18 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     assert_success(&truth_run, "infer --truth-structure --run");
     let pt = read_json(&truth_out.join("prediction.json"));
     assert_eq!(pt["joint_estimator"], "learned head");
+    // The head makes a rotating joint's type, with its probability; other types are the
+    // motion's own and carry none.
+    for joint in pt["prediction"]["joints"].as_array().unwrap() {
+        let estimate = &joint["estimate"];
+        let confidence = estimate["kind_confidence"].as_f64();
+        match estimate["kind"].as_str().unwrap() {
+            "revolute" | "continuous" => {
+                assert!(confidence.is_some_and(|c| (0.5..=1.0).contains(&c)), "{estimate}")
+            }
+            _ => assert!(confidence.is_none(), "{estimate}"),
+        }
+    }
     if let Some(oracle) = python_oracle("tests/oracle/urdf_yourdfpy.py", &[truth_out.to_str().unwrap()]) {
         assert_success(&oracle, "urdf_yourdfpy.py on the learned head's joints");
     }
