@@ -22,23 +22,6 @@ fn best_of_5(mut encode: impl FnMut() -> usize) -> (usize, f64) {
     (bytes, best)
 }
 
-fn exr_crate(w: usize, h: usize, depth: &[f32]) -> usize {
-    let channels = SpecificChannels::build()
-        .with_channel("Z")
-        .with_pixel_fn(|p: Vec2<usize>| (depth[p.y() * w + p.x()],));
-    let image = Image::from_encoded_channels(
-        (w, h),
-        Encoding {
-            compression: exr::compression::Compression::ZIP16,
-            ..Encoding::SMALL_LOSSLESS
-        },
-        channels,
-    );
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    image.write().non_parallel().to_buffered(&mut bytes).expect("encode");
-    bytes.get_ref().len()
-}
-
 fn main() -> anyhow::Result<()> {
     let paths: Vec<String> = std::env::args().skip(1).collect();
     anyhow::ensure!(!paths.is_empty(), "usage: depth_exr_levels VIEW_depth.exr...");
@@ -55,7 +38,11 @@ fn main() -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let (mut bytes, mut secs) = (0, 0.0);
     for (w, h, depth) in &frames {
-        let (b, s) = best_of_5(|| exr_crate(*w, *h, depth));
+        let (b, s) = best_of_5(|| {
+            khfarm::output::exr_crate_bytes(*w, *h, depth, exr::compression::Compression::ZIP16)
+                .expect("encode")
+                .len()
+        });
         bytes += b;
         secs += s;
     }

@@ -50,11 +50,6 @@ pub fn encode(width: usize, height: usize, depth_m: &[f32], zip: Zip, level: u32
     out.extend_from_slice(&[0x76, 0x2f, 0x31, 0x01]);
     // Version 2, single-part scan lines, short names.
     out.extend_from_slice(&2u32.to_le_bytes());
-    let window = |out: &mut Vec<u8>| {
-        for v in [0i32, 0, width as i32 - 1, height as i32 - 1] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-    };
     let mut channels = Vec::new();
     channels.extend_from_slice(b"Z\0");
     channels.extend_from_slice(&2i32.to_le_bytes()); // FLOAT
@@ -64,16 +59,15 @@ pub fn encode(width: usize, height: usize, depth_m: &[f32], zip: Zip, level: u32
     channels.push(0);
     attribute(&mut out, "channels", "chlist", &channels);
     attribute(&mut out, "compression", "compression", &[zip.attribute()]);
-    let mut bounds = Vec::new();
-    window(&mut bounds);
+    let bounds: Vec<u8> = [0i32, 0, width as i32 - 1, height as i32 - 1]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     attribute(&mut out, "dataWindow", "box2i", &bounds);
     attribute(&mut out, "displayWindow", "box2i", &bounds);
     attribute(&mut out, "lineOrder", "lineOrder", &[0]); // INCREASING_Y
     attribute(&mut out, "pixelAspectRatio", "float", &1f32.to_le_bytes());
-    let mut centre = Vec::new();
-    centre.extend_from_slice(&0f32.to_le_bytes());
-    centre.extend_from_slice(&0f32.to_le_bytes());
-    attribute(&mut out, "screenWindowCenter", "v2f", &centre);
+    attribute(&mut out, "screenWindowCenter", "v2f", &[0; 8]);
     attribute(&mut out, "screenWindowWidth", "float", &1f32.to_le_bytes());
     out.push(0);
 
@@ -209,15 +203,9 @@ mod tests {
         let zip1 = encode(w, h, &depth, Zip::Lines1, LEVEL).len();
         assert!(zip16 < zip1 && zip1 < w * h * 4 / 2, "{zip16} {zip1}");
         // Random bits do not deflate: every block is stored as it is, and still reads back.
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let noise: Vec<f32> = (0..64 * 32)
-            .map(|_| {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                f32::from_bits(state as u32)
-            })
-            .collect();
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let noise: Vec<f32> = (0..64 * 32).map(|_| f32::from_bits(rng.random())).collect();
         let bytes = encode(64, 32, &noise, Zip::Lines16, LEVEL);
         let (_, _, values, _) = read_back(&bytes);
         assert!(values.iter().zip(&noise).all(|(a, b)| a.to_bits() == b.to_bits()));

@@ -19,7 +19,7 @@ pub enum DepthCompression {
     /// ZIP over blocks of 16 lines: the smallest files (about 0.68 MB a 640x480 view).
     #[default]
     Zip,
-    /// ZIP line by line: a fifth larger, about a third faster to write.
+    /// ZIP line by line: a fifth larger.
     Zip1,
     /// Run-length: hardly smaller than raw on depth, written at almost raw speed.
     Rle,
@@ -27,51 +27,55 @@ pub enum DepthCompression {
     None,
 }
 
-impl DepthCompression {
-    /// The exr crate's encoding of the choices `exr_zip` does not write.
-    fn exr(self) -> exr::compression::Compression {
-        use exr::compression::Compression;
-        match self {
-            Self::Zip => Compression::ZIP16,
-            Self::Zip1 => Compression::ZIP1,
-            Self::Rle => Compression::RLE,
-            Self::None => Compression::Uncompressed,
-        }
+pub fn write_depth_exr(path: &Path, frame: &Frame, compression: DepthCompression) -> anyhow::Result<()> {
+    use exr::compression::Compression;
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let bytes = match compression {
+        DepthCompression::Zip => Ok(exr_zip::encode(
+            w,
+            h,
+            &frame.depth_m,
+            exr_zip::Zip::Lines16,
+            exr_zip::LEVEL,
+        )),
+        DepthCompression::Zip1 => Ok(exr_zip::encode(
+            w,
+            h,
+            &frame.depth_m,
+            exr_zip::Zip::Lines1,
+            exr_zip::LEVEL,
+        )),
+        DepthCompression::Rle => exr_crate_bytes(w, h, &frame.depth_m, Compression::RLE),
+        DepthCompression::None => exr_crate_bytes(w, h, &frame.depth_m, Compression::Uncompressed),
     }
+    .with_context(|| format!("cannot encode {}", path.display()))?;
+    write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
-pub fn write_depth_exr(path: &Path, frame: &Frame, compression: DepthCompression) -> anyhow::Result<()> {
-    let (w, h) = (frame.width as usize, frame.height as usize);
-    let zip = match compression {
-        DepthCompression::Zip => Some(exr_zip::Zip::Lines16),
-        DepthCompression::Zip1 => Some(exr_zip::Zip::Lines1),
-        DepthCompression::Rle | DepthCompression::None => None,
-    };
-    if let Some(zip) = zip {
-        let bytes = exr_zip::encode(w, h, &frame.depth_m, zip, exr_zip::LEVEL);
-        return write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()));
-    }
+/// A depth map (row-major, `w` x `h`) as the exr crate encodes it with `compression`: blocks
+/// in increasing order, written by one thread (its default encoding's unspecified block order
+/// made the bytes differ from run to run).
+pub fn exr_crate_bytes(
+    w: usize,
+    h: usize,
+    depth_m: &[f32],
+    compression: exr::compression::Compression,
+) -> anyhow::Result<Vec<u8>> {
     use exr::prelude::*;
     let channels = SpecificChannels::build()
         .with_channel("Z")
-        .with_pixel_fn(|p: Vec2<usize>| (frame.depth_m[p.y() * w + p.x()],));
-    // ZIP scan lines in increasing order, written by one thread: the default encoding's
-    // unspecified block order made the bytes differ from run to run.
+        .with_pixel_fn(|p: Vec2<usize>| (depth_m[p.y() * w + p.x()],));
     let image = Image::from_encoded_channels(
-        (frame.width as usize, frame.height as usize),
+        (w, h),
         Encoding {
-            compression: compression.exr(),
+            compression,
             ..Encoding::SMALL_LOSSLESS
         },
         channels,
     );
     let mut bytes = Cursor::new(Vec::new());
-    image
-        .write()
-        .non_parallel()
-        .to_buffered(&mut bytes)
-        .with_context(|| format!("cannot encode {}", path.display()))?;
-    write_atomic(path, bytes.get_ref()).with_context(|| format!("cannot write {}", path.display()))
+    image.write().non_parallel().to_buffered(&mut bytes)?;
+    Ok(bytes.into_inner())
 }
 
 /// Part ids as 16-bit grey: the id itself, 65534 for the floor, 65535 for nothing.
