@@ -123,13 +123,13 @@ fn train_all_stages_then_eval_prints_the_tables() {
             .collect();
         assert!(left.is_empty(), "{stage}: {left:?} left behind");
     }
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        khfarm(&args)
+    };
     let (json, dump) = (tmp.path().join("eval.json"), tmp.path().join("pred.jsonl"));
-    let out = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
+    let out = eval(&[
         "--json",
         json.to_str().unwrap(),
         "--dump-predictions",
@@ -196,12 +196,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     // rows do not depend on it, and both score the same matched edges.
     assert_eq!(report["joint_estimator"], "learned head");
     let json_rules = tmp.path().join("eval-rules.json");
-    let out = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
+    let out = eval(&[
         "--gt-segmentation",
         "--joints",
         "rules",
@@ -216,12 +211,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     assert!(edges(&rules) > 0);
     assert_eq!(edges(&rules), edges(&report));
     let (json3, dump3) = (tmp.path().join("eval3.json"), tmp.path().join("pred3.jsonl"));
-    let out = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
+    let out = eval(&[
         "--consensus",
         "3",
         "--json",
@@ -241,39 +231,14 @@ fn train_all_stages_then_eval_prints_the_tables() {
         assert_success(&oracle, "seg_map.py (consensus)");
     }
     let json1 = tmp.path().join("eval1.json");
-    let out = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--consensus",
-        "1",
-        "--json",
-        json1.to_str().unwrap(),
-    ]);
+    let out = eval(&["--consensus", "1", "--json", json1.to_str().unwrap()]);
     assert_success(&out, "eval --consensus 1");
     let report1 = read_json(&json1);
     assert_eq!(report1["consensus_draws"], 1);
     assert_eq!(report1["gt_segmentation"], report["gt_segmentation"]);
-    let zero = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--consensus",
-        "0",
-    ]);
+    let zero = eval(&["--consensus", "0"]);
     assert_eq!(zero.status.code(), Some(2));
-    let bad = khfarm(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--noisy",
-    ]);
+    let bad = eval(&["--noisy"]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(stderr(&bad).contains("holds clean samples"), "{}", stderr(&bad));
 }
