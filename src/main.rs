@@ -10,8 +10,7 @@ fn main() -> ExitCode {
         Ok(outcome) => ExitCode::from(outcome.exit_code()),
         Err(err) => {
             eprintln!("khfarm: error: {err:#}");
-            let usage = err.chain().any(|e| e.is::<khfarm::commands::UsageError>());
-            ExitCode::from(if usage { 2 } else { 1 })
+            ExitCode::from(if khfarm::commands::is_usage(&err) { 2 } else { 1 })
         }
     }
 }

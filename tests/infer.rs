@@ -311,12 +311,23 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
             header.replace("{n}", "1").replace("{z}", "") + "0 0\n",
             "lacks an x, y or z",
         ),
+        (
+            // An object in millimetres: 1.7 km across to networks trained in metres.
+            "mm.ply",
+            header.replace("{n}", "2").replace("{z}", "property float z\n") + "0 0 0\n1000 1000 1000\n",
+            "1732.051 m across",
+        ),
     ];
+    // The run records the size it was trained at; infer bounds clouds by it.
+    let largest_m = read_json(&run.join("config.json"))["gnn"]["largest_cloud_diagonal_m"]
+        .as_f64()
+        .expect("config.json records gnn.largest_cloud_diagonal_m");
+    assert!(largest_m > 0.1 && largest_m < 5.0, "{largest_m}");
     for (name, text, expected) in cases {
         let path = tmp.path().join(name);
         std::fs::write(&path, text).unwrap();
         let bad = infer_file(&path);
-        assert_eq!(bad.status.code(), Some(1), "{name}: {}", stderr(&bad));
+        assert_eq!(bad.status.code(), Some(2), "{name}: {}", stderr(&bad));
         let err = stderr(&bad);
         assert!(
             err.contains(expected) && err.contains(name) && err.lines().count() == 1,
@@ -336,6 +347,26 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     ]);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
     assert!(stderr(&bad).contains("OBJECT_ID:POSE"), "{}", stderr(&bad));
+    // A run folder from another version: a seg record whose layers are not this build's.
+    let foreign = tmp.path().join("foreign");
+    copy_dir(&run, &foreign);
+    std::fs::copy(run.join("ae").join("model.bpk"), foreign.join("seg").join("model.bpk")).unwrap();
+    let bad = khfarm(&[
+        "infer",
+        scan_dir.join("fused.ply").to_str().unwrap(),
+        "--run",
+        foreign.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    let err = stderr(&bad);
+    assert!(
+        err.contains("its `seg` stage does not load in this khfarm")
+            && err.contains("--stage seg")
+            && err.lines().count() == 1,
+        "{err}"
+    );
     std::fs::remove_dir_all(run.join("seg")).unwrap();
     let bad = infer_file(&scan_dir.join("fused.ply"));
     assert_eq!(bad.status.code(), Some(1));

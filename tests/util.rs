@@ -105,6 +105,15 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// Copies every file under `from` to the same place under `to`.
+pub fn copy_dir(from: &Path, to: &Path) {
+    for (relative, bytes) in tree_bytes(from) {
+        let path = to.join(relative);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, bytes).unwrap();
+    }
+}
+
 /// True when the scan in `dir` was rendered by wgpu. When it fell back to the ray caster, the
 /// test is skipped with a note, or fails if KHFARM_REQUIRE_GPU is set (scripts/test sets it).
 pub fn rendered_by_wgpu(dir: &Path) -> bool {

@@ -54,6 +54,10 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         }
         (Some(run), _) => {
             let models = Models::load(run, &device)?;
+            if let Some(cloud) = &args.cloud {
+                let diagonal_m = crate::infer::bbox_diagonal(&points);
+                crate::infer::cloud::check_scale(cloud, diagonal_m, models.largest_cloud_diagonal_m)?;
+            }
             let joints = choose(args.joints, models.joint.as_ref(), &device, run)?;
             eprintln!(
                 "khfarm: inferring the kinematic model of {} points (joints: {})",

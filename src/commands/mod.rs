@@ -54,6 +54,16 @@ fn quiet_headless_vulkan() {
     }
 }
 
+/// Whether `err` is the user's to fix (exit 2): a bad flag or config file, a cloud that cannot
+/// be read as one, a run folder this khfarm cannot load. Anything else is a failure (exit 1).
+pub fn is_usage(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.is::<UsageError>()
+            || e.is::<crate::learn::checkpoint::ForeignStage>()
+            || e.is::<crate::infer::cloud::CloudError>()
+    })
+}
+
 /// Bad input from the user (a flag, a config file): `main` exits 2 for it, as for a flag
 /// clap rejects, instead of 1 for a failure.
 #[derive(Debug)]

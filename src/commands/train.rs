@@ -153,12 +153,13 @@ fn graph_dataset(
     seed: u64,
     rotations: usize,
     device: &crate::learn::backend::Device,
-) -> anyhow::Result<(DiskDataset<GnnExample>, usize)> {
+) -> anyhow::Result<(DiskDataset<GnnExample>, usize, f64)> {
     const ENCODE_BLOCK: usize = 64;
     let path = stage_file(args, "gnn", "graphs.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
     let mut block = Vec::with_capacity(ENCODE_BLOCK);
     let mut nodes = 0;
+    let mut largest_diagonal_m = 0.0f64;
     let mut flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
         for example in encode(encoder, std::mem::take(block), ae.latent, rotations, device) {
             nodes += example.nodes();
@@ -167,6 +168,7 @@ fn graph_dataset(
         Ok(())
     };
     sources.for_each_sample(Split::Train, |sample| {
+        largest_diagonal_m = largest_diagonal_m.max(crate::infer::bbox_diagonal(&sample.cloud.points));
         block.push(graph_example(&sample, ae.points, example_seed(seed, &sample.record)));
         if block.len() == ENCODE_BLOCK {
             flush(&mut block, &mut writer)?;
@@ -174,7 +176,7 @@ fn graph_dataset(
         Ok(())
     })?;
     flush(&mut block, &mut writer)?;
-    Ok((writer.finish()?, nodes))
+    Ok((writer.finish()?, nodes, largest_diagonal_m))
 }
 
 /// The train split of every `--data` folder as segmentation samples (`points` drawn per
@@ -300,7 +302,7 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         return Ok(());
     }
     let clock = std::time::Instant::now();
-    let (examples, nodes) = graph_dataset(
+    let (examples, nodes, largest_diagonal_m) = graph_dataset(
         args,
         sources,
         &encoder,
@@ -318,7 +320,15 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
     record_config(
         args,
         "gnn",
-        serde_json::json!({ "model": config, "train": opts, "graphs": examples.len(), "parts": nodes, "encoder": "frozen, from RUN_DIR/ae" }),
+        serde_json::json!({
+            "model": config,
+            "train": opts,
+            "graphs": examples.len(),
+            "parts": nodes,
+            "encoder": "frozen, from RUN_DIR/ae",
+            // `infer` refuses clouds far larger than this (infer::cloud::check_scale).
+            "largest_cloud_diagonal_m": largest_diagonal_m,
+        }),
     )?;
     eprintln!(
         "khfarm: training the graph network on {} graphs ({} epochs, batch {}, Adam lr {}{})",

@@ -55,6 +55,32 @@ pub fn read_cloud(path: &Path, up: UpAxis) -> Result<Vec<[f32; 3]>, CloudError> 
     })
 }
 
+/// How much larger than the largest training cloud a cloud may be before `check_scale`
+/// refuses it: real objects vary, a cloud in millimetres is a thousand times off.
+pub const SCALE_MARGIN: f64 = 4.0;
+
+/// The largest training cloud assumed for a run that did not record its own (trained before
+/// `largest_cloud_diagonal_m` was recorded): khfarm's catalog and PartNet-Mobility's objects
+/// are at most about 2.5 m across.
+pub const FALLBACK_LARGEST_DIAGONAL_M: f64 = 2.5;
+
+/// Refuses a cloud whose bounding-box diagonal is more than `SCALE_MARGIN` times the largest
+/// training cloud's (`largest_trained_m`, else the fallback): the networks know parts in
+/// metres, and such a cloud is in other units or is not one object.
+pub fn check_scale(path: &Path, diagonal_m: f64, largest_trained_m: Option<f64>) -> Result<(), CloudError> {
+    let largest_m = largest_trained_m.unwrap_or(FALLBACK_LARGEST_DIAGONAL_M);
+    if diagonal_m <= SCALE_MARGIN * largest_m {
+        return Ok(());
+    }
+    Err(CloudError::Bad {
+        path: path.display().to_string(),
+        message: format!(
+            "the cloud is {diagonal_m:.3} m across (bounding-box diagonal), more than {SCALE_MARGIN} times the \
+             largest cloud the run was trained on ({largest_m:.3} m): give x, y, z in metres (millimetres?) and one object"
+        ),
+    })
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Scalar {
     I8,
@@ -428,5 +454,18 @@ mod tests {
         let short = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0\0\0";
         assert!(read(short, UpAxis::ZUp).unwrap_err().contains("need 36 bytes"));
         assert!(read(b"solid stl\n", UpAxis::ZUp).unwrap_err().contains("neither a PLY"));
+    }
+
+    #[test]
+    fn clouds_far_beyond_the_training_scale_are_refused_with_their_size() {
+        let path = Path::new("scan.ply");
+        assert!(check_scale(path, 2.0, Some(1.5)).is_ok());
+        assert!(check_scale(path, 6.0, Some(1.5)).is_ok());
+        let err = check_scale(path, 1800.0, Some(1.5)).unwrap_err().to_string();
+        assert!(err.starts_with("scan.ply: the cloud is 1800.000 m across"), "{err}");
+        assert!(err.contains("(1.500 m)") && !err.contains('\n'), "{err}");
+        // A run without the record: the fallback bound.
+        assert!(check_scale(path, 9.9, None).is_ok());
+        assert!(check_scale(path, 10.1, None).is_err());
     }
 }

@@ -47,6 +47,9 @@ pub struct Models {
     pub seg_config: crate::learn::seg::SegConfig,
     /// The learned joint head, when the run has a `joint` stage.
     pub joint: Option<crate::learn::joint_head::JointHead>,
+    /// The bounding-box diagonal of the graph network's largest training cloud (m), when the
+    /// run recorded it (config.json); `cloud::check_scale` bounds what infer accepts by it.
+    pub largest_cloud_diagonal_m: Option<f64>,
 }
 
 impl Models {
@@ -67,6 +70,10 @@ impl Models {
             seg,
             seg_config,
             joint: crate::learn::joint_head::load_joint_head(run, device)?,
+            largest_cloud_diagonal_m: std::fs::read_to_string(run.join("config.json"))
+                .ok()
+                .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+                .and_then(|config| config["gnn"]["largest_cloud_diagonal_m"].as_f64()),
         })
     }
 }

@@ -121,12 +121,38 @@ impl Checkpoint {
                 state_path.display()
             )
         })?;
-        let state: State<C> =
-            serde_json::from_str(&text).with_context(|| format!("corrupt {}", state_path.display()))?;
+        let foreign = |file: &Path, reason: &dyn std::fmt::Display| ForeignStage {
+            run: run_dir.display().to_string(),
+            stage: stage.to_string(),
+            reason: one_line(&format!("{}: {reason}", file.display())),
+        };
+        let state: State<C> = serde_json::from_str(&text).map_err(|e| foreign(&state_path, &e))?;
+        let model_path = dir.join("model.bpk");
         let model = build(&state.config)
-            .try_load_file(dir.join("model.bpk"))
-            .with_context(|| format!("cannot load {}", dir.join("model.bpk").display()))?;
+            .try_load_file(&model_path)
+            .map_err(|e| foreign(&model_path, &e))?;
         Ok((model, state.config, state.epochs_done))
+    }
+}
+
+/// A trained stage this khfarm cannot read: its `state.json` does not parse into this build's
+/// configuration, or its `model.bpk` does not fit this build's layers (a run trained by
+/// another version), or the files are damaged. The run folder the user named is at fault, so
+/// commands exit 2 for it, as for a bad flag (`commands::is_usage`).
+#[derive(Debug, thiserror::Error)]
+#[error("{run}: its `{stage}` stage does not load in this khfarm (trained by another version?): retrain it with `khfarm train --stage {stage}` ({reason})")]
+pub struct ForeignStage {
+    pub run: String,
+    pub stage: String,
+    pub reason: String,
+}
+
+/// The first line of `text`, at most 160 characters: reasons from serde and burn can run long.
+fn one_line(text: &str) -> String {
+    let line = text.lines().next().unwrap_or_default();
+    match line.char_indices().nth(160) {
+        Some((end, _)) => format!("{}...", &line[..end]),
+        None => line.to_string(),
     }
 }
 

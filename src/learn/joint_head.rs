@@ -6,7 +6,6 @@
 //! logit of a continuous joint about that candidate's line, trained (binary cross-entropy) on
 //! the candidate nearest the true joint. Limits stay the rules' (`EdgeGeometry::joint_of`).
 
-use anyhow::Context;
 use burn::config::Config;
 use burn::data::dataset::Dataset;
 use burn::module::Module;
@@ -361,19 +360,19 @@ pub fn load_joint_head(run_dir: &std::path::Path, device: &Device) -> anyhow::Re
     if !run_dir.join("joint").join("state.json").exists() {
         return Ok(None);
     }
-    let (head, config, _) = Checkpoint::load_trained(run_dir, "joint", |c: &JointHeadConfig| JointHead::new(c, device))
-        .with_context(|| {
-            format!(
-                "{}: its joint head does not load in this khfarm (trained by another version?): retrain it with `khfarm train --stage joint`",
-                run_dir.display()
-            )
-        })?;
-    anyhow::ensure!(
-        config.features == FEATURES,
-        "{}: its joint head scores {} features per candidate, this khfarm's {FEATURES}: retrain it with `khfarm train --stage joint`",
-        run_dir.display(),
-        config.features
-    );
+    let (head, config, _) =
+        Checkpoint::load_trained(run_dir, "joint", |c: &JointHeadConfig| JointHead::new(c, device))?;
+    if config.features != FEATURES {
+        return Err(crate::learn::checkpoint::ForeignStage {
+            run: run_dir.display().to_string(),
+            stage: "joint".into(),
+            reason: format!(
+                "it scores {} features per candidate, this khfarm {FEATURES}",
+                config.features
+            ),
+        }
+        .into());
+    }
     Ok(Some(head))
 }
 
