@@ -92,20 +92,12 @@ impl Mlp {
         }
     }
 
-    /// ReLU after every layer, on the last dimension. The leading dimensions are folded into
-    /// the rows of one matrix product a layer: burn 0.22's `Linear` keeps a rank-3 input whose
-    /// rows are a multiple of 32 (SA1's and SA2's 32-neighbour groups) as a batched product,
-    /// one small matrix per group (`MatmulTransformPolicy::BetterTiling`). Same losses to the
-    /// last printed digit; a seg epoch 11.3-13.0 -> 14.2-14.6 clouds/s here.
-    pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        let mut dims = x.dims();
-        let rows = dims[..D - 1].iter().product::<usize>();
-        let mut rows_by_features: Tensor<2> = x.reshape([rows, dims[D - 1]]);
+    /// ReLU after every layer.
+    pub fn forward<const D: usize>(&self, mut x: Tensor<D>) -> Tensor<D> {
         for l in &self.layers {
-            rows_by_features = relu(l.forward(rows_by_features));
+            x = relu(l.forward(x));
         }
-        dims[D - 1] = rows_by_features.dims()[1];
-        rows_by_features.reshape(dims)
+        x
     }
 }
 
