@@ -205,7 +205,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
         "scan",
     );
     let out = tmp.path().join("o");
-    let infer_file = |cloud: &Path| {
+    let infer_with = |cloud: &Path, run: &Path| {
         khfarm(&[
             "infer",
             cloud.to_str().unwrap(),
@@ -215,6 +215,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
             out.to_str().unwrap(),
         ])
     };
+    let infer_file = |cloud: &Path| infer_with(cloud, &run);
     assert_success(&infer_file(&scan_dir.join("fused.ply")), "infer fused.ply");
     let prediction = read_json(&out.join("prediction.json"));
     let parts = prediction["prediction"]["parts"].as_array().unwrap().len();
@@ -351,14 +352,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     let foreign = tmp.path().join("foreign");
     copy_dir(&run, &foreign);
     std::fs::copy(run.join("ae").join("model.bpk"), foreign.join("seg").join("model.bpk")).unwrap();
-    let bad = khfarm(&[
-        "infer",
-        scan_dir.join("fused.ply").to_str().unwrap(),
-        "--run",
-        foreign.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let bad = infer_with(&scan_dir.join("fused.ply"), &foreign);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
     let err = stderr(&bad);
     assert!(
