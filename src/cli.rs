@@ -117,6 +117,11 @@ pub struct TrainArgs {
     /// Seed of initialisation, batches, draws and augmentation of every stage [default: 0]
     #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
+    /// Start every stage this run trains afresh from the trained weights of the same stage in
+    /// another run (fine-tuning, e.g. a catalog run's seg on real scans): a fresh optimizer and
+    /// learning-rate schedule over --epochs; the model configurations must match
+    #[arg(long, value_name = "RUN_DIR")]
+    pub init_from: Option<PathBuf>,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

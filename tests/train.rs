@@ -74,6 +74,61 @@ fn train_ae_writes_a_run_folder_and_resumes() {
     assert_eq!(config["backend"], "burn 0.22.1 flex (CPU)");
     assert_eq!(config["ae"]["data"][0], data.to_str().unwrap());
     assert!(run.join("ae/model.bpk").is_file());
+
+    // Fine-tuning: another run's ae starts from this run's trained weights (at learning rate 0
+    // it saves them unchanged, byte for byte: they were loaded, not initialised afresh).
+    let from = |out: &std::path::Path, config: &std::path::Path| {
+        khfarm(&[
+            "train",
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--stage",
+            "ae",
+            "--epochs",
+            "1",
+            "--config",
+            config.to_str().unwrap(),
+            "--init-from",
+            run.to_str().unwrap(),
+        ])
+    };
+    let frozen = tmp.path().join("frozen.toml");
+    std::fs::write(&frozen, "[ae.model]\npoints = 64\n[ae.train]\nbatch = 8\nlr = 0.0\n").unwrap();
+    let tuned = tmp.path().join("tuned");
+    let out = from(&tuned, &frozen);
+    assert_success(&out, "train --init-from");
+    assert!(
+        stderr(&out).contains(&format!(
+            "ae starts from the trained weights of {}",
+            run.join("ae").display()
+        )),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(
+        read_json(&tuned.join("config.json"))["ae"]["init_from"],
+        run.to_str().unwrap()
+    );
+    assert!(
+        !tuned.join("ae/init.bpk").exists(),
+        "the copied start goes once the stage saves"
+    );
+    assert!(
+        std::fs::read(tuned.join("ae/model.bpk")).unwrap() == std::fs::read(run.join("ae/model.bpk")).unwrap(),
+        "the started run holds the trained weights"
+    );
+    let other_config = tmp.path().join("other.toml");
+    std::fs::write(&other_config, "[ae.model]\npoints = 32\n[ae.train]\nbatch = 8\n").unwrap();
+    let out = from(&tmp.path().join("mismatch"), &other_config);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("--init-from") && stderr(&out).contains("this run asks for"),
+        "{}",
+        stderr(&out)
+    );
+
     let bad = khfarm(&[
         "train",
         "--data",

@@ -60,6 +60,7 @@ pub fn is_usage(err: &anyhow::Error) -> bool {
     err.chain().any(|e| {
         e.is::<UsageError>()
             || e.is::<crate::learn::checkpoint::ForeignStage>()
+            || e.is::<crate::learn::checkpoint::StartFromError>()
             || e.is::<crate::infer::cloud::CloudError>()
     })
 }

@@ -1,5 +1,5 @@
 //! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|seg|all] [--config FILE] [--epochs N]
-//! [--seed S]`: trains from datasets' train splits with burn (flex CPU backend, or `--backend` a
+//! [--seed S] [--init-from OTHER_RUN]`: trains from datasets' train splits with burn (flex CPU backend, or `--backend` a
 //! GPU one built in), writing `config.json` (the resolved configuration of every stage run),
 //! checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl` into RUN_DIR, resuming each stage from
 //! its last checkpoint there. Resolve (the config file over the defaults, then the flags), then
@@ -52,6 +52,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
         config: args.config.clone(),
         epochs: args.epochs,
         seed: args.seed,
+        init_from: args.init_from.clone(),
         backend: args.backend,
     };
     let args = &mirrored;
@@ -112,6 +113,9 @@ fn record_config(args: &TrainArgs, stage: &str, resolved: serde_json::Value) -> 
     all.insert("backend".into(), args.backend.name().into());
     let mut resolved = resolved;
     resolved["data"] = serde_json::json!(args.data);
+    if let Some(from) = &args.init_from {
+        resolved["init_from"] = serde_json::json!(from);
+    }
     all.insert(stage.into(), resolved);
     Ok(crate::shard::write_atomic(
         &path,
@@ -212,6 +216,25 @@ fn already_trained<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq
     Ok(done)
 }
 
+/// With `--init-from OTHER`: a fresh `stage` starts from OTHER's trained weights of it (says so);
+/// a stage that has a checkpoint of its own resumes from that.
+fn start_from<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(
+    args: &TrainArgs,
+    stage: &str,
+    config: &C,
+) -> anyhow::Result<()> {
+    let Some(from) = &args.init_from else {
+        return Ok(());
+    };
+    if crate::learn::checkpoint::Checkpoint::start_from(&args.out, stage, from, config)? {
+        eprintln!(
+            "khfarm: {stage} starts from the trained weights of {}",
+            from.join(stage).display()
+        );
+    }
+    Ok(())
+}
+
 /// `RUN_DIR/<stage>/<name>`, its folder created.
 fn stage_file(args: &TrainArgs, stage: &str, name: &str) -> anyhow::Result<std::path::PathBuf> {
     let dir = args.out.join(stage);
@@ -262,6 +285,7 @@ fn train_ae_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -
     if already_trained(args, "ae", config, opts.epochs)? {
         return Ok(());
     }
+    start_from(args, "ae", config)?;
     let parts = part_dataset(args, sources, config.points, opts.seed, opts.poses_per_object)?;
     record_config(
         args,
@@ -301,6 +325,7 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
     if already_trained(args, "gnn", &config, opts.epochs)? {
         return Ok(());
     }
+    start_from(args, "gnn", &config)?;
     let clock = std::time::Instant::now();
     let (examples, nodes, largest_diagonal_m) = graph_dataset(
         args,
@@ -360,6 +385,7 @@ fn train_seg_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
     if already_trained(args, "seg", config, opts.epochs)? {
         return Ok(());
     }
+    start_from(args, "seg", config)?;
     let samples = cloud_dataset(args, sources, (!opts.redraw).then_some(config.points), opts.seed)?;
     record_config(
         args,
@@ -397,6 +423,7 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
     if already_trained(args, "joint", config, opts.epochs)? {
         return Ok(());
     }
+    start_from(args, "joint", config)?;
     let clock = std::time::Instant::now();
     let mut writer = DiskWriter::create(&stage_file(args, "joint", "joints.tmp")?)?;
     let mut left_out = 0;

@@ -1,7 +1,9 @@
 //! One training stage's checkpoint folder, `RUN_DIR/<stage>/`: the model (`model.bpk`, burn's
 //! burnpack), the optimizer state (`optim.bin`) and `state.json` (epochs done and the stage's
 //! configuration). Files are written to a temporary name and renamed, so a run killed mid-save
-//! keeps its previous checkpoint; resuming with another configuration is refused.
+//! keeps its previous checkpoint; resuming with another configuration is refused. A stage may
+//! start from another run's trained model (`start_from`, fine-tuning): its weights are copied to
+//! `init.bpk`, which a fresh stage loads instead of a random initialisation.
 
 use std::path::{Path, PathBuf};
 
@@ -65,8 +67,47 @@ impl Checkpoint {
         Ok(matching_state(&run_dir.join(stage), config)?.is_some_and(|done| done >= epochs))
     }
 
+    /// Makes the fresh stage `run_dir/stage/` start from the trained model of
+    /// `from_run/stage/` (its weights: not its optimizer state, epochs or schedule), copied to
+    /// `run_dir/stage/init.bpk`. A stage that already has a checkpoint of its own resumes from
+    /// it instead (returns false). Refused when `from_run` has no such stage, or trained it
+    /// with another model configuration than `config`.
+    pub fn start_from<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(
+        run_dir: &Path,
+        stage: &str,
+        from_run: &Path,
+        config: &C,
+    ) -> Result<bool, StartFromError> {
+        let dir = run_dir.join(stage);
+        if dir.join("state.json").exists() {
+            return Ok(false);
+        }
+        let from = from_run.join(stage);
+        let mismatch = |reason: String| StartFromError {
+            from: from.display().to_string(),
+            reason,
+        };
+        let text = std::fs::read_to_string(from.join("state.json"))
+            .map_err(|_| mismatch(format!("no trained `{stage}` stage there (no state.json)")))?;
+        let state: State<C> = serde_json::from_str(&text)
+            .map_err(|e| mismatch(one_line(&format!("its state.json does not parse: {e}"))))?;
+        if state.config != *config {
+            return Err(mismatch(one_line(&format!(
+                "trained with {:?}; this run asks for {:?}",
+                state.config, config
+            ))));
+        }
+        let copy = || -> std::io::Result<()> {
+            std::fs::create_dir_all(&dir)?;
+            crate::shard::write_atomic(&dir.join(INIT_FILE), &std::fs::read(from.join("model.bpk"))?)
+        };
+        copy().map_err(|e| mismatch(format!("cannot copy its model.bpk: {e}")))?;
+        Ok(true)
+    }
+
     /// Loads model and optimizer state if this stage was trained before (with the same
-    /// configuration); returns the number of epochs already done (0 for a fresh stage).
+    /// configuration); returns the number of epochs already done (0 for a fresh stage). A
+    /// fresh stage with an `init.bpk` (`start_from`) starts from its weights.
     pub fn resume<M: Module, C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(
         &self,
         model: M,
@@ -74,6 +115,13 @@ impl Checkpoint {
         config: &C,
     ) -> anyhow::Result<(M, ModuleOptimizer, usize)> {
         let Some(epochs_done) = matching_state(&self.dir, config)? else {
+            let init = self.dir.join(INIT_FILE);
+            if !init.exists() {
+                return Ok((model, optim, 0));
+            }
+            let model = model
+                .try_load_file(&init)
+                .with_context(|| format!("cannot load {} (the model to start from)", init.display()))?;
             return Ok((model, optim, 0));
         };
         let model = model
@@ -103,6 +151,8 @@ impl Checkpoint {
             &self.dir.join("state.json"),
             serde_json::to_string(&State { epochs_done, config })?.as_bytes(),
         )?;
+        // The stage now resumes from its own checkpoint; the copied start is not needed.
+        let _ = std::fs::remove_file(self.dir.join(INIT_FILE));
         Ok(())
     }
 
@@ -133,6 +183,19 @@ impl Checkpoint {
             .map_err(|e| foreign(&model_path, &e))?;
         Ok((model, state.config, state.epochs_done))
     }
+}
+
+/// The weights `Checkpoint::start_from` copies into a fresh stage folder.
+const INIT_FILE: &str = "init.bpk";
+
+/// Another run's stage that this run cannot start from (`train --init-from`): it is missing,
+/// damaged, or trained with another model configuration. The user named it, so commands exit
+/// 2 for it (`commands::is_usage`).
+#[derive(Debug, thiserror::Error)]
+#[error("--init-from {from}: {reason}")]
+pub struct StartFromError {
+    pub from: String,
+    pub reason: String,
 }
 
 /// A trained stage this khfarm cannot read: its `state.json` does not parse into this build's
@@ -177,4 +240,55 @@ pub fn seeded<M>(device: &burn::tensor::Device, seed: u64, build: impl FnOnce() 
     let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(seed);
     build()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::backend::Device;
+    use burn::nn::{Linear, LinearConfig};
+
+    fn weights(layer: &Linear) -> Vec<f32> {
+        layer.weight.val().into_data().try_to_vec().unwrap()
+    }
+
+    // A fresh stage started from another run's stage loads that run's weights (not its own
+    // seeded initialisation) at epoch 0 with a fresh optimizer; once it saves a checkpoint of its
+    // own the copied start goes, and starting again resumes instead. Another configuration
+    // or a missing stage is refused.
+    #[test]
+    fn a_stage_starts_from_another_runs_weights_then_resumes_its_own() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (from_run, run) = (tmp.path().join("from"), tmp.path().join("run"));
+        let device = Device::flex();
+        let build = |seed| seeded(&device, seed, || LinearConfig::new(3, 4).init(&device));
+        let config = (3usize, 4usize);
+        let trained = build(1);
+        let from = Checkpoint::create(&from_run, "ae").unwrap();
+        from.save(&trained, &burn::optim::AdamConfig::new().init(), &config, 5)
+            .unwrap();
+
+        assert!(Checkpoint::start_from(&run, "ae", &from_run, &config).unwrap());
+        let stage = Checkpoint::create(&run, "ae").unwrap();
+        let fresh = build(2);
+        assert_ne!(weights(&fresh), weights(&trained));
+        let (loaded, optim, start) = stage
+            .resume(fresh, burn::optim::AdamConfig::new().init(), &config)
+            .unwrap();
+        assert_eq!((weights(&loaded), start), (weights(&trained), 0));
+        stage.save(&loaded, &optim, &config, 1).unwrap();
+        assert!(!run.join("ae").join(INIT_FILE).exists());
+        assert!(!Checkpoint::start_from(&run, "ae", &from_run, &config).unwrap());
+
+        let other = tmp.path().join("other");
+        let err = Checkpoint::start_from(&other, "ae", &from_run, &(3usize, 5usize)).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("trained with (3, 4); this run asks for (3, 5)"),
+            "{err}"
+        );
+        let err = Checkpoint::start_from(&other, "gnn", &from_run, &config).unwrap_err();
+        assert!(err.to_string().contains("no trained `gnn` stage there"), "{err}");
+        assert!(!other.join("ae").join(INIT_FILE).exists());
+    }
 }
