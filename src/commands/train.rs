@@ -1,8 +1,9 @@
 //! `khfarm train --data DIR --out RUN_DIR [--stage ae|gnn|seg|all] [--config FILE] [--epochs N]
-//! [--seed S] [--init-from OTHER_RUN]`: trains from datasets' train splits with burn (flex CPU backend, or `--backend` a
-//! GPU one built in), writing `config.json` (the resolved configuration of every stage run),
-//! checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl` into RUN_DIR, resuming each stage from
-//! its last checkpoint there. Resolve (the config file over the defaults, then the flags), then
+//! [--seed S] [--init-from OTHER_RUN]`: trains from datasets' train splits with burn (flex CPU
+//! backend, or `--backend` a GPU one built in), writing `config.json` (the resolved
+//! configuration of every stage run), checkpoints (`RUN_DIR/<stage>/`) and `metrics.jsonl` into
+//! RUN_DIR, resuming each stage from its last checkpoint there (a fresh one from OTHER_RUN's
+//! weights with `--init-from`). Resolve (the config file over the defaults, then the flags), then
 //! run the stages.
 //!
 //! `--data` may name a job of `khfarm serve` (`http://HOST:PORT/jobs/ID`): it is followed from
