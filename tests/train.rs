@@ -351,8 +351,9 @@ fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
 
 // The real-objects pipeline of the README ("Real objects: the corpus") in a small
 // configuration on four corpus objects (two cabinets, two tables): generate with a test object
-// per category, train every stage, evaluate. The report names PartNet-Mobility's categories,
-// holds exactly the test objects' samples, and scores them end to end.
+// per category, train every stage starting from a small catalog run's (the README fine-tunes
+// the seg stage so), evaluate. The report names PartNet-Mobility's categories, holds exactly
+// the test objects' samples, and scores them end to end.
 #[test]
 fn real_objects_end_to_end_on_corpus_objects() {
     let Some(shared) = shared_data() else { return };
@@ -380,9 +381,41 @@ fn real_objects_end_to_end_on_corpus_objects() {
         ]),
         "generate",
     );
-    let out = train_small(&data, &run, tmp.path(), "rotations = 4\n");
+    let (catalog, catalog_run) = (tmp.path().join("catalog"), tmp.path().join("catalog-run"));
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--objects",
+            "3",
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--out",
+            catalog.to_str().unwrap(),
+            "--cache",
+            tmp.path().join("cache").to_str().unwrap(),
+        ]),
+        "generate the catalog",
+    );
+    assert_success(
+        &train_small(&catalog, &catalog_run, tmp.path(), ""),
+        "train on the catalog",
+    );
+    let out = train_small_from(&data, &run, tmp.path(), "rotations = 4\n", Some(&catalog_run));
     assert_success(&out, "train");
     assert!(stderr(&out).contains("augmented at 4 rotations"), "{}", stderr(&out));
+    for stage in ["ae", "gnn", "seg", "joint"] {
+        let line = format!(
+            "{stage} starts from the trained weights of {}",
+            catalog_run.join(stage).display()
+        );
+        assert!(stderr(&out).contains(&line), "{}", stderr(&out));
+    }
+    assert_eq!(
+        read_json(&run.join("config.json"))["seg"]["init_from"],
+        catalog_run.to_str().unwrap()
+    );
     let json = tmp.path().join("eval.json");
     let out = khfarm(&[
         "eval",

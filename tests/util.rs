@@ -139,6 +139,17 @@ pub fn train_small(
     dir: &std::path::Path,
     gnn_train: &str,
 ) -> std::process::Output {
+    train_small_from(data, run, dir, gnn_train, None)
+}
+
+/// `train_small`, every stage started from the trained stages of `init_from` (`--init-from`).
+pub fn train_small_from(
+    data: &std::path::Path,
+    run: &std::path::Path,
+    dir: &std::path::Path,
+    gnn_train: &str,
+    init_from: Option<&std::path::Path>,
+) -> std::process::Output {
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -148,7 +159,7 @@ pub fn train_small(
         ),
     )
     .unwrap();
-    khfarm(&[
+    let mut args = vec![
         "train",
         "--data",
         data.to_str().unwrap(),
@@ -160,5 +171,9 @@ pub fn train_small(
         "1",
         "--config",
         config.to_str().unwrap(),
-    ])
+    ];
+    if let Some(from) = init_from {
+        args.extend(["--init-from", from.to_str().unwrap()]);
+    }
+    khfarm(&args)
 }
