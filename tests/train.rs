@@ -335,20 +335,6 @@ fn train_config_file_errors_name_the_key_and_exit_2() {
     }
 }
 
-/// Copies the folder `from` to `to` (an object folder of the corpus: files and subfolders).
-fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_tree(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), &target).unwrap();
-        }
-    }
-}
-
 // The real-objects pipeline of the README ("Real objects: the corpus") in a small
 // configuration on four corpus objects (two cabinets, two tables): generate with a test object
 // per category, train every stage starting from a small catalog run's (the README fine-tunes
@@ -362,7 +348,7 @@ fn real_objects_end_to_end_on_corpus_objects() {
     let input = tmp.path().join("objects");
     std::fs::create_dir(&input).unwrap();
     for id in ["45963", "46456", "20453", "20555"] {
-        copy_tree(&corpus.join(id), &input.join(id));
+        copy_dir(&corpus.join(id), &input.join(id));
     }
     let (data, run) = (tmp.path().join("d"), tmp.path().join("run"));
     assert_success(

@@ -105,12 +105,17 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
-/// Copies every file under `from` to the same place under `to`.
+/// Copies the folder `from` to `to`, files and subfolders, one file at a time.
 pub fn copy_dir(from: &Path, to: &Path) {
-    for (relative, bytes) in tree_bytes(from) {
-        let path = to.join(relative);
-        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        std::fs::write(path, bytes).unwrap();
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
     }
 }
 
