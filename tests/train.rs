@@ -2,28 +2,33 @@
 
 use crate::util::*;
 
+/// Generates `objects` catalog objects, 2 poses of 1,500 points each, into `out`.
+fn generate_catalog(objects: usize, out: &std::path::Path, cache: &std::path::Path) {
+    assert_success(
+        &khfarm(&[
+            "generate",
+            "--objects",
+            &objects.to_string(),
+            "--poses",
+            "2",
+            "--points",
+            "1500",
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ]),
+        "generate",
+    );
+}
+
 // The autoencoder stage trains from a generated dataset, writes its run folder, and a second
 // call resumes after the saved epoch instead of starting over.
 #[test]
 fn train_ae_writes_a_run_folder_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
-    assert_success(
-        &khfarm(&[
-            "generate",
-            "--objects",
-            "3",
-            "--poses",
-            "2",
-            "--points",
-            "1500",
-            "--out",
-            data.to_str().unwrap(),
-            "--cache",
-            cache.to_str().unwrap(),
-        ]),
-        "generate",
-    );
+    generate_catalog(3, &data, &cache);
     let config = tmp.path().join("small.toml");
     std::fs::write(&config, "[ae.model]\npoints = 64\n[ae.train]\nbatch = 8\n").unwrap();
     let train = |epochs: &str| {
@@ -149,22 +154,7 @@ fn train_ae_writes_a_run_folder_and_resumes() {
 fn train_all_stages_then_eval_prints_the_tables() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
-    assert_success(
-        &khfarm(&[
-            "generate",
-            "--objects",
-            "6",
-            "--poses",
-            "2",
-            "--points",
-            "1500",
-            "--out",
-            data.to_str().unwrap(),
-            "--cache",
-            cache.to_str().unwrap(),
-        ]),
-        "generate",
-    );
+    generate_catalog(6, &data, &cache);
     let out = train_small(&data, &run, tmp.path(), "");
     assert_success(&out, "train --stage all");
     for stage in ["ae", "gnn", "seg", "joint"] {
@@ -368,22 +358,7 @@ fn real_objects_end_to_end_on_corpus_objects() {
         "generate",
     );
     let (catalog, catalog_run) = (tmp.path().join("catalog"), tmp.path().join("catalog-run"));
-    assert_success(
-        &khfarm(&[
-            "generate",
-            "--objects",
-            "3",
-            "--poses",
-            "2",
-            "--points",
-            "1500",
-            "--out",
-            catalog.to_str().unwrap(),
-            "--cache",
-            tmp.path().join("cache").to_str().unwrap(),
-        ]),
-        "generate the catalog",
-    );
+    generate_catalog(3, &catalog, &tmp.path().join("cache"));
     assert_success(
         &train_small(&catalog, &catalog_run, tmp.path(), ""),
         "train on the catalog",
