@@ -85,7 +85,14 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
         let frames = render_with_projectors(&scene, group_cameras, &sensor, &mut renderer)?;
         render_s += clock.elapsed().as_secs_f64();
         frames_rendered += frames.len();
-        let views = simulate_views_from(first_view, &frames, group_cameras, &sensor, args.seed);
+        let views = simulate_views_from(
+            first_view,
+            &frames,
+            group_cameras,
+            &sensor,
+            args.seed,
+            crate::sensor::Region::Frame,
+        );
         drop(frames);
         // The fusion (one thread, in view order) runs beside the files' encoding.
         let (files, ()) = rayon::join(

@@ -525,6 +525,12 @@ pub fn pose_samples(
                     scan,
                     renderer,
                     sample_seed,
+                    // Kept depth frames are whole; otherwise only the object's pixels are read.
+                    if *save_depth {
+                        crate::sensor::Region::Frame
+                    } else {
+                        crate::sensor::Region::Object
+                    },
                 ) {
                     Ok((cloud, info, floor, views)) => {
                         if *save_depth {

@@ -11,7 +11,7 @@ use crate::kinematics::pose::derive_seed;
 use crate::kinematics::Iso;
 use crate::render::{Camera, Frame, PosedScene, Renderer, FLOOR, NO_PART};
 use crate::scene::{LabelledCloud, ObjectGeometry};
-use crate::sensor::{Fusion, SensorModel};
+use crate::sensor::{Fusion, Region, SensorModel};
 
 /// The scanning rig and sensor. Every field documents its default.
 #[derive(Debug, Clone, Serialize)]
@@ -87,9 +87,15 @@ pub fn render_with_projectors(
 }
 
 /// Turns the frames of `render_with_projectors` into sensor frames, view `v` seeded by
-/// (`seed`, 1, v).
-pub fn simulate_views(frames: &[Frame], cameras: &[Camera], sensor: &SensorModel, seed: u64) -> Vec<(Frame, Camera)> {
-    simulate_views_from(0, frames, cameras, sensor, seed)
+/// (`seed`, 1, v), each over the `region` its reader needs.
+pub fn simulate_views(
+    frames: &[Frame],
+    cameras: &[Camera],
+    sensor: &SensorModel,
+    seed: u64,
+    region: Region,
+) -> Vec<(Frame, Camera)> {
+    simulate_views_from(0, frames, cameras, sensor, seed, region)
 }
 
 /// [`simulate_views`] for views `first_view..` of a rig (`cameras` are those views'), so that a
@@ -100,6 +106,7 @@ pub fn simulate_views_from(
     cameras: &[Camera],
     sensor: &SensorModel,
     seed: u64,
+    region: Region,
 ) -> Vec<(Frame, Camera)> {
     let (clean, projector) = frames.split_at(cameras.len());
     // Views in parallel: each has its own seeded generator, so the frames do not depend on
@@ -112,7 +119,7 @@ pub fn simulate_views_from(
             let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, &[1, view]));
             // Without projector views (a sensor that does not use them) simulate ignores it.
             let projector = projector.get(v).unwrap_or(&clean[v]);
-            (sensor.simulate(&clean[v], projector, &mut rng), *cam)
+            (sensor.simulate_region(&clean[v], projector, &mut rng, region), *cam)
         })
         .collect()
 }
@@ -166,7 +173,8 @@ pub fn fused(
 /// every view's sensor frame with its camera.
 pub type ScannedPose = (LabelledCloud, NoisyInfo, usize, Vec<(Frame, Camera)>);
 
-/// Renders, simulates and fuses one pose. `seed` is the sample's seed.
+/// Renders, simulates and fuses one pose. `seed` is the sample's seed; the views' frames are
+/// simulated over `region` (the whole frame only when they are kept).
 #[allow(clippy::too_many_arguments)]
 pub fn scan_pose(
     geometry: &ObjectGeometry,
@@ -177,12 +185,13 @@ pub fn scan_pose(
     opts: &ScanOptions,
     renderer: &mut Renderer,
     seed: u64,
+    region: Region,
 ) -> Result<ScannedPose, String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
     let cameras = rig(scene.object_centre(), opts, derive_seed(seed, &[0]));
     let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer)
         .map_err(|e| format!("rendering failed: {e}"))?;
-    let views = simulate_views(&frames, &cameras, &opts.sensor, seed);
+    let views = simulate_views(&frames, &cameras, &opts.sensor, seed, region);
     let views_with_object = views.iter().filter(|(f, _)| object_pixels(f) > 0).count();
     if views_with_object == 0 {
         return Err(format!(
@@ -253,7 +262,7 @@ mod tests {
         );
         let frames = render_with_projectors(&scene, &cameras, &none, &mut renderer).unwrap();
         assert_eq!(frames.len(), 3, "no projector views for --sensor none");
-        let views = simulate_views(&frames, &cameras, &none, 4);
+        let views = simulate_views(&frames, &cameras, &none, 4, Region::Frame);
         for (v, (frame, _)) in views.iter().enumerate() {
             assert_eq!(frame.depth_m, frames[v].depth_m, "view {v} is its clean frame");
         }

@@ -114,24 +114,67 @@ impl SensorModel {
     pub fn simulate<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R) -> Frame {
         match self.kind {
             SensorKind::None => clean.clone(),
-            SensorKind::Kinect => self.kinect(clean, projector, rng),
+            SensorKind::Kinect => self.kinect(clean, projector, rng, Region::Frame),
         }
     }
 
-    fn kinect<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R) -> Frame {
+    /// [`simulate`](Self::simulate) for the part of the frame its reader needs: with
+    /// [`Region::Object`], every pixel that shows the object, or could in `simulate`'s frame, is
+    /// bit for bit what `simulate` gives with the same generator, and the rest of the frame
+    /// (floor far from the object) may be left empty, unsimulated.
+    pub fn simulate_region<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R, region: Region) -> Frame {
+        match self.kind {
+            SensorKind::None => clean.clone(),
+            SensorKind::Kinect => self.kinect(clean, projector, rng, region),
+        }
+    }
+
+    fn kinect<R: Rng>(&self, clean: &Frame, projector: &Frame, rng: &mut R, region: Region) -> Frame {
         let k = self.intrinsics;
         let (w, h) = (clean.width as usize, clean.height as usize);
         let at = |i: usize, j: usize| j * w + i;
+        // The rays' x and y per column and row (`Intrinsics::ray`'s own arithmetic, so the
+        // points are bit for bit what it gives).
+        let ray_x: Vec<f64> = (0..w).map(|i| k.ray(i as u32, 0).x).collect();
+        let ray_y: Vec<f64> = (0..h).map(|j| k.ray(0, j as u32).y).collect();
         let point = |i: usize, j: usize| -> [f64; 3] {
             let z = clean.depth_m[at(i, j)] as f64;
-            let r = k.ray(i as u32, j as u32);
-            [r.x * z, r.y * z, z]
+            [ray_x[i] * z, ray_y[j] * z, z]
+        };
+        // The generator's draws, in the order they have always been made: the disparity noise
+        // on its coarse grid, then each pixel's image-plane shift, row by row.
+        let (gw, gh) = (
+            (w as f64 / self.noise_cell_px).ceil() as usize + 1,
+            (h as f64 / self.noise_cell_px).ceil() as usize + 1,
+        );
+        let field: Vec<f64> = (0..gw * gh).map(|_| StandardNormal.sample(rng)).collect();
+        let shifts: Vec<[f64; 2]> = (0..w * h)
+            .map(|_| {
+                let (sx, sy): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
+                [self.shift_sigma_px * sx, self.shift_sigma_px * sy]
+            })
+            .collect();
+        let r = self.window_px / 2;
+        // Which pixels each step must compute (see `Region`).
+        let boxes = match region {
+            // The window sums below are exact only on a power-of-two disparity lattice; on
+            // another the whole frame is simulated, so that no pixel can differ.
+            Region::Object if self.subpixel_steps.log2().fract() == 0.0 => {
+                let reach = shifts
+                    .iter()
+                    .map(|s| s[0].abs().max(s[1].abs()))
+                    .fold(0.0f64, f64::max)
+                    .ceil() as usize
+                    + 1;
+                StepBoxes::around_object(clean, reach, r, w, h)
+            }
+            _ => StepBoxes::whole(w, h),
         };
         // 1. Lit and not grazing: the pixels the sensor can measure at all.
         let cos_limit = self.max_incidence_deg.to_radians().cos();
         let mut valid = vec![false; w * h];
-        for j in 0..h {
-            for i in 0..w {
+        for j in boxes.valid.y0..boxes.valid.y1 {
+            for i in boxes.valid.x0..boxes.valid.x1 {
                 let z = clean.depth_m[at(i, j)] as f64;
                 if z <= 0.0 {
                     continue;
@@ -143,7 +186,8 @@ impl SensorModel {
                 if u < 0.0 || v < 0.0 || u >= (w - 1) as f64 || v >= (h - 1) as f64 {
                     continue;
                 }
-                let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+                // u, v >= 0 here, so truncation is the floor (without a libm call a pixel).
+                let (u0, v0) = (u as usize, v as usize);
                 let mut farthest = 0.0f64;
                 for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                     let zp = projector.depth_m[at(u0 + du, v0 + dv)] as f64;
@@ -182,30 +226,32 @@ impl SensorModel {
         //    else the nearest), Nguyen-sized disparity noise on a coarse grid, 1/8-px lattice.
         let fb = self.fb();
         let step = 1.0 / self.subpixel_steps;
-        let (gw, gh) = (
-            (w as f64 / self.noise_cell_px).ceil() as usize + 1,
-            (h as f64 / self.noise_cell_px).ceil() as usize + 1,
-        );
-        let field: Vec<f64> = (0..gw * gh).map(|_| StandardNormal.sample(rng)).collect();
+        // Each valid pixel's clean disparity (once a pixel, not once per resampling corner);
+        // NaN where the pixel is not valid.
+        let valid_d: Vec<f64> = valid
+            .iter()
+            .zip(&clean.depth_m)
+            .map(|(&ok, &z)| if ok { fb / z as f64 } else { f64::NAN })
+            .collect();
         let mut disparity = vec![0.0f64; w * h];
         let mut label = vec![NO_PART; w * h];
-        for j in 0..h {
-            for i in 0..w {
-                let (sx, sy): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
-                let (x, y) = (i as f64 + self.shift_sigma_px * sx, j as f64 + self.shift_sigma_px * sy);
+        for j in boxes.disparity.y0..boxes.disparity.y1 {
+            for i in boxes.disparity.x0..boxes.disparity.x1 {
+                let [shift_x, shift_y] = shifts[at(i, j)];
+                let (x, y) = (i as f64 + shift_x, j as f64 + shift_y);
                 if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
                     continue;
                 }
-                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                let (x0, y0) = (x as usize, y as usize);
                 let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
                 let (fx, fy) = (x - x0 as f64, y - y0 as f64);
                 let nearest = at(if fx < 0.5 { x0 } else { x1 }, if fy < 0.5 { y0 } else { y1 });
                 let corners = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
-                let d = if corners.iter().all(|&c| valid[c]) {
-                    let dv = corners.map(|c| fb / clean.depth_m[c] as f64);
+                let dv = corners.map(|c| valid_d[c]);
+                let d = if dv.iter().all(|d| !d.is_nan()) {
                     (dv[0] * (1.0 - fx) + dv[1] * fx) * (1.0 - fy) + (dv[2] * (1.0 - fx) + dv[3] * fx) * fy
                 } else if valid[nearest] {
-                    fb / clean.depth_m[nearest] as f64
+                    valid_d[nearest]
                 } else {
                     continue;
                 };
@@ -214,14 +260,13 @@ impl SensorModel {
                 // The 1/8-px rounding adds step^2/12 of variance; the Gaussian supplies the rest.
                 let sigma_noise = (sigma_d * sigma_d - step * step / 12.0).max(0.0).sqrt();
                 let g = field[(y / self.noise_cell_px) as usize * gw + (x / self.noise_cell_px) as usize];
-                disparity[at(i, j)] = ((d + sigma_noise * g) / step).round() * step;
+                disparity[at(i, j)] = round_half_away((d + sigma_noise * g) / step) * step;
                 label[at(i, j)] = clean.part[nearest];
             }
         }
         // 3. The 9x9 window filter over the dot pattern (simkinect's filterDisp): a dot pixel
         //    keeps its disparity when enough of the window's dots are valid and agree with the
         //    window mean, and fills its neighbours within 3 px.
-        let r = self.window_px as isize / 2;
         let mut out = Frame::empty(clean.width, clean.height);
         let mut fill_weight = vec![0.0f64; w * h];
         let dots: Vec<bool> = (0..w * h)
@@ -241,13 +286,27 @@ impl SensorModel {
             }
         }
         let window = |i: usize, j: usize| {
-            let (x0, y0, x1, y1) = (i - r as usize, j - r as usize, i + r as usize + 1, j + r as usize + 1);
+            let (x0, y0, x1, y1) = (i - r, j - r, i + r + 1, j + r + 1);
             let q = |t: &[u32]| t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0];
             let sum = d_sum[y1 * iw + x1] + d_sum[y0 * iw + x0] - d_sum[y0 * iw + x1] - d_sum[y1 * iw + x0];
             (q(&n_dots) as usize, q(&n_valid) as usize, sum)
         };
-        let weights: Vec<f64> = (-r..=r)
-            .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
+        // Each pixel's disparity where it is a lit dot, else infinity: the window's inlier test
+        // then needs no branch (infinity is never within the tolerance).
+        let lit_d: Vec<f64> = dots
+            .iter()
+            .zip(&disparity)
+            .map(|(&dot, &d)| if dot && d > 0.0 { d } else { f64::INFINITY })
+            .collect();
+        // The fill's offsets within 3 px and their weights.
+        let fill: Vec<(isize, f64)> = (-3isize..=3)
+            .flat_map(|dy| (-3isize..=3).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| dx * dx + dy * dy <= 9)
+            .map(|(dx, dy)| (dy * w as isize + dx, 1.0 / (1.0 + (dx * dx + dy * dy) as f64)))
+            .collect();
+        let ri = r as isize;
+        let weights: Vec<f64> = (-ri..=ri)
+            .flat_map(|dy| (-ri..=ri).map(move |dx| (dx, dy)))
             .map(|(dx, dy)| {
                 let r2 = (dx * dx + dy * dy) as f64 * 1.44;
                 if r2 == 0.0 {
@@ -257,8 +316,8 @@ impl SensorModel {
                 }
             })
             .collect();
-        for j in r as usize..h - r as usize {
-            for i in r as usize..w - r as usize {
+        for j in boxes.filter.y0.max(r)..boxes.filter.y1.min(h - r) {
+            for i in boxes.filter.x0.max(r)..boxes.filter.x1.min(w - r) {
                 let c = at(i, j);
                 if !dots[c] || disparity[c] <= 0.0 {
                     continue;
@@ -268,17 +327,13 @@ impl SensorModel {
                     continue;
                 }
                 let mean = sum / valid_dots as f64;
-                let mut inliers = 0usize;
                 let side = self.window_px;
-                for (row, wrow) in weights.chunks(side).enumerate() {
-                    let start = at(i - r as usize, j - r as usize + row);
-                    for (k, &weight) in wrow.iter().enumerate() {
-                        let d = disparity[start + k];
-                        if dots[start + k] && d > 0.0 && (d - mean).abs() * weight < 0.1 {
-                            inliers += 1;
-                        }
-                    }
-                }
+                let corner = at(i - r, j - r);
+                let inliers = if side == 9 {
+                    window_inliers::<9>(&lit_d, w, corner, &weights, mean)
+                } else {
+                    window_inliers_any(&lit_d, w, corner, side, &weights, mean)
+                };
                 if (inliers as f64) <= dots_in as f64 / 1.2 {
                     continue;
                 }
@@ -286,25 +341,169 @@ impl SensorModel {
                 if z < self.min_depth_m || z > self.max_depth_m {
                     continue;
                 }
-                for dy in -3isize..=3 {
-                    for dx in -3isize..=3 {
-                        let r2 = (dx * dx + dy * dy) as f64;
-                        if r2 > 9.0 {
-                            continue;
-                        }
-                        let n = at((i as isize + dx) as usize, (j as isize + dy) as usize);
-                        let weight = 1.0 / (1.0 + r2);
-                        if weight > fill_weight[n] {
-                            fill_weight[n] = weight;
-                            out.depth_m[n] = z as f32;
-                            out.part[n] = label[c];
-                        }
+                for &(offset, weight) in &fill {
+                    let n = (c as isize + offset) as usize;
+                    if weight > fill_weight[n] {
+                        fill_weight[n] = weight;
+                        out.depth_m[n] = z as f32;
+                        out.part[n] = label[c];
                     }
                 }
             }
         }
         out
     }
+}
+
+/// Which part of a sensor frame the caller reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Region {
+    /// Every pixel (what `scan` writes).
+    Frame,
+    /// The pixels that show the object, or could once noise moves them (what the fusion reads).
+    Object,
+}
+
+/// A half-open rectangle of pixels, `x0..x1` by `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PixelBox {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+impl PixelBox {
+    /// Grown by `by` pixels on every side, within a `w` x `h` frame.
+    fn grown(self, by: usize, w: usize, h: usize) -> Self {
+        Self {
+            x0: self.x0.saturating_sub(by),
+            y0: self.y0.saturating_sub(by),
+            x1: (self.x1 + by).min(w),
+            y1: (self.y1 + by).min(h),
+        }
+    }
+}
+
+/// The pixels each step of the Kinect model computes: the window filter's dot pixels
+/// (`filter`), the disparities their windows read (`disparity`), and the validity the
+/// disparities' resampling reads (`valid`).
+struct StepBoxes {
+    valid: PixelBox,
+    disparity: PixelBox,
+    filter: PixelBox,
+}
+
+impl StepBoxes {
+    fn whole(w: usize, h: usize) -> Self {
+        let all = PixelBox {
+            x0: 0,
+            y0: 0,
+            x1: w,
+            y1: h,
+        };
+        Self {
+            valid: all,
+            disparity: all,
+            filter: all,
+        }
+    }
+
+    /// The boxes whose pixels decide every pixel the object can reach. An output pixel takes
+    /// its label from a dot pixel within 3 px, whose label is the clean pixel it is shifted to
+    /// (within `reach` px); a pixel's winner competes with every dot pixel within 3 px of it;
+    /// a dot pixel's fate reads disparities within the window's half side `r`; a disparity
+    /// reads validity within `reach`. An empty object gives empty boxes.
+    fn around_object(clean: &Frame, reach: usize, r: usize, w: usize, h: usize) -> Self {
+        let mut object = PixelBox {
+            x0: w,
+            y0: h,
+            x1: 0,
+            y1: 0,
+        };
+        for (n, (&z, &part)) in clean.depth_m.iter().zip(&clean.part).enumerate() {
+            if z > 0.0 && part != FLOOR && part != NO_PART {
+                let (i, j) = (n % w, n / w);
+                object = PixelBox {
+                    x0: object.x0.min(i),
+                    y0: object.y0.min(j),
+                    x1: object.x1.max(i + 1),
+                    y1: object.y1.max(j + 1),
+                };
+            }
+        }
+        if object.x0 >= object.x1 {
+            let none = PixelBox {
+                x0: 0,
+                y0: 0,
+                x1: 0,
+                y1: 0,
+            };
+            return Self {
+                valid: none,
+                disparity: none,
+                filter: none,
+            };
+        }
+        let output = object.grown(3 + reach, w, h);
+        let filter = output.grown(3, w, h);
+        let disparity = filter.grown(r, w, h);
+        let valid = disparity.grown(reach, w, h);
+        Self {
+            valid,
+            disparity,
+            filter,
+        }
+    }
+}
+
+/// How many of the side x side window's lit dots (`lit_d`, infinity where none, row-major with
+/// `w` columns, the window's first pixel at `corner`) lie within 0.1 px of `mean` when weighted.
+fn window_inliers_any(lit_d: &[f64], w: usize, corner: usize, side: usize, weights: &[f64], mean: f64) -> usize {
+    weights
+        .chunks(side)
+        .enumerate()
+        .map(|(row, wrow)| {
+            let start = corner + row * w;
+            lit_d[start..start + side]
+                .iter()
+                .zip(wrow)
+                .map(|(&d, &weight)| ((d - mean).abs() * weight < 0.1) as usize)
+                .sum::<usize>()
+        })
+        .sum()
+}
+
+/// `window_inliers_any` for a side known when compiling (the default 9), which unrolls.
+fn window_inliers<const N: usize>(lit_d: &[f64], w: usize, corner: usize, weights: &[f64], mean: f64) -> usize {
+    let mut inliers = 0;
+    for row in 0..N {
+        let d: &[f64; N] = lit_d[corner + row * w..][..N].try_into().expect("N values");
+        let wrow: &[f64; N] = weights[row * N..][..N].try_into().expect("N weights");
+        for k in 0..N {
+            inliers += ((d[k] - mean).abs() * wrow[k] < 0.1) as usize;
+        }
+    }
+    inliers
+}
+
+/// `f64::round` (half away from zero) bit for bit, without the libm call it is on a baseline
+/// x86-64 target: `x - trunc(x)` is exact below 2^52, where the rounding is decided.
+fn round_half_away(x: f64) -> f64 {
+    // Past 2^52 every float is an integer already (and NaN stays NaN).
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
+        return x.round();
+    }
+    let t = x as i64 as f64;
+    let f = x - t;
+    let r = if f >= 0.5 {
+        t + 1.0
+    } else if f <= -0.5 {
+        t - 1.0
+    } else {
+        t
+    };
+    r.copysign(x)
 }
 
 /// The fixed dot pattern: a pseudo-random value in [0, 1) per pixel, the same for every frame
@@ -546,6 +745,57 @@ mod tests {
     use parry3d::na::{Point3, Vector3};
     use rand::SeedableRng;
 
+    #[test]
+    fn round_half_away_is_f64_round_bit_for_bit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+        ];
+        values.extend([
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_497.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+        ]);
+        values.extend((0..100_000).map(|_| rng.random_range(-2000.0..2000.0)));
+        values.extend((0..10_000).map(|n| n as f64 / 8.0 - 600.0));
+        for x in values {
+            assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x}");
+        }
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn the_unrolled_window_count_is_the_general_one() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let w = 20;
+        let lit_d: Vec<f64> = (0..w * 12)
+            .map(|_| {
+                if rng.random_bool(0.6) {
+                    rng.random_range(10.0..10.5)
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
+        let weights: Vec<f64> = (0..81).map(|_| rng.random_range(0.05..1.0)).collect();
+        for corner in [0, 5, w + 3, 2 * w + 11] {
+            for mean in [10.0, 10.2, 10.4] {
+                let general = window_inliers_any(&lit_d, w, corner, 9, &weights, mean);
+                assert_eq!(window_inliers::<9>(&lit_d, w, corner, &weights, mean), general);
+            }
+        }
+    }
+
     // The published statistics: on a facing plane, sigma_z follows Nguyen et al. (2012) within
     // 25% from 0.8 to 3.5 m, and every depth lies on the 1/8-px disparity lattice.
     #[test]
@@ -571,6 +821,59 @@ mod tests {
     // view; the projector, 7.5 cm to the camera's right, leaves the wall just left of the
     // board's edge unlit. The band is f b (1/z_board - 1/z_wall) px wide (render_kinect's
     // geometry): 21.75 px here.
+    // The object region: a 30 cm board 1.5 m away before a wall. Every pixel that shows the
+    // board in either frame is bit for bit the whole frame's; wall far from the board is not
+    // simulated (so the region is smaller than the frame); off a power-of-two lattice the
+    // whole frame is simulated.
+    #[test]
+    fn the_object_region_is_the_whole_frame_where_the_object_is() {
+        let mut scene = PosedScene::default();
+        scene.add_floor(0.0, 20.0);
+        let (a, b, z) = (-0.15, 0.15, 0.5);
+        scene.triangles.push([[a, a, z], [b, a, z], [b, b, z]]);
+        scene.triangles.push([[a, a, z], [b, b, z], [a, b, z]]);
+        scene.part.extend([0, 0]);
+        let cam = Camera::look_at(
+            Intrinsics::kinect_v1(),
+            Point3::new(0.1, 0.0, 2.0),
+            Point3::new(0.0, 0.0, 0.0),
+            Vector3::y(),
+        );
+        let is_object = |d: f32, p: u16| d > 0.0 && p != FLOOR && p != NO_PART;
+        for (steps, whole_expected) in [(8.0, false), (6.0, true)] {
+            let model = SensorModel {
+                subpixel_steps: steps,
+                ..SensorModel::kinect_v1()
+            };
+            let frames = RaycastRenderer.render(&scene, &[cam, model.projector(&cam)]);
+            let run = |region| {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+                model.simulate_region(&frames[0], &frames[1], &mut rng, region)
+            };
+            let (whole, object) = (run(Region::Frame), run(Region::Object));
+            let mut board = 0;
+            for n in 0..whole.depth_m.len() {
+                if is_object(whole.depth_m[n], whole.part[n]) || is_object(object.depth_m[n], object.part[n]) {
+                    board += 1;
+                    assert_eq!(whole.depth_m[n].to_bits(), object.depth_m[n].to_bits(), "pixel {n}");
+                    assert_eq!(whole.part[n], object.part[n], "pixel {n}");
+                }
+            }
+            assert!(board > 10_000, "{board} board pixels");
+            let measured = |f: &Frame| f.depth_m.iter().filter(|&&d| d > 0.0).count();
+            if whole_expected {
+                assert_eq!(whole.depth_m, object.depth_m, "steps {steps}: the whole frame");
+            } else {
+                assert!(
+                    measured(&object) + 50_000 < measured(&whole),
+                    "the region is the frame: {} of {}",
+                    measured(&object),
+                    measured(&whole)
+                );
+            }
+        }
+    }
+
     #[test]
     fn projector_shadow_has_the_predicted_width() {
         let mut scene = PosedScene::default();
