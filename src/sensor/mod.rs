@@ -268,7 +268,9 @@ impl SensorModel {
         //    keeps its disparity when enough of the window's dots are valid and agree with the
         //    window mean, and fills its neighbours within 3 px.
         let mut out = Frame::empty(clean.width, clean.height);
-        let mut fill_weight = vec![0.0f64; w * h];
+        // Each pixel's nearest filling dot so far, as its squared distance (255: none). The
+        // fill's weight 1 / (1 + r^2) falls with r^2, so a nearer dot is a heavier one.
+        let mut fill_r2 = vec![u8::MAX; w * h];
         let dots: Vec<bool> = (0..w * h)
             .map(|n| dot_pattern(n % w, n / w) < self.dot_density)
             .collect();
@@ -298,11 +300,11 @@ impl SensorModel {
             .zip(&disparity)
             .map(|(&dot, &d)| if dot && d > 0.0 { d } else { f64::INFINITY })
             .collect();
-        // The fill's offsets within 3 px and their weights.
-        let fill: Vec<(isize, f64)> = (-3isize..=3)
+        // The fill's offsets within 3 px and their squared distances.
+        let fill: Vec<(isize, u8)> = (-3isize..=3)
             .flat_map(|dy| (-3isize..=3).map(move |dx| (dx, dy)))
             .filter(|&(dx, dy)| dx * dx + dy * dy <= 9)
-            .map(|(dx, dy)| (dy * w as isize + dx, 1.0 / (1.0 + (dx * dx + dy * dy) as f64)))
+            .map(|(dx, dy)| (dy * w as isize + dx, (dx * dx + dy * dy) as u8))
             .collect();
         let ri = r as isize;
         let weights: Vec<f64> = (-ri..=ri)
@@ -341,10 +343,10 @@ impl SensorModel {
                 if z < self.min_depth_m || z > self.max_depth_m {
                     continue;
                 }
-                for &(offset, weight) in &fill {
+                for &(offset, r2) in &fill {
                     let n = (c as isize + offset) as usize;
-                    if weight > fill_weight[n] {
-                        fill_weight[n] = weight;
+                    if r2 < fill_r2[n] {
+                        fill_r2[n] = r2;
                         out.depth_m[n] = z as f32;
                         out.part[n] = label[c];
                     }
@@ -421,16 +423,19 @@ impl StepBoxes {
             x1: 0,
             y1: 0,
         };
-        for (n, (&z, &part)) in clean.depth_m.iter().zip(&clean.part).enumerate() {
-            if z > 0.0 && part != FLOOR && part != NO_PART {
-                let (i, j) = (n % w, n / w);
-                object = PixelBox {
-                    x0: object.x0.min(i),
-                    y0: object.y0.min(j),
-                    x1: object.x1.max(i + 1),
-                    y1: object.y1.max(j + 1),
-                };
-            }
+        let rows = clean.depth_m.chunks(w).zip(clean.part.chunks(w));
+        for (j, (depth_m, part)) in rows.enumerate() {
+            let seen = |i: &usize| depth_m[*i] > 0.0 && part[*i] != FLOOR && part[*i] != NO_PART;
+            let Some(first) = (0..w).find(seen) else {
+                continue;
+            };
+            let last = (0..w).rev().find(seen).unwrap_or(first);
+            object = PixelBox {
+                x0: object.x0.min(first),
+                y0: object.y0.min(j),
+                x1: object.x1.max(last + 1),
+                y1: object.y1.max(j + 1),
+            };
         }
         if object.x0 >= object.x1 {
             let none = PixelBox {
