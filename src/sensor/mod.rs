@@ -492,6 +492,17 @@ fn window_inliers<const N: usize>(lit_d: &[f64], w: usize, corner: usize, weight
     inliers
 }
 
+/// `x.floor() as i64` (saturating, NaN to 0) without the libm call it is on a baseline x86-64
+/// target: truncation, one lower for a negative non-integer.
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 /// `f64::round` (half away from zero) bit for bit, without the libm call it is on a baseline
 /// x86-64 target: `x - trunc(x)` is exact below 2^52, where the rounding is decided.
 fn round_half_away(x: f64) -> f64 {
@@ -579,6 +590,9 @@ impl Fusion {
 
     pub fn add_view(&mut self, frame: &Frame, camera: &Camera) {
         let (k, voxel_m) = (camera.intrinsics, self.voxel_m);
+        // `Intrinsics::ray`'s x and y per column and row (its z is 1): the same bits.
+        let ray_x: Vec<f64> = (0..frame.width).map(|i| k.ray(i, 0).x).collect();
+        let ray_y: Vec<f64> = (0..frame.height).map(|j| k.ray(0, j).y).collect();
         for j in 0..frame.height {
             for i in 0..frame.width {
                 let idx = (j * frame.width + i) as usize;
@@ -586,11 +600,12 @@ impl Fusion {
                 if z <= 0.0 || part == NO_PART || part == FLOOR {
                     continue;
                 }
-                let p = camera.world_from_camera * parry3d::na::Point3::from(k.ray(i, j) * z);
+                let ray = parry3d::na::Vector3::new(ray_x[i as usize], ray_y[j as usize], 1.0);
+                let p = camera.world_from_camera * parry3d::na::Point3::from(ray * z);
                 let key = (
-                    (p.x / voxel_m).floor() as i64,
-                    (p.y / voxel_m).floor() as i64,
-                    (p.z / voxel_m).floor() as i64,
+                    floor_i64(p.x / voxel_m),
+                    floor_i64(p.y / voxel_m),
+                    floor_i64(p.z / voxel_m),
                 );
                 if self.first_sight(key) {
                     self.points.push(([p.x as f32, p.y as f32, p.z as f32], part));
@@ -777,6 +792,24 @@ mod tests {
             assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x}");
         }
         assert!(round_half_away(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn floor_i64_is_floor_as_i64() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut values = vec![0.0, -0.0, -0.5, 0.5, -1.0, 1.0, -1e-300, 1e300, -1e300, f64::NAN];
+        values.extend([
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -9.3e18,
+            9.3e18,
+            -4_503_599_627_370_495.5,
+        ]);
+        values.extend((0..100_000).map(|_| rng.random_range(-5000.0..5000.0)));
+        values.extend((0..4000).map(|n| n as f64 / 4.0 - 500.0));
+        for x in values {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]
