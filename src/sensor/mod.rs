@@ -170,9 +170,11 @@ impl SensorModel {
             }
             _ => StepBoxes::whole(w, h),
         };
-        // 1. Lit and not grazing: the pixels the sensor can measure at all.
+        // 1. Lit and not grazing: the pixels the sensor can measure at all, each with its clean
+        //    disparity (computed once a pixel, not once per resampling corner); NaN elsewhere.
+        let fb = self.fb();
         let cos_limit = self.max_incidence_deg.to_radians().cos();
-        let mut valid = vec![false; w * h];
+        let mut valid_d = vec![f64::NAN; w * h];
         for j in boxes.valid.y0..boxes.valid.y1 {
             for i in boxes.valid.x0..boxes.valid.x1 {
                 let z = clean.depth_m[at(i, j)] as f64;
@@ -219,20 +221,12 @@ impl SensorModel {
                 if nn <= 0.0 || (n[0] * p[0] + n[1] * p[1] + n[2] * p[2]).abs() / (nn * pn) < cos_limit {
                     continue;
                 }
-                valid[at(i, j)] = true;
+                valid_d[at(i, j)] = fb / z;
             }
         }
         // 2. Disparity with image-plane shift noise (bilinear where all four samples are valid,
         //    else the nearest), Nguyen-sized disparity noise on a coarse grid, 1/8-px lattice.
-        let fb = self.fb();
         let step = 1.0 / self.subpixel_steps;
-        // Each valid pixel's clean disparity (once a pixel, not once per resampling corner);
-        // NaN where the pixel is not valid.
-        let valid_d: Vec<f64> = valid
-            .iter()
-            .zip(&clean.depth_m)
-            .map(|(&ok, &z)| if ok { fb / z as f64 } else { f64::NAN })
-            .collect();
         let mut disparity = vec![0.0f64; w * h];
         let mut label = vec![NO_PART; w * h];
         for j in boxes.disparity.y0..boxes.disparity.y1 {
@@ -250,7 +244,7 @@ impl SensorModel {
                 let dv = corners.map(|c| valid_d[c]);
                 let d = if dv.iter().all(|d| !d.is_nan()) {
                     (dv[0] * (1.0 - fx) + dv[1] * fx) * (1.0 - fy) + (dv[2] * (1.0 - fx) + dv[3] * fx) * fy
-                } else if valid[nearest] {
+                } else if !valid_d[nearest].is_nan() {
                     valid_d[nearest]
                 } else {
                     continue;
