@@ -47,15 +47,15 @@ pub struct ObjectGeometry {
 
 impl ObjectGeometry {
     /// Groups `(triangle in part frame, part)` by part and precomputes the sampling tables.
-    pub fn new(mut triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
-        triangles.sort_by_key(|(_, p)| *p);
+    pub fn new(triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
+        let (triangles, triangle_part) = group_by_part(triangles, parts);
         let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
         let mut part_area_m2 = vec![0.0; parts];
         let mut part_triangles = vec![0..0; parts];
         let mut acc = 0.0;
         let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
-        for (i, (t, p)) in triangles.iter().enumerate() {
-            let p = *p as usize;
+        for (i, (t, &p)) in triangles.iter().zip(&triangle_part).enumerate() {
+            let p = p as usize;
             let area = 0.5 * (t[1] - t[0]).cross(&(t[2] - t[0])).norm();
             acc += area;
             part_area_m2[p] += area;
@@ -72,7 +72,6 @@ impl ObjectGeometry {
             }
         }
         let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
-        let (triangles, triangle_part): (Vec<_>, Vec<_>) = triangles.into_iter().unzip();
         let areas: Vec<f64> = cumulative_area_m2
             .iter()
             .scan(0.0, |prev, &c| {
@@ -102,6 +101,29 @@ impl ObjectGeometry {
         let slice = &self.cumulative_area_m2[range.clone()];
         (range.start + slice.partition_point(|&c| c <= u)).min(range.end - 1)
     }
+}
+
+/// `triangles` split into corners and parts, grouped by part in the order a stable sort by
+/// part gives (a counting sort: one pass to count, one to place, where a merge sort moves every
+/// triangle log n times).
+fn group_by_part(triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize) -> (Vec<[Point3<f64>; 3]>, Vec<u16>) {
+    let buckets = parts.max(triangles.iter().map(|(_, p)| *p as usize + 1).max().unwrap_or(0));
+    let mut next = vec![0usize; buckets + 1];
+    for (_, p) in &triangles {
+        next[*p as usize + 1] += 1;
+    }
+    for i in 0..buckets {
+        next[i + 1] += next[i];
+    }
+    let mut corners = vec![[Point3::origin(); 3]; triangles.len()];
+    let mut part = vec![0u16; triangles.len()];
+    for (t, p) in triangles {
+        let at = &mut next[p as usize];
+        corners[*at] = t;
+        part[*at] = p;
+        *at += 1;
+    }
+    (corners, part)
 }
 
 /// Walker's alias method (Vose's construction): draws an index with probability proportional
@@ -308,12 +330,7 @@ pub struct CollisionChecker {
 impl CollisionChecker {
     pub fn new(geometry: &ObjectGeometry, model: &KinematicModel, tolerance_rel: f64) -> Self {
         let parts = model.parts.len();
-        let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
-        for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
-            for c in t {
-                vertices[p as usize].push(Point3::new(c.x as f32, c.y as f32, c.z as f32));
-            }
-        }
+        let vertices = collision_soups(geometry, parts);
         let mut meshes = Vec::with_capacity(parts);
         let mut boxes = Vec::with_capacity(parts);
         for v in vertices {
@@ -352,12 +369,39 @@ impl CollisionChecker {
             touching_at_rest: 0,
             tolerance_m: (tolerance_rel * geometry.rest_diagonal_m) as f32,
         };
+        // A probe can only bring a pair into contact if it moves one part relative to the
+        // other: if the joints it moves from rest that lie on the chain above part `a` are
+        // those that lie on the chain above `b`, they are common ancestors and the pair sits
+        // as at rest, already tested. (Many-jointed objects, such as a chair's casters, skip
+        // most of their probes this way.)
+        let above: Vec<Vec<bool>> = model
+            .parts
+            .iter()
+            .map(|p| {
+                let mut on = vec![false; model.joints.len()];
+                let mut link = p.frame_link();
+                while let Some(j) = model.links[link.0].parent_joint {
+                    on[j.0] = true;
+                    link = model.joints[j.0].parent;
+                }
+                on
+            })
+            .collect();
+        let moved: Vec<Vec<usize>> = probes
+            .iter()
+            .map(|q| (0..q.0.len()).filter(|&i| q.0[i] != probes[0].0[i]).collect())
+            .collect();
+        let moves_apart = |k: usize, a: usize, b: usize| k == 0 || moved[k].iter().any(|&i| above[a][i] != above[b][i]);
         for a in 0..parts {
             for b in a + 1..parts {
                 if checker.meshes[a].is_none() || checker.meshes[b].is_none() {
                     continue;
                 }
-                if probe_poses.iter().any(|poses| checker.pair_intersects(a, b, poses)) {
+                if probe_poses
+                    .iter()
+                    .enumerate()
+                    .any(|(k, poses)| moves_apart(k, a, b) && checker.pair_intersects(a, b, poses))
+                {
                     checker.touching_at_rest += 1;
                 } else {
                     checker.checked_pairs.push((a, b));
@@ -400,6 +444,25 @@ impl CollisionChecker {
         }
         parry3d::query::intersection_test(&wa, ma, &wb, mb).unwrap_or(false)
     }
+}
+
+/// Each part's triangles in its own frame as f32 corner triples (three vertices a triangle),
+/// for its collision mesh. A triangle that repeats one of its part's triangles, in either
+/// winding, is left out: the same point set changes no intersection and no contact depth, and
+/// real meshes are often double-sided (half of the triangles of PartNet-Mobility's 7128 and
+/// 179), which doubles every BVH and quadruples every triangle-pair test.
+fn collision_soups(geometry: &ObjectGeometry, parts: usize) -> Vec<Vec<Point3<f32>>> {
+    let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
+    let mut seen: rustc_hash::FxHashSet<(u16, [[u32; 3]; 3])> = Default::default();
+    for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
+        let corners = t.map(|c| Point3::new(c.x as f32, c.y as f32, c.z as f32));
+        let mut key = corners.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
+        key.sort_unstable();
+        if seen.insert((p, key)) {
+            vertices[p as usize].extend(corners);
+        }
+    }
+    vertices
 }
 
 /// The deepest triangle-pair contact between two triangle meshes placed at `wa` and `wb` (m; 0
@@ -515,6 +578,22 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    #[test]
+    fn grouping_by_part_keeps_the_order_of_a_stable_sort() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let triangles: Vec<([Point3<f64>; 3], u16)> = (0..500)
+            .map(|i| {
+                let c = Point3::new(i as f64, rng.random(), 0.0);
+                ([c, c, c], rng.random_range(0..7u16))
+            })
+            .collect();
+        let mut sorted = triangles.clone();
+        sorted.sort_by_key(|(_, p)| *p);
+        let (corners, part) = group_by_part(triangles, 5);
+        let expected: (Vec<_>, Vec<_>) = sorted.into_iter().unzip();
+        assert_eq!((corners, part), expected);
+    }
+
     fn area(soup: &TriangleSoup) -> f64 {
         soup.triangles
             .iter()
@@ -597,6 +676,54 @@ mod tests {
         // Random order: the first tenth holds both parts in about the same proportion.
         let head = cloud.part[..n / 10].iter().filter(|&&p| p == 1).count() as f64 / (n / 10) as f64;
         assert!((head - ones / n as f64).abs() < 0.03, "{head}");
+    }
+
+    // A double-sided mesh (every triangle also in the other winding) makes the collision mesh
+    // of its single-sided self, and the contact depths are those of the doubled meshes.
+    #[test]
+    fn repeated_triangles_leave_the_collision_meshes_and_their_depths_alone() {
+        let corners = |soup: &TriangleSoup, flip: bool| -> Vec<[Point3<f64>; 3]> {
+            soup.triangles
+                .iter()
+                .map(|t| {
+                    let t = if flip { [t[0], t[2], t[1]] } else { *t };
+                    t.map(|i| soup.vertices[i as usize].map(f64::from).into())
+                })
+                .collect()
+        };
+        let (unit, bar) = (box_soup([1.0; 3]), box_soup([0.6, 0.2, 0.2]));
+        let mut triangles: Vec<([Point3<f64>; 3], u16)> = Vec::new();
+        for (part, soup) in [(0u16, &unit), (1, &bar)] {
+            for flip in [false, true, false] {
+                triangles.extend(corners(soup, flip).into_iter().map(|t| (t, part)));
+            }
+        }
+        let poses = [Iso::identity(), Iso::identity()];
+        let soups = collision_soups(&ObjectGeometry::new(triangles, 2, &poses), 2);
+        assert_eq!(soups.iter().map(|v| v.len()).collect::<Vec<_>>(), vec![36, 36]);
+        let mesh = |v: &Vec<Point3<f32>>| {
+            let n = v.len() as u32 / 3;
+            TriMesh::new(v.clone(), (0..n).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect()).unwrap()
+        };
+        let doubled = |soup: &TriangleSoup| {
+            let v: Vec<Point3<f32>> = [false, true]
+                .into_iter()
+                .flat_map(|flip| corners(soup, flip))
+                .flat_map(|t| t.map(|c| c.cast::<f32>()))
+                .collect();
+            mesh(&v)
+        };
+        let (once, twice) = ((mesh(&soups[0]), mesh(&soups[1])), (doubled(&unit), doubled(&bar)));
+        for x in [0.5 + 0.3 - 0.02, 0.5 + 0.3 - 0.1, 0.3, 0.81f32] {
+            let at = Isometry3::translation(x, 0.01, -0.02);
+            let depth = |(a, b): &(TriMesh, TriMesh)| mesh_penetration_m(a, &Isometry3::identity(), b, &at);
+            assert!(
+                (depth(&once) - depth(&twice)).abs() < 1e-6,
+                "x {x}: {} {}",
+                depth(&once),
+                depth(&twice)
+            );
+        }
     }
 
     fn trimesh(soup: &TriangleSoup) -> TriMesh {
