@@ -8,8 +8,10 @@ khfarm: `generate --threads 1` end to end (process start, URDF parse, mesh load,
 interpenetration tests, sampling, part graph, MCAP encoding with zstd, sha256, manifest).
 Reference: the same objects and pose count, yourdfpy forward kinematics (update_cfg) then trimesh
 area-weighted sampling of the posed visual meshes (scene.to_geometry() +
-trimesh.sample.sample_surface), single-threaded; mesh loading is excluded from its time, so the
-ratio is conservative. Prints a table; quote the ratio together with the machine.
+trimesh.sample.sample_surface), single-threaded, timed two ways: its posing and sampling alone
+(mesh loading excluded, the conservative ratio), and as a whole process (interpreter start,
+imports, URDF and mesh loading, posing, sampling: what a user of such a script waits for, as
+khfarm's row is). Prints a table; quote the ratio together with the machine.
 """
 import argparse
 import glob
@@ -33,6 +35,7 @@ import yourdfpy  # noqa: E402
 
 def reference(urdfs, poses, points, seed=0):
     rng = np.random.default_rng(seed)
+    load_start = time.perf_counter()
     robots = [yourdfpy.URDF.load(u, load_meshes=True, build_collision_scene_graph=False, load_collision_meshes=False) for u in urdfs]
     start = time.perf_counter()
     samples = 0
@@ -48,7 +51,8 @@ def reference(urdfs, poses, points, seed=0):
             pts, faces = trimesh.sample.sample_surface(mesh, points)
             assert len(pts) == points
             samples += 1
-    return samples, time.perf_counter() - start
+    end = time.perf_counter()
+    return samples, end - start, end - load_start
 
 
 def khfarm(binary, data, poses, points, repeat):
@@ -77,8 +81,30 @@ def khfarm(binary, data, poses, points, repeat):
     return best
 
 
+def reference_process(urdfs, poses, points, repeat):
+    """The reference as a user runs it: a fresh Python process that imports, loads and samples."""
+    best = None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        run = subprocess.run([sys.executable, os.path.abspath(__file__), "--reference-only", "--poses", str(poses), "--points", str(points), *urdfs], capture_output=True, text=True)
+        secs = time.perf_counter() - start
+        if run.returncode != 0:
+            sys.exit(run.stderr)
+        best = secs if best is None else min(best, secs)
+    return best
+
+
 def main():
     here = os.path.dirname(os.path.abspath(__file__))
+    if "--reference-only" in sys.argv:
+        ap = argparse.ArgumentParser()
+        ap.add_argument("--reference-only", action="store_true")
+        ap.add_argument("--poses", type=int)
+        ap.add_argument("--points", type=int)
+        ap.add_argument("urdfs", nargs="+")
+        args = ap.parse_args()
+        reference(args.urdfs, args.poses, args.points)
+        return
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=os.path.join(here, "..", "..", "shared", "data", "partnet-mobility"))
     ap.add_argument("--poses", type=int, default=18)
@@ -89,14 +115,19 @@ def main():
     data = os.path.abspath(args.data)
     k_samples, k_secs, good, k_same = khfarm(args.khfarm, data, args.poses, args.points, args.repeat)
     urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
-    r_samples, r_secs = min((reference(urdfs, args.poses, args.points) for _ in range(args.repeat)), key=lambda x: x[1])
-    k_rate, r_rate = k_samples / k_secs, r_samples / r_secs
+    runs = [reference(urdfs, args.poses, args.points) for _ in range(args.repeat)]
+    r_samples, r_secs = runs[0][0], min(r[1] for r in runs)
+    l_secs = min(r[2] for r in runs)
+    w_secs = reference_process(urdfs, args.poses, args.points, args.repeat)
+    k_rate, r_rate, l_rate, w_rate = k_samples / k_secs, r_samples / r_secs, r_samples / l_secs, r_samples / w_secs
     cpu = platform.processor() or platform.machine()
     print(f"machine: {os.cpu_count()} cores, {cpu}; objects: {len(urdfs)} from {data}; {args.poses} poses, {args.points} points; best of {args.repeat}")
     print(f"| implementation | threads | samples | seconds | samples/s | ratio |")
     print(f"|---|---|---|---|---|---|")
     print(f"| yourdfpy + trimesh (reference, load excluded) | 1 | {r_samples} | {r_secs:.2f} | {r_rate:.1f} | 1.0x |")
-    print(f"| khfarm generate (end to end) | 1 | {k_samples} | {k_secs:.2f} | {k_rate:.1f} | {k_rate / r_rate:.1f}x |")
+    print(f"| yourdfpy + trimesh, URDF and mesh loading included | 1 | {r_samples} | {l_secs:.2f} | {l_rate:.1f} | {l_rate / r_rate:.2f}x |")
+    print(f"| yourdfpy + trimesh, whole process (interpreter start, imports, loading) | 1 | {r_samples} | {w_secs:.2f} | {w_rate:.1f} | {w_rate / r_rate:.2f}x |")
+    print(f"| khfarm generate (end to end, whole process) | 1 | {k_samples} | {k_secs:.2f} | {k_rate:.1f} | {k_rate / r_rate:.1f}x; {k_rate / l_rate:.1f}x the reference with loading; {k_rate / w_rate:.1f}x its whole process |")
     print(f"| khfarm poses + FK + interpenetration + sampling stages (--timings) | 1 | {k_samples} | {k_same:.2f} | {k_samples / k_same:.1f} | {k_samples / k_same / r_rate:.1f}x |")
 
 
