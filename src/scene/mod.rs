@@ -160,10 +160,13 @@ impl AliasTable {
 
     fn draw<R: Rng>(&self, rng: &mut R) -> usize {
         let i = rng.random_range(0..self.keep.len());
-        if rng.random::<f64>() < self.keep[i] {
+        let coin: f64 = rng.random();
+        // A select, not a branch: the coin is unpredictable.
+        let alias = self.alias[i] as usize;
+        if coin < self.keep[i] {
             i
         } else {
-            self.alias[i] as usize
+            alias
         }
     }
 }
@@ -261,19 +264,11 @@ pub fn sample_surface<R: Rng>(
         .filter(|&p| geometry.part_area_m2[p] > 0.0)
         .collect();
     let floor = min_per_part.min(n / (2 * with_surface.len().max(1)));
-    let point_on = |rng: &mut R, t: usize| {
-        let [a, b, c] = geometry.triangles[t];
-        let (r1, r2): (f64, f64) = (rng.random(), rng.random());
-        let s = r1.sqrt();
-        let p = Point3::from(a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2));
-        let part = geometry.triangle_part[t];
-        (world_from_part[part as usize] * p, part)
-    };
-    let mut push = |(w, part): (Point3<f64>, u16)| {
-        cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
-        cloud.part.push(part);
-        cloud.motion.push(motions[part as usize] as u8);
-    };
+    // Two passes: every draw first (triangle, then its two barycentric numbers, point by point,
+    // in the order the generator has always been read), then the points. Neither pass waits
+    // on one random read before starting the next, so the cache misses into large meshes'
+    // tables overlap.
+    let mut draws: Vec<(u32, f64, f64)> = Vec::with_capacity(n);
     for &p in &with_surface {
         // The floor: inverse CDF within the part's own triangles.
         let range = geometry.part_triangles[p].clone();
@@ -286,12 +281,23 @@ pub fn sample_surface<R: Rng>(
         for _ in 0..floor {
             let u = lo + rng.random::<f64>() * (hi - lo);
             let t = geometry.triangle_at(u, range.clone());
-            push(point_on(rng, t));
+            draws.push((t as u32, rng.random(), rng.random()));
         }
     }
     for _ in floor * with_surface.len()..n {
         let t = geometry.alias.draw(rng);
-        push(point_on(rng, t));
+        draws.push((t as u32, rng.random(), rng.random()));
+    }
+    for &(t, r1, r2) in &draws {
+        let t = t as usize;
+        let [a, b, c] = geometry.triangles[t];
+        let s = r1.sqrt();
+        let p = Point3::from(a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2));
+        let part = geometry.triangle_part[t];
+        let w = world_from_part[part as usize] * p;
+        cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
+        cloud.part.push(part);
+        cloud.motion.push(motions[part as usize] as u8);
     }
     // Fisher-Yates, so that any prefix of the cloud is a uniform subsample.
     for i in (1..n).rev() {
