@@ -22,6 +22,71 @@ fn generate_catalog(objects: usize, out: &std::path::Path, cache: &std::path::Pa
     );
 }
 
+// Long work shows progress in a log file too: with stderr a pipe (no progress bar there), each
+// epoch's line arrives as its epoch ends, while training goes on, not once the stage is done.
+#[test]
+fn epoch_lines_reach_a_log_while_the_stage_still_trains() {
+    use std::io::BufRead;
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run, cache) = (tmp.path().join("d"), tmp.path().join("run"), tmp.path().join("c"));
+    generate_catalog(3, &data, &cache);
+    let config = tmp.path().join("small.toml");
+    std::fs::write(&config, "[ae.model]\npoints = 64\n[ae.train]\nbatch = 8\n").unwrap();
+    let epochs = 5000;
+    let mut child = std::process::Command::new(khfarm_bin())
+        .args([
+            "train",
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+        ])
+        .args([
+            "--stage",
+            "ae",
+            "--epochs",
+            &epochs.to_string(),
+            "--config",
+            config.to_str().unwrap(),
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pipe = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(pipe).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    let mut seen = Vec::new();
+    let first = loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(line) if line.contains("ae epoch 0:") => break line,
+            Ok(line) => seen.push(line),
+            Err(_) => {
+                let _ = child.kill();
+                panic!("no epoch line within 300 s; stderr so far:\n{}", seen.join("\n"));
+            }
+        }
+    };
+    // The line came while the stage had epochs left to train.
+    let logged = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .count();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        logged < epochs,
+        "{first}: the line came after all {logged} epochs were logged"
+    );
+}
+
 // The autoencoder stage trains from a generated dataset, writes its run folder, and a second
 // call resumes after the saved epoch instead of starting over.
 #[test]

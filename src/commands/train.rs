@@ -276,6 +276,12 @@ impl StageBar {
             .set_message(format!("{} epoch {epoch} loss {loss:.5}", self.stage));
     }
 
+    /// A line on stderr as the stage goes (an epoch's log): above the bar on a terminal, and
+    /// at once into a log file, not after the stage.
+    fn line(&self, text: String) {
+        self.bar.suspend(|| eprintln!("{text}"));
+    }
+
     fn finish(&self) {
         self.bar.finish_and_clear();
     }
@@ -301,16 +307,21 @@ fn train_ae_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) -
         opts.lr
     );
     let bar = StageBar::new("ae", parts.len(), opts.batch, opts.epochs);
-    let logs = train_ae(&parts, config, opts, &args.out, &args.backend.device()?, |e, s, l| {
-        bar.step(e, s, l)
-    })?;
+    train_ae(
+        &parts,
+        config,
+        opts,
+        &args.out,
+        &args.backend.device()?,
+        |e, s, l| bar.step(e, s, l),
+        |log| {
+            bar.line(format!(
+                "khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)",
+                log.epoch, log.loss, log.steps, log.parts_per_s
+            ))
+        },
+    )?;
     bar.finish();
-    for log in &logs {
-        eprintln!(
-            "khfarm: ae epoch {}: Chamfer loss {:.5} ({} steps, {:.0} parts/s)",
-            log.epoch, log.loss, log.steps, log.parts_per_s
-        );
-    }
     Ok(())
 }
 
@@ -369,14 +380,19 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         }
     );
     let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
-    let logs = train_gnn(&examples, &config, opts, &args.out, &device, |e, s, l| {
-        bar.step(e, s, l)
-    })?;
+    train_gnn(
+        &examples,
+        &config,
+        opts,
+        &args.out,
+        &device,
+        |e, s, l| bar.step(e, s, l),
+        |log| {
+            let [m, r, e, d] = log.parts;
+            bar.line(format!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s))
+        },
+    )?;
     bar.finish();
-    for log in &logs {
-        let [m, r, e, d] = log.parts;
-        eprintln!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s);
-    }
     Ok(())
 }
 
@@ -407,14 +423,19 @@ fn train_seg_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         } + if opts.redraw { ", drawn anew every epoch" } else { "" }
     );
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
-    let logs = train_seg(&samples, config, opts, &args.out, &args.backend.device()?, |e, s, l| {
-        bar.step(e, s, l)
-    })?;
+    train_seg(
+        &samples,
+        config,
+        opts,
+        &args.out,
+        &args.backend.device()?,
+        |e, s, l| bar.step(e, s, l),
+        |log| {
+            let [m, i, c, a] = log.parts;
+            bar.line(format!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}, assignment {a:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s))
+        },
+    )?;
     bar.finish();
-    for log in &logs {
-        let [m, i, c, a] = log.parts;
-        eprintln!("khfarm: seg epoch {}: loss {:.4} (motion {m:.4}, mask {i:.4}, confidence {c:.4}, assignment {a:.4}; {:.1} clouds/s)", log.epoch, log.loss, log.clouds_per_s);
-    }
     Ok(())
 }
 
@@ -456,24 +477,24 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
         opts.lr
     );
     let bar = StageBar::new("joint", examples.len(), opts.batch, opts.epochs);
-    let logs = train_joint_head(
+    train_joint_head(
         &examples,
         config,
         opts,
         &args.out,
         &args.backend.device()?,
         |e, s, l| bar.step(e, s, l),
+        |log| {
+            bar.line(format!(
+                "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} %, continuous or revolute right for {:.1} % of rotating joints ({:.0} joints/s)",
+                log.epoch,
+                log.loss,
+                100.0 * log.accuracy,
+                100.0 * log.kind_accuracy,
+                log.edges_per_s
+            ))
+        },
     )?;
     bar.finish();
-    for log in &logs {
-        eprintln!(
-            "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} %, continuous or revolute right for {:.1} % of rotating joints ({:.0} joints/s)",
-            log.epoch,
-            log.loss,
-            100.0 * log.accuracy,
-            100.0 * log.kind_accuracy,
-            log.edges_per_s
-        );
-    }
     Ok(())
 }

@@ -181,7 +181,8 @@ impl burn::data::dataloader::batcher::Batcher<Vec<[f32; 3]>, Tensor<3>> for Part
 
 /// Trains (or resumes training of) the autoencoder on `parts` (any burn `Dataset` of parts,
 /// each `config.points` normalised points) in `run_dir/ae/`, appending one `EpochLog` per
-/// epoch to `run_dir/metrics.jsonl`. Returns the logs of the epochs run now.
+/// epoch to `run_dir/metrics.jsonl`. Returns the logs of the epochs run now. `on_step` sees
+/// every optimiser step (epoch, step, loss); `on_epoch` each epoch's log once it is written.
 pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
     parts: &impl Dataset<Vec<[f32; 3]>, E>,
     config: &AeConfig,
@@ -189,6 +190,7 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
     run_dir: &std::path::Path,
     device: &Device,
     mut on_step: impl FnMut(usize, usize, f64),
+    mut on_epoch: impl FnMut(&EpochLog),
 ) -> anyhow::Result<Vec<EpochLog>> {
     use burn::data::dataloader::batcher::Batcher;
     use burn::optim::{momentum::MomentumConfig, GradientsParams, SgdConfig};
@@ -247,6 +249,7 @@ pub fn train_ae<E: std::error::Error + Send + Sync + 'static>(
         };
         checkpoint.save(&model, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        on_epoch(&log);
         logs.push(log);
     }
     Ok(logs)
@@ -368,10 +371,20 @@ mod tests {
             tmp.path(),
             &Device::flex(),
             |_, _, _| {},
+            |_| {},
         )
         .unwrap();
         assert_eq!(logs.len(), 30);
-        let resumed = train_ae(&parts, &config, &opts, tmp.path(), &Device::flex(), |_, _, _| {}).unwrap();
+        let resumed = train_ae(
+            &parts,
+            &config,
+            &opts,
+            tmp.path(),
+            &Device::flex(),
+            |_, _, _| {},
+            |_| {},
+        )
+        .unwrap();
         assert_eq!(resumed.first().unwrap().epoch, 30, "resumes after the saved epoch");
         let (first, last) = (logs[0].loss, resumed.last().unwrap().loss);
         assert!(last < 0.5 * first, "loss {first} -> {last}");

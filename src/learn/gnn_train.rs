@@ -334,6 +334,7 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
     run_dir: &std::path::Path,
     device: &Device,
     mut on_step: impl FnMut(usize, usize, f64),
+    mut on_epoch: impl FnMut(&GnnEpochLog),
 ) -> anyhow::Result<Vec<GnnEpochLog>> {
     use burn::data::dataloader::batcher::Batcher;
     anyhow::ensure!(
@@ -386,6 +387,7 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
         };
         checkpoint.save(&net, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        on_epoch(&log);
         logs.push(log);
     }
     Ok(logs)
@@ -609,6 +611,7 @@ mod tests {
             tmp.path(),
             &Device::flex(),
             |_, _, _| {},
+            |_| {},
         )
         .unwrap();
         let (first, last) = (logs[0].loss, logs.last().unwrap().loss);
@@ -657,6 +660,7 @@ mod tests {
             a.path(),
             &Device::flex(),
             |_, _, _| {},
+            |_| {},
         )
         .unwrap();
         let lb = train_gnn(
@@ -666,6 +670,7 @@ mod tests {
             b.path(),
             &Device::flex(),
             |_, _, _| {},
+            |_| {},
         )
         .unwrap();
         assert_eq!(

@@ -302,6 +302,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
     run_dir: &std::path::Path,
     device: &Device,
     mut on_step: impl FnMut(usize, usize, f64),
+    mut on_epoch: impl FnMut(&JointEpochLog),
 ) -> anyhow::Result<Vec<JointEpochLog>> {
     anyhow::ensure!(
         config.features == FEATURES,
@@ -350,6 +351,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
         };
         checkpoint.save(&head, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        on_epoch(&log);
         logs.push(log);
     }
     Ok(logs)
@@ -424,6 +426,7 @@ mod tests {
                 tmp.path(),
                 &device,
                 |_, _, _| {},
+                |_| {},
             )
             .unwrap()
         };

@@ -145,6 +145,7 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(
     run_dir: &std::path::Path,
     device: &Device,
     mut on_step: impl FnMut(usize, usize, f64),
+    mut on_epoch: impl FnMut(&SegEpochLog),
 ) -> anyhow::Result<Vec<SegEpochLog>> {
     use crate::kinematics::pose::derive_seed;
     use crate::learn::checkpoint::{append_line, Checkpoint};
@@ -216,6 +217,7 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(
         };
         checkpoint.save(&net, &optim, config, epoch + 1)?;
         append_line(&run_dir.join("metrics.jsonl"), &serde_json::to_string(&log)?)?;
+        on_epoch(&log);
         logs.push(log);
     }
     Ok(logs)
@@ -358,7 +360,7 @@ mod tests {
             let dir = tempfile::tempdir().unwrap();
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let logs = pool
-                .install(|| train_seg(&data, &config, &opts, dir.path(), &Device::flex(), |_, _, _| {}))
+                .install(|| train_seg(&data, &config, &opts, dir.path(), &Device::flex(), |_, _, _| {}, |_| {}))
                 .unwrap();
             logs.iter().map(|l| l.loss).collect::<Vec<_>>()
         };
