@@ -143,7 +143,15 @@ impl PosedScene {
             part: Vec::with_capacity(geometry.triangles.len() + 2),
         };
         let mut z_min = f64::MAX;
-        for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
+        // A part's repeated triangles (the other side of a double-sided face) would cover the
+        // same pixels at the same depth: they are drawn once.
+        for ((t, &p), _) in geometry
+            .triangles
+            .iter()
+            .zip(&geometry.triangle_part)
+            .zip(&geometry.distinct)
+            .filter(|(_, &d)| d)
+        {
             let w = world_from_part[p as usize];
             let c = t.map(|v| w * v);
             for v in &c {
@@ -260,6 +268,54 @@ pub(crate) mod tests {
         }
         scene.add_floor(0.0, 10.0);
         scene
+    }
+
+    // A double-sided part (each triangle also in the other winding, as real meshes often are)
+    // is posed with each triangle once, and the exact ray caster sees the same depths and parts
+    // as it does with both sides.
+    #[test]
+    fn double_sided_parts_are_drawn_once_with_the_same_depths() {
+        let soup = crate::scene::box_soup([0.5, 0.4, 0.6]);
+        let corner = |i: u32| {
+            let v = soup.vertices[i as usize];
+            Point3::new(v[0] as f64, v[1] as f64, v[2] as f64 + 0.3)
+        };
+        let mut triangles = Vec::new();
+        for t in &soup.triangles {
+            triangles.push(([corner(t[0]), corner(t[1]), corner(t[2])], 0u16));
+            triangles.push(([corner(t[0]), corner(t[2]), corner(t[1])], 0u16));
+        }
+        let poses = [Iso::translation(0.1, -0.05, 0.0)];
+        let geometry = ObjectGeometry::new(triangles.clone(), 1, &poses);
+        let once = PosedScene::new(&geometry, &poses, Some(5.0));
+        assert_eq!(once.triangles.len(), 12 + 2, "the box once, and the floor");
+        let mut both = PosedScene::default();
+        for (t, p) in &triangles {
+            both.triangles.push(t.map(|v| {
+                let w = poses[0] * v;
+                [w.x as f32, w.y as f32, w.z as f32]
+            }));
+            both.part.push(*p);
+        }
+        both.add_floor(0.0, 5.0);
+        let cams: Vec<Camera> = (0..3)
+            .map(|v| {
+                let a = v as f64 * 2.1;
+                let eye = Point3::new(1.5 * a.cos(), 1.5 * a.sin(), 1.2);
+                Camera::look_at(Intrinsics::kinect_v1(), eye, Point3::new(0.0, 0.0, 0.3), Vector3::z())
+            })
+            .collect();
+        let (a, b) = (
+            raycast::RaycastRenderer.render(&once, &cams),
+            raycast::RaycastRenderer.render(&both, &cams),
+        );
+        for (fa, fb) in a.iter().zip(&b) {
+            assert!(fa.valid_pixels() > 10_000);
+            assert_eq!(fa.part, fb.part);
+            for (da, db) in fa.depth_m.iter().zip(&fb.depth_m) {
+                assert!((da - db).abs() <= 1e-6, "{da} {db}");
+            }
+        }
     }
 
     // The wgpu renderer against the exact ray caster: depth within 1 mm on at least 99% of the

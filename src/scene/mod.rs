@@ -41,6 +41,11 @@ pub struct ObjectGeometry {
     pub part_area_m2: Vec<f64>,
     /// Diagonal of the rest-pose bounding box (m): the object's scale.
     pub rest_diagonal_m: f64,
+    /// Whether each triangle is the first of its part with its three corners, in either
+    /// winding. Real meshes are often double-sided (half of the triangles of PartNet-Mobility's
+    /// 7128 and 179 repeat another): the repeats change no depth, ray hit, intersection or
+    /// contact, so rendering and collision skip them; sampling keeps every triangle.
+    pub distinct: Vec<bool>,
     /// Walker's alias table over all triangles, weighted by area: O(1) draws.
     alias: AliasTable,
 }
@@ -72,6 +77,16 @@ impl ObjectGeometry {
             }
         }
         let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
+        let mut seen: rustc_hash::FxHashSet<(u16, [[u64; 3]; 3])> = Default::default();
+        let distinct = triangles
+            .iter()
+            .zip(&triangle_part)
+            .map(|(t, &p)| {
+                let mut key = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
+                key.sort_unstable();
+                seen.insert((p, key))
+            })
+            .collect();
         let areas: Vec<f64> = cumulative_area_m2
             .iter()
             .scan(0.0, |prev, &c| {
@@ -88,6 +103,7 @@ impl ObjectGeometry {
             part_triangles,
             part_area_m2,
             rest_diagonal_m,
+            distinct,
             alias,
         }
     }
@@ -452,21 +468,18 @@ impl CollisionChecker {
     }
 }
 
-/// Each part's triangles in its own frame as f32 corner triples (three vertices a triangle),
-/// for its collision mesh. A triangle that repeats one of its part's triangles, in either
-/// winding, is left out: the same point set changes no intersection and no contact depth, and
-/// real meshes are often double-sided (half of the triangles of PartNet-Mobility's 7128 and
-/// 179), which doubles every BVH and quadruples every triangle-pair test.
+/// Each part's distinct triangles (`ObjectGeometry::distinct`) in its own frame as f32 corner
+/// triples (three vertices a triangle), for its collision mesh.
 fn collision_soups(geometry: &ObjectGeometry, parts: usize) -> Vec<Vec<Point3<f32>>> {
     let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
-    let mut seen: rustc_hash::FxHashSet<(u16, [[u32; 3]; 3])> = Default::default();
-    for (t, &p) in geometry.triangles.iter().zip(&geometry.triangle_part) {
-        let corners = t.map(|c| Point3::new(c.x as f32, c.y as f32, c.z as f32));
-        let mut key = corners.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
-        key.sort_unstable();
-        if seen.insert((p, key)) {
-            vertices[p as usize].extend(corners);
-        }
+    for ((t, &p), _) in geometry
+        .triangles
+        .iter()
+        .zip(&geometry.triangle_part)
+        .zip(&geometry.distinct)
+        .filter(|(_, &d)| d)
+    {
+        vertices[p as usize].extend(t.map(|c| Point3::new(c.x as f32, c.y as f32, c.z as f32)));
     }
     vertices
 }
