@@ -219,9 +219,12 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
     }
 
     let normalised = splice(text, &inserts);
-    let robot = urdf_rs::read_from_string(&normalised).map_err(|e| UrdfError::Parse {
+    // urdf-rs re-sorts links and joints through a full xml-rs parse and print before its serde
+    // parse; khfarm's own pass already knows every element, so it hands serde the sorted text
+    // directly (urdf-rs's parse stays for URDF 1.1 quaternions, which it converts).
+    let robot = robot_from_normalised(&normalised).map_err(|e| UrdfError::Parse {
         path: p(),
-        msg: one_line(&e.to_string()),
+        msg: one_line(&e),
     })?;
     filled.sort();
     Ok(UrdfModel {
@@ -231,6 +234,76 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         link_lines,
         joint_lines,
     })
+}
+
+/// urdf-rs's `Robot` from text whose `<limit>`s hold their required attributes: what
+/// `urdf_rs::read_from_string` gives (tested against it on every URDF of ../shared/data),
+/// without its xml-rs parse-and-print where `sorted_for_serde` can sort the text itself.
+fn robot_from_normalised(normalised: &str) -> Result<urdf_rs::Robot, String> {
+    match sorted_for_serde(normalised) {
+        Some(sorted) => serde_xml_rs::from_str::<urdf_rs::Robot>(&sorted).map_err(|e| e.to_string()),
+        None => urdf_rs::read_from_string(normalised).map_err(|e| e.to_string()),
+    }
+}
+
+/// `text` as urdf-rs's `sort_link_joint` hands it to serde-xml-rs (which cannot read a list whose
+/// items are interleaved with other elements): the `<robot>` start tag, every `<link>` with its
+/// `<visual>` and `<inertial>` children before its `<collision>` ones, then every `<joint>`,
+/// then every `<material>`, each element's own text as written; comments and other elements
+/// are left out, as there. None where urdf-rs's own pass must run: text that does not parse,
+/// or holds a `quat_xyzw` (converted there to rpy).
+fn sorted_for_serde(text: &str) -> Option<String> {
+    let doc = roxmltree::Document::parse(text).ok()?;
+    if doc.descendants().any(|n| n.attribute("quat_xyzw").is_some()) {
+        return None;
+    }
+    let root = doc.root_element();
+    let start_tag = |node: roxmltree::Node| -> &str {
+        // Up to the first '>' outside a quoted attribute value.
+        let tag = &text[node.range()];
+        let mut quote = None;
+        for (i, b) in tag.bytes().enumerate() {
+            match (quote, b) {
+                (None, b'"' | b'\'') => quote = Some(b),
+                (Some(q), _) if b == q => quote = None,
+                (None, b'>') => return &tag[..=i],
+                _ => {}
+            }
+        }
+        tag
+    };
+    let open = start_tag(root);
+    if open.ends_with("/>") {
+        return None;
+    }
+    let mut out = String::with_capacity(text.len());
+    out.push_str(open);
+    let elements = |name: &'static str| root.children().filter(move |c| c.has_tag_name(name));
+    for link in elements("link") {
+        let open = start_tag(link);
+        if open.ends_with("/>") {
+            out.push_str(open);
+            continue;
+        }
+        out.push_str(open);
+        for kinds in [&["visual", "inertial"][..], &["collision"][..]] {
+            for child in link.children().filter(|c| kinds.iter().any(|k| c.has_tag_name(*k))) {
+                out.push_str(&text[child.range()]);
+            }
+        }
+        out.push_str("</");
+        out.push_str(&open[1..open.find(|c: char| c.is_whitespace() || c == '>').unwrap_or(open.len())]);
+        out.push('>');
+    }
+    for name in ["joint", "material"] {
+        for node in elements(name) {
+            out.push_str(&text[node.range()]);
+        }
+    }
+    out.push_str("</");
+    out.push_str(&open[1..open.find(|c: char| c.is_whitespace() || c == '>').unwrap_or(open.len())]);
+    out.push('>');
+    Some(out)
 }
 
 /// The numeric attributes of each URDF element that khfarm validates.
@@ -325,6 +398,54 @@ mod tests {
 
     fn read(text: &str) -> Result<UrdfModel, UrdfError> {
         read_str(text, Path::new("test.urdf"))
+    }
+
+    // The sorted text gives urdf-rs's own Robot, field for field, on every URDF of the
+    // workplace's real data (PartNet-Mobility objects, the corpus, robots' URDFs); the limits
+    // of PartNet-Mobility files get the attributes khfarm fills in, for both.
+    #[test]
+    fn sorted_parse_is_urdf_rs_on_every_real_urdf() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+        if !root.is_dir() {
+            eprintln!("SKIP: ../shared/data is absent");
+            return;
+        }
+        let mut stack = vec![root];
+        let (mut compared, mut sorted) = (0, 0);
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()) {
+                if entry.is_dir() {
+                    stack.push(entry);
+                    continue;
+                }
+                if entry.extension().is_none_or(|e| e != "urdf") {
+                    continue;
+                }
+                let Ok(mut text) = std::fs::read_to_string(&entry) else {
+                    continue;
+                };
+                if !text.contains("velocity=") && !text.contains("effort=") {
+                    text = text.replace("<limit ", "<limit effort=\"0\" velocity=\"0\" ");
+                }
+                let (ours, theirs) = (robot_from_normalised(&text), urdf_rs::read_from_string(&text));
+                match (&ours, &theirs) {
+                    (Ok(a), Ok(b)) => assert_eq!(format!("{a:?}"), format!("{b:?}"), "{}", entry.display()),
+                    (Err(_), Err(_)) => {}
+                    _ => panic!(
+                        "{}: ours {:?}, urdf-rs {:?}",
+                        entry.display(),
+                        ours.is_ok(),
+                        theirs.is_ok()
+                    ),
+                }
+                compared += 1;
+                sorted += sorted_for_serde(&text).is_some() as usize;
+            }
+        }
+        assert!(
+            compared >= 190 && sorted >= 190,
+            "{compared} URDFs compared, {sorted} sorted by khfarm"
+        );
     }
 
     // Guards: PartNet-Mobility's `<limit lower upper/>` (no velocity) must load, and the fill is reported.
