@@ -145,13 +145,7 @@ impl PosedScene {
         let mut z_min = f64::MAX;
         // A part's repeated triangles (the other side of a double-sided face) would cover the
         // same pixels at the same depth: they are drawn once.
-        for ((t, &p), _) in geometry
-            .triangles
-            .iter()
-            .zip(&geometry.triangle_part)
-            .zip(&geometry.distinct)
-            .filter(|(_, &d)| d)
-        {
+        for (t, p) in geometry.distinct_triangles() {
             let w = world_from_part[p as usize];
             let c = t.map(|v| w * v);
             for v in &c {

@@ -108,6 +108,17 @@ impl ObjectGeometry {
         }
     }
 
+    /// Each part's triangles without its repeats (`distinct`), with their parts: what is drawn
+    /// and tested for collisions.
+    pub fn distinct_triangles(&self) -> impl Iterator<Item = (&[Point3<f64>; 3], u16)> {
+        self.triangles
+            .iter()
+            .zip(&self.triangle_part)
+            .zip(&self.distinct)
+            .filter(|(_, &d)| d)
+            .map(|((t, &p), _)| (t, p))
+    }
+
     pub fn total_area_m2(&self) -> f64 {
         self.cumulative_area_m2.last().copied().unwrap_or(0.0)
     }
@@ -472,13 +483,7 @@ impl CollisionChecker {
 /// triples (three vertices a triangle), for its collision mesh.
 fn collision_soups(geometry: &ObjectGeometry, parts: usize) -> Vec<Vec<Point3<f32>>> {
     let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
-    for ((t, &p), _) in geometry
-        .triangles
-        .iter()
-        .zip(&geometry.triangle_part)
-        .zip(&geometry.distinct)
-        .filter(|(_, &d)| d)
-    {
+    for (t, p) in geometry.distinct_triangles() {
         vertices[p as usize].extend(t.map(|c| Point3::new(c.x as f32, c.y as f32, c.z as f32)));
     }
     vertices
