@@ -272,6 +272,13 @@ fn sorted_for_serde(text: &str) -> Option<String> {
         }
         tag
     };
+    // The end tag of the element whose start tag is `open` (its name as written, prefix kept).
+    let close = |out: &mut String, open: &str| {
+        let name = &open[1..open.find(|c: char| c.is_whitespace() || c == '>').unwrap_or(open.len())];
+        out.push_str("</");
+        out.push_str(name);
+        out.push('>');
+    };
     let open = start_tag(root);
     if open.ends_with("/>") {
         return None;
@@ -291,18 +298,14 @@ fn sorted_for_serde(text: &str) -> Option<String> {
                 out.push_str(&text[child.range()]);
             }
         }
-        out.push_str("</");
-        out.push_str(&open[1..open.find(|c: char| c.is_whitespace() || c == '>').unwrap_or(open.len())]);
-        out.push('>');
+        close(&mut out, open);
     }
     for name in ["joint", "material"] {
         for node in elements(name) {
             out.push_str(&text[node.range()]);
         }
     }
-    out.push_str("</");
-    out.push_str(&open[1..open.find(|c: char| c.is_whitespace() || c == '>').unwrap_or(open.len())]);
-    out.push('>');
+    close(&mut out, open);
     Some(out)
 }
 
