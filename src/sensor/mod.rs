@@ -148,10 +148,13 @@ impl SensorModel {
             (h as f64 / self.noise_cell_px).ceil() as usize + 1,
         );
         let field: Vec<f64> = (0..gw * gh).map(|_| StandardNormal.sample(rng)).collect();
+        let mut largest_shift_px = 0.0f64;
         let shifts: Vec<[f64; 2]> = (0..w * h)
             .map(|_| {
                 let (sx, sy): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
-                [self.shift_sigma_px * sx, self.shift_sigma_px * sy]
+                let shift = [self.shift_sigma_px * sx, self.shift_sigma_px * sy];
+                largest_shift_px = largest_shift_px.max(shift[0].abs().max(shift[1].abs()));
+                shift
             })
             .collect();
         let r = self.window_px / 2;
@@ -160,12 +163,7 @@ impl SensorModel {
             // The window sums below are exact only on a power-of-two disparity lattice; on
             // another the whole frame is simulated, so that no pixel can differ.
             Region::Object if self.subpixel_steps.log2().fract() == 0.0 => {
-                let reach = shifts
-                    .iter()
-                    .map(|s| s[0].abs().max(s[1].abs()))
-                    .fold(0.0f64, f64::max)
-                    .ceil() as usize
-                    + 1;
+                let reach = largest_shift_px.ceil() as usize + 1;
                 StepBoxes::around_object(clean, reach, r, w, h)
             }
             _ => StepBoxes::whole(w, h),
@@ -216,9 +214,12 @@ impl SensorModel {
                     dx[2] * dy[0] - dx[0] * dy[2],
                     dx[0] * dy[1] - dx[1] * dy[0],
                 ];
-                let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                let pn = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                if nn <= 0.0 || (n[0] * p[0] + n[1] * p[1] + n[2] * p[2]).abs() / (nn * pn) < cos_limit {
+                let (nn2, pn2) = (
+                    n[0] * n[0] + n[1] * n[1] + n[2] * n[2],
+                    p[0] * p[0] + p[1] * p[1] + p[2] * p[2],
+                );
+                let np = n[0] * p[0] + n[1] * p[1] + n[2] * p[2];
+                if nn2 <= 0.0 || grazing(np, nn2, pn2, cos_limit) {
                     continue;
                 }
                 valid_d[at(i, j)] = fb / z;
@@ -239,7 +240,11 @@ impl SensorModel {
                 let (x0, y0) = (x as usize, y as usize);
                 let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
                 let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-                let nearest = at(if fx < 0.5 { x0 } else { x1 }, if fy < 0.5 { y0 } else { y1 });
+                // The nearest sample without a branch: `fx < 0.5` is a coin toss a pixel.
+                let nearest = at(
+                    x0 + (fx >= 0.5) as usize * (x1 - x0),
+                    y0 + (fy >= 0.5) as usize * (y1 - y0),
+                );
                 let corners = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
                 let dv = corners.map(|c| valid_d[c]);
                 let d = if dv.iter().all(|d| !d.is_nan()) {
@@ -265,35 +270,40 @@ impl SensorModel {
         // Each pixel's nearest filling dot so far, as its squared distance (255: none). The
         // fill's weight 1 / (1 + r^2) falls with r^2, so a nearer dot is a heavier one.
         let mut fill_r2 = vec![u8::MAX; w * h];
-        let dots: Vec<bool> = (0..w * h)
-            .map(|n| dot_pattern(n % w, n / w) < self.dot_density)
-            .collect();
-        // Summed-area tables of dots, valid dots and their disparities: O(1) window counts.
-        let (iw, ih) = (w + 1, h + 1);
-        let (mut n_dots, mut n_valid, mut d_sum) = (vec![0u32; iw * ih], vec![0u32; iw * ih], vec![0f64; iw * ih]);
-        for j in 0..h {
-            for i in 0..w {
-                let (dot, d) = (dots[at(i, j)], disparity[at(i, j)]);
-                let lit = dot && d > 0.0;
+        let pattern = DotPattern::of(w, h, self.dot_density);
+        // Summed-area tables of the valid (lit) dots and their disparities over the disparity
+        // box, which holds every window the filter reads, with the box's corner as origin; the
+        // dots' own table is the pattern's. Counts are integers and disparities multiples of a
+        // power-of-two step (or the box is the whole frame), so every window sum is exact and
+        // the same from either origin. Beside them, each box pixel's disparity where it is a lit
+        // dot, else infinity: the window's inlier test then needs no branch (infinity is never
+        // within the tolerance).
+        let b = boxes.disparity;
+        let (bw, bh) = (b.x1.saturating_sub(b.x0), b.y1.saturating_sub(b.y0));
+        let iw = bw + 1;
+        let (mut n_valid, mut d_sum) = (vec![0u32; iw * (bh + 1)], vec![0f64; iw * (bh + 1)]);
+        let mut lit_d = vec![f64::INFINITY; bw * bh];
+        for j in 0..bh {
+            for i in 0..bw {
+                let c = at(b.x0 + i, b.y0 + j);
+                let d = disparity[c];
+                let lit = pattern.dots[c] && d > 0.0;
                 let k = (j + 1) * iw + i + 1;
-                n_dots[k] = n_dots[k - 1] + n_dots[k - iw] - n_dots[k - iw - 1] + dot as u32;
                 n_valid[k] = n_valid[k - 1] + n_valid[k - iw] - n_valid[k - iw - 1] + lit as u32;
                 d_sum[k] = d_sum[k - 1] + d_sum[k - iw] - d_sum[k - iw - 1] + if lit { d } else { 0.0 };
+                if lit {
+                    lit_d[j * bw + i] = d;
+                }
             }
         }
+        // A window's dots, lit dots and their disparities' sum, and its first pixel in `lit_d`.
         let window = |i: usize, j: usize| {
-            let (x0, y0, x1, y1) = (i - r, j - r, i + r + 1, j + r + 1);
-            let q = |t: &[u32]| t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0];
+            let (x0, y0) = (i - r - b.x0, j - r - b.y0);
+            let (x1, y1) = (x0 + 2 * r + 1, y0 + 2 * r + 1);
+            let valid = n_valid[y1 * iw + x1] + n_valid[y0 * iw + x0] - n_valid[y0 * iw + x1] - n_valid[y1 * iw + x0];
             let sum = d_sum[y1 * iw + x1] + d_sum[y0 * iw + x0] - d_sum[y0 * iw + x1] - d_sum[y1 * iw + x0];
-            (q(&n_dots) as usize, q(&n_valid) as usize, sum)
+            (pattern.dots_in(i, j, r), valid as usize, sum, y0 * bw + x0)
         };
-        // Each pixel's disparity where it is a lit dot, else infinity: the window's inlier test
-        // then needs no branch (infinity is never within the tolerance).
-        let lit_d: Vec<f64> = dots
-            .iter()
-            .zip(&disparity)
-            .map(|(&dot, &d)| if dot && d > 0.0 { d } else { f64::INFINITY })
-            .collect();
         // The fill's offsets within 3 px and their squared distances.
         let fill: Vec<(isize, u8)> = (-3isize..=3)
             .flat_map(|dy| (-3isize..=3).map(move |dx| (dx, dy)))
@@ -312,23 +322,26 @@ impl SensorModel {
                 }
             })
             .collect();
+        let (x0, x1) = (boxes.filter.x0.max(r), boxes.filter.x1.min(w - r));
         for j in boxes.filter.y0.max(r)..boxes.filter.y1.min(h - r) {
-            for i in boxes.filter.x0.max(r)..boxes.filter.x1.min(w - r) {
+            // The row's dot pixels only: the pattern is a coin toss a pixel, so a test of it in
+            // the loop would mispredict a third of the time.
+            for &i in pattern.row_in(j, x0, x1) {
+                let i = i as usize;
                 let c = at(i, j);
-                if !dots[c] || disparity[c] <= 0.0 {
+                if disparity[c] <= 0.0 {
                     continue;
                 }
-                let (dots_in, valid_dots, sum) = window(i, j);
+                let (dots_in, valid_dots, sum, corner) = window(i, j);
                 if (valid_dots as f64) <= dots_in as f64 / 1.2 {
                     continue;
                 }
                 let mean = sum / valid_dots as f64;
                 let side = self.window_px;
-                let corner = at(i - r, j - r);
                 let inliers = if side == 9 {
-                    window_inliers::<9>(&lit_d, w, corner, &weights, mean)
+                    window_inliers::<9>(&lit_d, bw, corner, &weights, mean)
                 } else {
-                    window_inliers_any(&lit_d, w, corner, side, &weights, mean)
+                    window_inliers_any(&lit_d, bw, corner, side, &weights, mean)
                 };
                 if (inliers as f64) <= dots_in as f64 / 1.2 {
                     continue;
@@ -486,6 +499,22 @@ fn window_inliers<const N: usize>(lit_d: &[f64], w: usize, corner: usize, weight
     inliers
 }
 
+/// Whether a surface of normal n seen along p is past the incidence limit:
+/// `|n.p| / (|n| |p|) < cos_limit`, given n.p and the squared norms (|n| > 0), bit for bit that
+/// expression. Squared, the test needs no square root or division; only where the squares are
+/// within a relative 1e-9 of the limit (the expression's rounding is a few 1e-16) is it
+/// decided by the expression itself.
+fn grazing(np: f64, nn2: f64, pn2: f64, cos_limit: f64) -> bool {
+    let (lhs, rhs) = (np * np, cos_limit * cos_limit * nn2 * pn2);
+    if lhs < rhs * (1.0 - 1e-9) {
+        true
+    } else if lhs > rhs * (1.0 + 1e-9) {
+        false
+    } else {
+        np.abs() / (nn2.sqrt() * pn2.sqrt()) < cos_limit
+    }
+}
+
 /// `x.floor() as i64` (saturating, NaN to 0) without the libm call it is on a baseline x86-64
 /// target: truncation, one lower for a negative non-integer.
 fn floor_i64(x: f64) -> i64 {
@@ -506,13 +535,9 @@ fn round_half_away(x: f64) -> f64 {
     }
     let t = x as i64 as f64;
     let f = x - t;
-    let r = if f >= 0.5 {
-        t + 1.0
-    } else if f <= -0.5 {
-        t - 1.0
-    } else {
-        t
-    };
+    // Branch-free (the fraction is uniform, so a branch on it mispredicts half the time):
+    // adding or subtracting 0 or 1 to an integer below 2^52 is exact, and the sign is restored.
+    let r = t + (f >= 0.5) as u8 as f64 - (f <= -0.5) as u8 as f64;
     r.copysign(x)
 }
 
@@ -524,6 +549,81 @@ fn dot_pattern(i: usize, j: usize) -> f64 {
     x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     x ^= x >> 31;
     (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The dot pattern over a frame of one size: which pixels are dots, a summed-area table of
+/// them, and each row's dot columns. It is the same for every frame, so it is made once per
+/// frame size and density (a process holds a handful at most).
+struct DotPattern {
+    w: usize,
+    dots: Vec<bool>,
+    /// `(w + 1) x (h + 1)`: dots above and left of each corner.
+    n_dots: Vec<u32>,
+    /// Row `j`'s dot columns, ascending, are `columns[row_start[j]..row_start[j + 1]]`.
+    row_start: Vec<usize>,
+    columns: Vec<u32>,
+}
+
+impl DotPattern {
+    fn new(w: usize, h: usize, density: f64) -> Self {
+        let dots: Vec<bool> = (0..w * h).map(|n| dot_pattern(n % w, n / w) < density).collect();
+        let iw = w + 1;
+        let mut n_dots = vec![0u32; iw * (h + 1)];
+        let (mut row_start, mut columns) = (Vec::with_capacity(h + 1), Vec::new());
+        for j in 0..h {
+            row_start.push(columns.len());
+            for i in 0..w {
+                let dot = dots[j * w + i];
+                let k = (j + 1) * iw + i + 1;
+                n_dots[k] = n_dots[k - 1] + n_dots[k - iw] - n_dots[k - iw - 1] + dot as u32;
+                if dot {
+                    columns.push(i as u32);
+                }
+            }
+        }
+        row_start.push(columns.len());
+        Self {
+            w,
+            dots,
+            n_dots,
+            row_start,
+            columns,
+        }
+    }
+
+    /// The pattern of a `w` x `h` frame at `density`, made on first use.
+    fn of(w: usize, h: usize, density: f64) -> std::sync::Arc<Self> {
+        type Cache = Vec<((usize, usize, u64), std::sync::Arc<DotPattern>)>;
+        static CACHE: std::sync::Mutex<Cache> = std::sync::Mutex::new(Vec::new());
+        let key = (w, h, density.to_bits());
+        let mut cache = CACHE.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some((_, pattern)) = cache.iter().find(|(k, _)| *k == key) {
+            return pattern.clone();
+        }
+        let pattern = std::sync::Arc::new(Self::new(w, h, density));
+        if cache.len() >= 8 {
+            cache.remove(0);
+        }
+        cache.push((key, pattern.clone()));
+        pattern
+    }
+
+    /// Dots in the window of half side `r` centred on pixel (`i`, `j`).
+    fn dots_in(&self, i: usize, j: usize, r: usize) -> usize {
+        let (iw, t) = (self.w + 1, &self.n_dots);
+        let (x0, y0, x1, y1) = (i - r, j - r, i + r + 1, j + r + 1);
+        (t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0]) as usize
+    }
+
+    /// Row `j`'s dot columns in `x0..x1`.
+    fn row_in(&self, j: usize, x0: usize, x1: usize) -> &[u32] {
+        let row = &self.columns[self.row_start[j]..self.row_start[j + 1]];
+        let (a, b) = (
+            row.partition_point(|&i| (i as usize) < x0),
+            row.partition_point(|&i| (i as usize) < x1),
+        );
+        &row[a..b]
+    }
 }
 
 /// Back-projects every pixel that sees a part (not the floor) into the object frame, fuses the
@@ -551,9 +651,11 @@ pub struct Fusion {
     voxel_m: f64,
     points: Vec<([f32; 3], u16)>,
     // Membership only (points keep pixel order), so the hasher does not change the output.
-    // Cells within +-2^20 of the origin on every axis (+-2 km at 2 mm) as one packed u64 (a
-    // third of the table's bytes: the set is the fusion's cost); any other cell as itself.
-    seen_voxels: rustc_hash::FxHashSet<u64>,
+    // Cells within +-2^20 of the origin on every axis (+-2 km at 2 mm) are kept as bits of
+    // 4 x 4 x 4-cell bricks, keyed by the brick's packed coordinates: neighbouring pixels fall
+    // in the same brick, so the table is a few dozen times smaller than a set of cells and its
+    // lookups mostly hit the cache (the set is the fusion's cost). Any other cell as itself.
+    seen_bricks: rustc_hash::FxHashMap<u64, u64>,
     far_voxels: rustc_hash::FxHashSet<(i64, i64, i64)>,
 }
 
@@ -564,12 +666,21 @@ fn packed_cell(x: i64, y: i64, z: i64) -> Option<u64> {
     Some(bits(x)? | (bits(y)? << 21) | (bits(z)? << 42))
 }
 
+/// A packed cell's brick (its coordinates divided by 4, packed the same way) and its bit in
+/// the brick (the coordinates' last two bits).
+fn brick_of(packed: u64) -> (u64, u32) {
+    const MASK: u64 = (1 << 21) - 1;
+    let (x, y, z) = (packed & MASK, packed >> 21 & MASK, packed >> 42 & MASK);
+    let brick = (x >> 2) | (y >> 2) << 21 | (z >> 2) << 42;
+    (brick, ((x & 3) | (y & 3) << 2 | (z & 3) << 4) as u32)
+}
+
 impl Fusion {
     pub fn new(voxel_m: f64) -> Self {
         Self {
             voxel_m,
             points: Vec::new(),
-            seen_voxels: Default::default(),
+            seen_bricks: Default::default(),
             far_voxels: Default::default(),
         }
     }
@@ -577,7 +688,13 @@ impl Fusion {
     /// True the first time `cell` is seen.
     fn first_sight(&mut self, cell: (i64, i64, i64)) -> bool {
         match packed_cell(cell.0, cell.1, cell.2) {
-            Some(key) => self.seen_voxels.insert(key),
+            Some(key) => {
+                let (brick, bit) = brick_of(key);
+                let cells = self.seen_bricks.entry(brick).or_insert(0);
+                let first = *cells & 1 << bit == 0;
+                *cells |= 1 << bit;
+                first
+            }
             None => self.far_voxels.insert(cell),
         }
     }
@@ -684,6 +801,7 @@ fn draw<R: Rng>(
 #[cfg(test)]
 mod fusion_tests {
     use super::*;
+    use rand::SeedableRng;
 
     // The packed cells are distinct exactly when the cells are (so the set's answers are the
     // tuple set's), at the range's edges too; cells outside it are kept as tuples.
@@ -700,6 +818,43 @@ mod fusion_tests {
         }
         assert_eq!(packed_cell(1 << 20, 0, 0), None);
         assert_eq!(packed_cell(0, 0, -(1 << 20) - 1), None);
+        // The bricks and bits tell every cell apart, at the range's edges and next door.
+        let mut bricks = std::collections::HashSet::new();
+        let near = [
+            -(1 << 20),
+            -(1 << 20) + 1,
+            -5,
+            -4,
+            -3,
+            -1,
+            0,
+            1,
+            3,
+            4,
+            7,
+            (1 << 20) - 2,
+            (1 << 20) - 1,
+        ];
+        for &x in &near {
+            for &y in &near {
+                for &z in &near {
+                    let (brick, bit) = brick_of(packed_cell(x, y, z).unwrap());
+                    assert!(bit < 64 && bricks.insert((brick, bit)), "{x} {y} {z}");
+                }
+            }
+        }
+        // first_sight is a set's insert over random cells, packed and far alike.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let (mut fusion, mut set) = (Fusion::new(0.002), std::collections::HashSet::new());
+        for _ in 0..50_000 {
+            let scale = if rng.random_bool(0.02) { 1 << 22 } else { 12 };
+            let cell: (i64, i64, i64) = (
+                rng.random_range(-scale..scale),
+                rng.random_range(-scale..scale),
+                rng.random_range(-scale..scale),
+            );
+            assert_eq!(fusion.first_sight(cell), set.insert(cell), "{cell:?}");
+        }
         let mut fusion = Fusion::new(0.002);
         assert!(fusion.first_sight((0, 0, 0)));
         assert!(!fusion.first_sight((0, 0, 0)));
@@ -826,6 +981,66 @@ mod tests {
                 assert_eq!(window_inliers::<9>(&lit_d, w, corner, &weights, mean), general);
             }
         }
+    }
+
+    // The pattern's window counts and row lists are the dots counted one pixel at a time.
+    #[test]
+    fn the_dot_pattern_tables_count_the_dots() {
+        let (w, h, r) = (37, 23, 4);
+        let pattern = DotPattern::new(w, h, 0.35);
+        let dot = |i: usize, j: usize| dot_pattern(i, j) < 0.35;
+        for j in r..h - r {
+            for i in r..w - r {
+                let counted = (j - r..=j + r)
+                    .flat_map(|y| (i - r..=i + r).map(move |x| (x, y)))
+                    .filter(|&(x, y)| dot(x, y))
+                    .count();
+                assert_eq!(pattern.dots_in(i, j, r), counted, "window at ({i}, {j})");
+            }
+        }
+        for j in 0..h {
+            for (x0, x1) in [(0, w), (3, 30), (10, 11), (20, 20)] {
+                let listed: Vec<usize> = pattern.row_in(j, x0, x1).iter().map(|&i| i as usize).collect();
+                let counted: Vec<usize> = (x0..x1).filter(|&i| dot(i, j)).collect();
+                assert_eq!(listed, counted, "row {j}, columns {x0}..{x1}");
+            }
+        }
+        // The cache hands out the same pattern for the same frame size and density.
+        assert!(std::sync::Arc::ptr_eq(
+            &DotPattern::of(w, h, 0.35),
+            &DotPattern::of(w, h, 0.35)
+        ));
+        assert!(!std::sync::Arc::ptr_eq(
+            &DotPattern::of(w, h, 0.35),
+            &DotPattern::of(w, h, 0.3)
+        ));
+    }
+
+    // The squared incidence test is the expression with its square roots and division, also at
+    // the limit itself, where only the expression decides.
+    #[test]
+    fn the_squared_incidence_test_is_the_expression() {
+        let cos_limit = 75f64.to_radians().cos();
+        let expression = |np: f64, nn2: f64, pn2: f64| np.abs() / (nn2.sqrt() * pn2.sqrt()) < cos_limit;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut near_limit = 0;
+        for _ in 0..200_000 {
+            let n: [f64; 3] = std::array::from_fn(|_| rng.random_range(-1e-6..1e-6));
+            let p: [f64; 3] = std::array::from_fn(|_| rng.random_range(-2.0..2.0));
+            let (nn2, pn2) = (
+                n.iter().map(|v| v * v).sum::<f64>(),
+                p.iter().map(|v| v * v).sum::<f64>(),
+            );
+            let np = n.iter().zip(&p).map(|(a, b)| a * b).sum::<f64>();
+            assert_eq!(grazing(np, nn2, pn2, cos_limit), expression(np, nn2, pn2));
+            // The same directions moved onto the limit, to the last bits.
+            let on_limit = cos_limit * nn2.sqrt() * pn2.sqrt();
+            for np in [on_limit, on_limit.next_up(), on_limit.next_down(), -on_limit] {
+                near_limit += 1;
+                assert_eq!(grazing(np, nn2, pn2, cos_limit), expression(np, nn2, pn2));
+            }
+        }
+        assert_eq!(near_limit, 800_000);
     }
 
     // The published statistics: on a facing plane, sigma_z follows Nguyen et al. (2012) within
