@@ -9,6 +9,7 @@ pub mod infer;
 pub mod job;
 pub mod kinematics;
 pub mod learn;
+pub mod memory;
 pub mod output;
 pub mod plan;
 pub mod render;

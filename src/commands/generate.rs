@@ -561,6 +561,8 @@ fn run_plan(
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
     let setup_times: Mutex<StageTimes> = Mutex::new(StageTimes::default());
     if config.noisy && !units.is_empty() {
+        // Every simulated view allocates and frees the same large frame buffers.
+        crate::memory::keep_freed_buffers();
         let first = open_renderer(config.renderer);
         eprintln!(
             "khfarm: noisy scans: {} views, sensor {:?}, renderer {}",

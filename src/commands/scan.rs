@@ -26,6 +26,8 @@ use crate::urdf::mesh::MeshLimits;
 const VIEWS_AT_ONCE: usize = 8;
 
 pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
+    // Every simulated view allocates and frees the same large frame buffers.
+    crate::memory::keep_freed_buffers();
     let (source, model, category, _) = load(&args.path)?;
     let q = joint_values(&model, &args.joints)?;
     let mut roots = vec![source.root.clone()];

@@ -27,7 +27,7 @@ impl Backend {
     pub fn device(self) -> anyhow::Result<Device> {
         match self {
             Backend::Flex => {
-                keep_freed_buffers();
+                crate::memory::keep_freed_buffers();
                 Ok(Device::flex())
             }
             Backend::Vulkan => {
@@ -43,24 +43,6 @@ impl Backend {
                 anyhow::bail!("this khfarm was built without the CUDA backend; rebuild with `cargo build --release --features gpu-cuda`")
             }
         }
-    }
-}
-
-/// burn's flex backend allocates a fresh buffer for the output of every tensor operation and
-/// frees its inputs' buffers soon after. glibc serves blocks above its mmap threshold (dynamic,
-/// from 128 KiB) with mmap and gives freed memory at the top of the heap back to the system
-/// above its trim threshold, so a training step paid page faults and page zeroing for most of
-/// its activations (perf of `train --stage ae`: 15-20 % of the time in the kernel's fault path).
-/// Raising both thresholds keeps freed buffers in the process for the next step:
-/// `train --stage ae` goes from 452 to 616 parts/s (2-core VM). Memory is kept, not grown: the
-/// peak is what it was.
-fn keep_freed_buffers() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only changes glibc's allocator parameters (under its own lock); calling
-    // it again with the same values changes nothing.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
     }
 }
 
