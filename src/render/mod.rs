@@ -143,9 +143,9 @@ impl PosedScene {
             part: Vec::with_capacity(geometry.triangles.len() + 2),
         };
         let mut z_min = f64::MAX;
-        // A part's repeated triangles (the other side of a double-sided face) would cover the
-        // same pixels at the same depth: they are drawn once.
-        for (t, p) in geometry.distinct_triangles() {
+        // A part's repeated triangles (the other side of a double-sided face), which would
+        // cover the same pixels at the same depth, are not in the geometry (ObjectGeometry::new).
+        for (t, p) in geometry.triangles_with_parts() {
             let w = world_from_part[p as usize];
             let c = t.map(|v| w * v);
             for v in &c {

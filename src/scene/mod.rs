@@ -41,19 +41,33 @@ pub struct ObjectGeometry {
     pub part_area_m2: Vec<f64>,
     /// Diagonal of the rest-pose bounding box (m): the object's scale.
     pub rest_diagonal_m: f64,
-    /// Whether each triangle is the first of its part with its three corners, in either
-    /// winding. Real meshes are often double-sided (half of the triangles of PartNet-Mobility's
-    /// 7128 and 179 repeat another): the repeats change no depth, ray hit, intersection or
-    /// contact, so rendering and collision skip them; sampling keeps every triangle.
-    pub distinct: Vec<bool>,
     /// Walker's alias table over all triangles, weighted by area: O(1) draws.
     alias: AliasTable,
 }
 
 impl ObjectGeometry {
-    /// Groups `(triangle in part frame, part)` by part and precomputes the sampling tables.
+    /// Groups `(triangle in part frame, part)` by part, keeps each part's distinct triangles
+    /// and precomputes the sampling tables.
+    ///
+    /// A triangle is dropped when an earlier one of its part has the same three corners, in
+    /// either winding. Real meshes are often double-sided (half of the triangles of
+    /// PartNet-Mobility's 7128 and 179 repeat another; some faces of the corpus repeat twice):
+    /// a repeat is the same surface, so it changes no depth, ray hit, intersection or contact,
+    /// and sampled it would double the point density of its face (43 of the corpus's 614 parts
+    /// with surface are doubled only in part, 8 % of the corpus's area) and its part's share of
+    /// the object's points.
     pub fn new(triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
         let (triangles, triangle_part) = group_by_part(triangles, parts);
+        let mut seen: rustc_hash::FxHashSet<(u16, [[u64; 3]; 3])> = Default::default();
+        let (triangles, triangle_part): (Vec<_>, Vec<_>) = triangles
+            .into_iter()
+            .zip(triangle_part)
+            .filter(|(t, p)| {
+                let mut key = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
+                key.sort_unstable();
+                seen.insert((*p, key))
+            })
+            .unzip();
         let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
         let mut part_area_m2 = vec![0.0; parts];
         let mut part_triangles = vec![0..0; parts];
@@ -77,16 +91,6 @@ impl ObjectGeometry {
             }
         }
         let rest_diagonal_m = if triangles.is_empty() { 0.0 } else { (hi - lo).norm() };
-        let mut seen: rustc_hash::FxHashSet<(u16, [[u64; 3]; 3])> = Default::default();
-        let distinct = triangles
-            .iter()
-            .zip(&triangle_part)
-            .map(|(t, &p)| {
-                let mut key = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
-                key.sort_unstable();
-                seen.insert((p, key))
-            })
-            .collect();
         let areas: Vec<f64> = cumulative_area_m2
             .iter()
             .scan(0.0, |prev, &c| {
@@ -103,20 +107,14 @@ impl ObjectGeometry {
             part_triangles,
             part_area_m2,
             rest_diagonal_m,
-            distinct,
             alias,
         }
     }
 
-    /// Each part's triangles without its repeats (`distinct`), with their parts: what is drawn
-    /// and tested for collisions.
-    pub fn distinct_triangles(&self) -> impl Iterator<Item = (&[Point3<f64>; 3], u16)> {
-        self.triangles
-            .iter()
-            .zip(&self.triangle_part)
-            .zip(&self.distinct)
-            .filter(|(_, &d)| d)
-            .map(|((t, &p), _)| (t, p))
+    /// Every triangle with its part, in part order: what is sampled, drawn and tested for
+    /// collisions.
+    pub fn triangles_with_parts(&self) -> impl Iterator<Item = (&[Point3<f64>; 3], u16)> {
+        self.triangles.iter().zip(self.triangle_part.iter().copied())
     }
 
     pub fn total_area_m2(&self) -> f64 {
@@ -479,11 +477,11 @@ impl CollisionChecker {
     }
 }
 
-/// Each part's distinct triangles (`ObjectGeometry::distinct`) in its own frame as f32 corner
+/// Each part's triangles (distinct: `ObjectGeometry::new`) in its own frame as f32 corner
 /// triples (three vertices a triangle), for its collision mesh.
 fn collision_soups(geometry: &ObjectGeometry, parts: usize) -> Vec<Vec<Point3<f32>>> {
     let mut vertices: Vec<Vec<Point3<f32>>> = vec![Vec::new(); parts];
-    for (t, p) in geometry.distinct_triangles() {
+    for (t, p) in geometry.triangles_with_parts() {
         vertices[p as usize].extend(t.map(|c| Point3::new(c.x as f32, c.y as f32, c.z as f32)));
     }
     vertices
@@ -700,6 +698,37 @@ mod tests {
         // Random order: the first tenth holds both parts in about the same proportion.
         let head = cloud.part[..n / 10].iter().filter(|&&p| p == 1).count() as f64 / (n / 10) as f64;
         assert!((head - ones / n as f64).abs() < 0.03, "{head}");
+    }
+
+    // A face given twice (both windings, and once more as it was) is one surface: its part's
+    // area counts it once and it gets the points of its area, not three times as many.
+    #[test]
+    fn repeated_faces_are_sampled_as_one_surface() {
+        let square = |x0: f64| {
+            let (a, b, c, d) = (
+                Point3::new(x0, 0.0, 0.0),
+                Point3::new(x0 + 1.0, 0.0, 0.0),
+                Point3::new(x0 + 1.0, 1.0, 0.0),
+                Point3::new(x0, 1.0, 0.0),
+            );
+            [[a, b, c], [a, c, d]]
+        };
+        let mut triangles: Vec<([Point3<f64>; 3], u16)> = square(0.0).into_iter().map(|t| (t, 0)).collect();
+        for t in square(1.0) {
+            triangles.extend([(t, 0), ([t[0], t[2], t[1]], 0), ([t[1], t[2], t[0]], 0)]);
+        }
+        let poses = [Iso::identity()];
+        let g = ObjectGeometry::new(triangles, 1, &poses);
+        assert_eq!(g.triangles.len(), 4);
+        assert!((g.part_area_m2[0] - 2.0).abs() < 1e-12 && (g.total_area_m2() - 2.0).abs() < 1e-12);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let n = 20_000;
+        let (cloud, _) = sample_surface(&g, &poses, &[Motion::Static], n, 0, &mut rng);
+        let right = cloud.points.iter().filter(|p| p[0] > 1.0).count() as f64;
+        assert!(
+            (right - n as f64 / 2.0).abs() < 4.0 * (n as f64 * 0.25).sqrt(),
+            "{right} of {n}"
+        );
     }
 
     // A double-sided mesh (every triangle also in the other winding) makes the collision mesh
