@@ -529,7 +529,9 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("runs/r") && e.contains("--stage joint"), "{e}");
-        let head = crate::learn::joint_head::JointHead::new(&Default::default(), &device);
+        let head = crate::learn::checkpoint::unseeded(|| {
+            crate::learn::joint_head::JointHead::new(&Default::default(), &device)
+        });
         assert_eq!(
             choose(JointChoice::Auto, Some(&head), &device, run).unwrap().name(),
             "learned head"

@@ -178,7 +178,7 @@ impl Checkpoint {
         };
         let state: State<C> = serde_json::from_str(&text).map_err(|e| foreign(&state_path, &e))?;
         let model_path = dir.join("model.bpk");
-        let model = build(&state.config)
+        let model = unseeded(|| build(&state.config))
             .try_load_file(&model_path)
             .map_err(|e| foreign(&model_path, &e))?;
         Ok((model, state.config, state.epochs_done))
@@ -232,14 +232,52 @@ pub fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Builds a model with burn's parameter initialisation seeded by `seed`. burn's CPU backend
-/// keeps one process-wide generator, so seeding and building happen under one lock: models
-/// built on other threads at the same time (tests) cannot interleave their draws.
-pub fn seeded<M>(device: &burn::tensor::Device, seed: u64, build: impl FnOnce() -> M) -> M {
-    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+/// burn's CPU backend keeps one process-wide generator, which every parameter initialisation
+/// draws from, and burn initialises a parameter lazily, on its first use. So every model this
+/// crate builds is built and initialised (every parameter touched) under one lock: no build on
+/// another thread (tests run side by side) can draw between a seed and the draws it seeds, and
+/// no draw is left for later, when another thread may have seeded the generator again.
+/// (`training_on_two_threads_matches_one_thread` failed in about one run in ten of the whole
+/// suite while parameters were first drawn at the first forward pass, outside any lock.)
+static BUILD: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn build_lock() -> std::sync::MutexGuard<'static, ()> {
+    BUILD.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Touches every parameter of a module, which initialises the lazy ones.
+struct Initialise;
+
+impl burn::module::ModuleVisitor for Initialise {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D>>) {
+        let _ = param.base();
+    }
+
+    fn visit_int<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Int>>) {
+        let _ = param.base();
+    }
+
+    fn visit_bool<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Bool>>) {
+        let _ = param.base();
+    }
+}
+
+/// Builds a model with burn's parameter initialisation seeded by `seed`.
+pub fn seeded<M: Module>(device: &burn::tensor::Device, seed: u64, build: impl FnOnce() -> M) -> M {
+    let _guard = build_lock();
     device.seed(seed);
-    build()
+    let model = build();
+    model.visit(&mut Initialise);
+    model
+}
+
+/// Builds a model whose initial weights do not matter (loaded over, or any will do): it still
+/// draws from the generator, so it is built and initialised under the same lock as [`seeded`].
+pub fn unseeded<M: Module>(build: impl FnOnce() -> M) -> M {
+    let _guard = build_lock();
+    let model = build();
+    model.visit(&mut Initialise);
+    model
 }
 
 #[cfg(test)]
@@ -250,6 +288,40 @@ mod tests {
 
     fn weights(layer: &Linear) -> Vec<f32> {
         layer.weight.val().into_data().try_to_vec().unwrap()
+    }
+
+    // A seeded build gives the same weights while another thread builds and uses models
+    // without a seed (as a loaded stage or a test's model does): both builds draw every
+    // parameter under the same lock, so no draw falls between a seed and the draws it seeds.
+    #[test]
+    fn seeded_builds_repeat_while_other_threads_build_models() {
+        let device = Device::flex();
+        let build = || weights(&seeded(&device, 7, || LinearConfig::new(64, 64).init(&device)));
+        let expected = build();
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let (other_builds, stop) = (AtomicUsize::new(0), std::sync::atomic::AtomicBool::new(false));
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                while !stop.load(Ordering::Relaxed) {
+                    // Used after the build, as a test's model is.
+                    let _ = weights(&unseeded(|| LinearConfig::new(16, 16).init(&device)));
+                    other_builds.fetch_add(1, Ordering::Relaxed);
+                }
+            });
+            let started = std::time::Instant::now();
+            while other_builds.load(Ordering::Relaxed) == 0 && started.elapsed().as_secs() < 10 {
+                std::thread::yield_now();
+            }
+            // Counted, not asserted, inside the scope: a panic there would leave the other
+            // thread building forever.
+            let repeats = (0..500).filter(|_| build() == expected).count();
+            stop.store(true, Ordering::Relaxed);
+            assert_eq!(repeats, 500, "seeded builds that gave the first build's weights");
+        });
+        assert!(
+            other_builds.load(Ordering::Relaxed) > 0,
+            "the other thread built models"
+        );
     }
 
     // A fresh stage started from another run's stage loads that run's weights (not its own

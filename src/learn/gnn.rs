@@ -481,7 +481,7 @@ mod tests {
             hidden: 16,
             levels: 3,
         };
-        let net = KinematicGnn::new(&config, &device);
+        let net = crate::learn::checkpoint::unseeded(|| KinematicGnn::new(&config, &device));
         // Two graphs: a triangle (0, 1, 2) and a pair (3, 4); a lone node 5 (graph 2).
         let batch = GraphBatch {
             nodes: 6,

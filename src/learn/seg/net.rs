@@ -389,7 +389,7 @@ mod tests {
             shape_neighbours: 5,
             pooled_confidence: true,
         };
-        let net = SegNet::new(&config, &device);
+        let net = crate::learn::checkpoint::unseeded(|| SegNet::new(&config, &device));
         let mut pts: Vec<[f32; 3]> = (0..64)
             .map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0])
             .collect();
@@ -440,7 +440,7 @@ mod tests {
             pooled_confidence: false,
             ..config
         };
-        let net = SegNet::new(&old, &device);
+        let net = crate::learn::checkpoint::unseeded(|| SegNet::new(&old, &device));
         assert!(net.confidence_hidden.is_none());
         assert_eq!(
             net.forward(&SegInputs::new(&[&sample.points], &old, &device), &old)

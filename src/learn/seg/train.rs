@@ -242,7 +242,7 @@ mod tests {
             shape_neighbours: 0,
             pooled_confidence: true,
         };
-        let net = SegNet::new(&config, &device);
+        let net = crate::learn::checkpoint::unseeded(|| SegNet::new(&config, &device));
         let cloud = |shift: f32, parts: u16| {
             let mut pts: Vec<[f32; 3]> = (0..64)
                 .map(|i| {
