@@ -299,9 +299,8 @@ impl SensorModel {
         // A window's dots, lit dots and their disparities' sum, and its first pixel in `lit_d`.
         let window = |i: usize, j: usize| {
             let (x0, y0) = (i - r - b.x0, j - r - b.y0);
-            let (x1, y1) = (x0 + 2 * r + 1, y0 + 2 * r + 1);
-            let valid = n_valid[y1 * iw + x1] + n_valid[y0 * iw + x0] - n_valid[y0 * iw + x1] - n_valid[y1 * iw + x0];
-            let sum = d_sum[y1 * iw + x1] + d_sum[y0 * iw + x0] - d_sum[y0 * iw + x1] - d_sum[y1 * iw + x0];
+            let valid = window_sum(&n_valid, iw, x0, y0, 2 * r + 1);
+            let sum = window_sum(&d_sum, iw, x0, y0, 2 * r + 1);
             (pattern.dots_in(i, j, r), valid as usize, sum, y0 * bw + x0)
         };
         // The fill's offsets within 3 px and their squared distances.
@@ -551,6 +550,19 @@ fn dot_pattern(i: usize, j: usize) -> f64 {
     (x >> 11) as f64 / (1u64 << 53) as f64
 }
 
+/// The sum over the `side` x `side` window whose first pixel is (`x0`, `y0`), from a
+/// summed-area table `t` of `iw` columns (one more than the pixels'): its four corners.
+fn window_sum<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
+    t: &[T],
+    iw: usize,
+    x0: usize,
+    y0: usize,
+    side: usize,
+) -> T {
+    let (x1, y1) = (x0 + side, y0 + side);
+    t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0]
+}
+
 /// The dot pattern over a frame of one size: which pixels are dots, a summed-area table of
 /// them, and each row's dot columns. It is the same for every frame, so it is made once per
 /// frame size and density (a process holds a handful at most).
@@ -610,9 +622,7 @@ impl DotPattern {
 
     /// Dots in the window of half side `r` centred on pixel (`i`, `j`).
     fn dots_in(&self, i: usize, j: usize, r: usize) -> usize {
-        let (iw, t) = (self.w + 1, &self.n_dots);
-        let (x0, y0, x1, y1) = (i - r, j - r, i + r + 1, j + r + 1);
-        (t[y1 * iw + x1] + t[y0 * iw + x0] - t[y0 * iw + x1] - t[y1 * iw + x0]) as usize
+        window_sum(&self.n_dots, self.w + 1, i - r, j - r, 2 * r + 1) as usize
     }
 
     /// Row `j`'s dot columns in `x0..x1`.
