@@ -1,6 +1,6 @@
 //! The reference for bench/writer_throughput.py: the raw `mcap` crate writing the messages of a
 //! finished khfarm dataset again, with khfarm's writer settings (zstd level 1 on the writing
-//! thread, 4 MiB chunks, buffered file, fsync, rename), plus the sha256 khfarm records. The
+//! thread, 384 KiB chunks, buffered file, fsync, rename), plus the sha256 khfarm records. The
 //! messages are read into memory first; only the writing is timed.
 //!
 //!     cargo run --release --example raw_mcap_write -- DATASET_DIR
@@ -85,7 +85,7 @@ fn main() {
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
             .compression_threads(0)
-            .chunk_size(Some(4 << 20));
+            .chunk_size(Some(384 << 10));
         let file = std::fs::File::create(&tmp).unwrap();
         let mut writer = mcap::Writer::with_options(BufWriter::new(file), options).unwrap();
         let schema_ids: Vec<u16> = shard

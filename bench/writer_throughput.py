@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The shard writer alone: khfarm's "encode, compress, hash, write" stage (from `generate
 --timings`, one thread) against the raw `mcap` crate writing the same messages with the same
-settings (bench/raw_mcap_write.rs: zstd level 1, 4 MiB chunks, fsync, rename, sha256), in MB/s
+settings (bench/raw_mcap_write.rs: zstd level 1, 384 KiB chunks, fsync, rename, sha256), in MB/s
 of shard bytes written.
 
 usage: bench/writer_throughput.py [--input ../shared/data/partnet-mobility-corpus] [--poses 6]

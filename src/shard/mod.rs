@@ -80,7 +80,12 @@ pub struct ShardOptions {
     /// per view, and the cameras in `/tf`. Default: false.
     pub save_depth: bool,
     /// Uncompressed bytes per MCAP chunk (the unit a random-access reader decompresses).
-    /// Default: 4 MiB.
+    /// Default: 384 KiB. A chunk closes after the message that crosses it, so with clouds of up
+    /// to about 10,000 points (150 KB) a chunk stays within what zstd's streaming encoder
+    /// buffers contiguously at level 1 (its 512 KiB window plus a 128 KiB block): every block
+    /// is then compressed by zstd's plain fast path instead of its slower external-dictionary
+    /// one, which 4 MiB chunks took after each wrap of that buffer (README, "Performance").
+    /// The window is the same, so the files are about as small (0.1 % larger, measured).
     pub chunk_bytes: u64,
 }
 
@@ -91,14 +96,14 @@ impl Default for ShardOptions {
             compression: ShardCompression::Zstd,
             zstd_level: 1,
             save_depth: false,
-            chunk_bytes: 4 << 20,
+            chunk_bytes: 384 << 10,
         }
     }
 }
 
 /// The shard file behind the MCAP writer: every byte goes through sha256 on its way out, so the
 /// digest needs no second pass over the file. The writer never seeks (`disable_seeking`: each
-/// chunk is assembled in memory, 4 MiB by default, then written once), so the bytes hashed are
+/// chunk is assembled in memory, 384 KiB by default, then written once), so the bytes hashed are
 /// the bytes in the file.
 struct HashingFile {
     out: BufWriter<File>,

@@ -2,8 +2,8 @@
 //! manifest's sha256 (streamed, 1 MiB at a time) and reads only the MCAP summaries (chunk
 //! indexes); `get(i)` reads and decompresses the one chunk (or the two) holding sample `i` and
 //! decodes its `/cloud`, `/kinematics` and `/tf`. The last chunk decoded is kept, so reading
-//! in order decompresses each chunk once; a random read costs a chunk (about 6 ms for the
-//! default 4 MiB chunks on the 2-core VM).
+//! in order decompresses each chunk once; a random read costs a chunk (the default 384 KiB
+//! chunks; README, "Performance").
 //!
 //! Sample `k` of a shard has log time `k` s (format version 2; in version 1 it was the sample's
 //! index within the split, still read), which is how a sample is found in the chunk indexes
