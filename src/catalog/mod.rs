@@ -489,7 +489,7 @@ impl Object {
                 }
                 Some(mesh) => {
                     let file = format!("textured_objs/{}.obj", link.name);
-                    crate::shard::write_atomic(&dir.join(&file), mesh.to_obj(&link.name).as_bytes())?;
+                    crate::shard::write_atomic_unless_same(&dir.join(&file), mesh.to_obj(&link.name).as_bytes())?;
                     let _ = writeln!(
                         urdf,
                         "  <link name=\"{0}\">\n    <visual name=\"{0}\">\n      <origin xyz=\"0 0 0\"/>\n      <geometry>\n        <mesh filename=\"{1}\"/>\n      </geometry>\n    </visual>\n  </link>",
@@ -517,9 +517,9 @@ impl Object {
             let _ = writeln!(urdf, "  </joint>");
         }
         urdf.push_str("</robot>\n");
-        crate::shard::write_atomic(&dir.join("mobility.urdf"), urdf.as_bytes())?;
+        crate::shard::write_atomic_unless_same(&dir.join("mobility.urdf"), urdf.as_bytes())?;
         let meta = serde_json::json!({ "model_cat": category, "anno_id": id, "source": "khfarm procedural catalog" });
-        crate::shard::write_atomic(
+        crate::shard::write_atomic_unless_same(
             &dir.join("meta.json"),
             serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
         )

@@ -375,7 +375,7 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
         let written = write_catalog(&config.cache, &opts)
             .with_context(|| format!("cannot write the procedural catalog under {}", config.cache.display()))?;
         eprintln!(
-            "khfarm: wrote {} procedural objects to {}",
+            "khfarm: {} procedural objects in {}",
             opts.objects,
             written.root.display()
         );
@@ -560,9 +560,10 @@ fn run_plan(
     };
     let renderers: Mutex<Vec<Renderer>> = Mutex::new(Vec::new());
     let setup_times: Mutex<StageTimes> = Mutex::new(StageTimes::default());
+    // Every simulated view, and every clean batch's clouds and encoded chunks, allocates and
+    // frees the same large buffers.
+    crate::memory::keep_freed_buffers();
     if config.noisy && !units.is_empty() {
-        // Every simulated view allocates and frees the same large frame buffers.
-        crate::memory::keep_freed_buffers();
         let first = open_renderer(config.renderer);
         eprintln!(
             "khfarm: noisy scans: {} views, sensor {:?}, renderer {}",

@@ -485,6 +485,16 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// `write_atomic`, unless `path` already holds exactly `bytes` (a cache written by an earlier
+/// run: the procedural catalog's URDFs and meshes are rewritten identically on every run,
+/// and each atomic write costs two fsyncs and a rename).
+pub fn write_atomic_unless_same(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    match std::fs::read(path) {
+        Ok(existing) if existing == bytes => Ok(()),
+        _ => write_atomic(path, bytes),
+    }
+}
+
 /// Writes `bytes` to `path` atomically: temporary name in the same folder, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
@@ -504,3 +514,29 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 
 /// JSON Schema of `/kinematics` messages (draft 2020-12).
 pub const KINEMATICS_SCHEMA: &str = include_str!("kinematics.schema.json");
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::MetadataExt;
+
+    // Same bytes: the file is left as it is (same inode: no temporary file renamed over it).
+    // Other bytes, or no file: written.
+    #[test]
+    fn write_atomic_unless_same_rewrites_only_changed_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("a").join("mobility.urdf");
+        super::write_atomic_unless_same(&path, b"<robot/>").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"<robot/>");
+        let inode = std::fs::metadata(&path).unwrap().ino();
+        super::write_atomic_unless_same(&path, b"<robot/>").unwrap();
+        assert_eq!(std::fs::metadata(&path).unwrap().ino(), inode);
+        super::write_atomic_unless_same(&path, b"<robot name=\"b\"/>").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"<robot name=\"b\"/>");
+        assert_ne!(std::fs::metadata(&path).unwrap().ino(), inode);
+        assert_eq!(
+            std::fs::read_dir(path.parent().unwrap()).unwrap().count(),
+            1,
+            "no temporary left"
+        );
+    }
+}
