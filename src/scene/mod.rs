@@ -13,7 +13,7 @@ use parry3d::shape::TriMesh;
 use rand::Rng;
 
 use crate::kinematics::{Geometry, Iso, KinematicModel, Motion};
-use crate::urdf::mesh::{load_mesh, resolve_mesh_path, MeshLimits, MeshPathError, TriangleSoup};
+use crate::urdf::mesh::{load_mesh, resolve_mesh_path_in, CanonicalDirs, MeshLimits, MeshPathError, TriangleSoup};
 
 #[derive(Debug, thiserror::Error)]
 #[error("{urdf}: <link name=\"{link}\"> visual {visual}: {source}")]
@@ -206,6 +206,7 @@ pub fn load_geometry(
     let rest = model.forward(&model.rest_values());
     let world_from_part = model.part_poses(&rest);
     let mut cache: HashMap<PathBuf, TriangleSoup> = HashMap::new();
+    let mut dirs = CanonicalDirs::default();
     let mut triangles = Vec::new();
     for (li, link) in model.links.iter().enumerate() {
         let Some(part) = model.link_part[li] else { continue };
@@ -221,7 +222,7 @@ pub fn load_geometry(
             let primitive;
             let (soup, scale) = match &visual.geometry {
                 Geometry::Mesh { filename, scale } => {
-                    let path = resolve_mesh_path(filename, urdf_dir, roots).map_err(err)?;
+                    let path = resolve_mesh_path_in(filename, urdf_dir, roots, &mut dirs).map_err(err)?;
                     if !cache.contains_key(&path) {
                         let soup = load_mesh(&path, limits).map_err(err)?;
                         cache.insert(path.clone(), soup);

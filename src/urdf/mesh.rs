@@ -67,9 +67,44 @@ pub struct TriangleSoup {
     pub triangles: Vec<[u32; 3]>,
 }
 
+/// Canonical forms of the folders meshes were found in, kept across one object's meshes (most
+/// share a folder or two): a mesh that is not itself a symbolic link is its canonical folder
+/// joined with its name, which spares `canonicalize`'s readlink of every path component per
+/// mesh (a third of the system calls of a clean `generate` over real objects).
+#[derive(Debug, Default)]
+pub struct CanonicalDirs(std::collections::HashMap<PathBuf, Option<PathBuf>>);
+
+impl CanonicalDirs {
+    /// `std::fs::canonicalize(path)`, or `path` itself when that fails (a missing file).
+    fn canonicalize(&mut self, path: &Path) -> PathBuf {
+        let full = || std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        let (Some(parent), Some(name)) = (path.parent(), path.file_name()) else {
+            return full();
+        };
+        let dir = self
+            .0
+            .entry(parent.to_path_buf())
+            .or_insert_with(|| std::fs::canonicalize(parent).ok());
+        match (dir, std::fs::symlink_metadata(path)) {
+            (Some(dir), Ok(meta)) if !meta.file_type().is_symlink() => dir.join(name),
+            _ => full(),
+        }
+    }
+}
+
 /// Resolves a URDF `<mesh filename>` against the URDF's folder and checks it against `roots`.
 /// Roots must be canonical paths.
 pub fn resolve_mesh_path(filename: &str, urdf_dir: &Path, roots: &[PathBuf]) -> Result<PathBuf, MeshPathError> {
+    resolve_mesh_path_in(filename, urdf_dir, roots, &mut CanonicalDirs::default())
+}
+
+/// `resolve_mesh_path` with the folders canonicalised so far.
+pub fn resolve_mesh_path_in(
+    filename: &str,
+    urdf_dir: &Path,
+    roots: &[PathBuf],
+    dirs: &mut CanonicalDirs,
+) -> Result<PathBuf, MeshPathError> {
     let candidate = if let Some(rest) = filename.strip_prefix("package://") {
         let (package, inner) = rest.split_once('/').unwrap_or((rest, ""));
         let mut found = None;
@@ -96,7 +131,7 @@ pub fn resolve_mesh_path(filename: &str, urdf_dir: &Path, roots: &[PathBuf]) -> 
     let lexical = normalise_lexically(&candidate);
     // Canonicalise to see through symbolic links; a missing file is reported as missing only
     // once it is known to lie inside a root, so the message never reveals files outside.
-    let resolved = std::fs::canonicalize(&lexical).unwrap_or_else(|_| lexical.clone());
+    let resolved = dirs.canonicalize(&lexical);
     if !roots.iter().any(|root| resolved.starts_with(root)) {
         return Err(MeshPathError::OutsideRoot {
             filename: filename.into(),
@@ -200,6 +235,39 @@ pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshP
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // Against std::fs::canonicalize: plain files, a file behind a symlinked folder, a file that
+    // is a symlink (out of its folder), a missing file; the second lookup in a folder is cached.
+    #[test]
+    fn canonical_dirs_agree_with_canonicalize() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        std::fs::create_dir_all(root.join("real/meshes")).unwrap();
+        std::fs::create_dir_all(root.join("elsewhere")).unwrap();
+        std::fs::write(root.join("real/meshes/a.obj"), "").unwrap();
+        std::fs::write(root.join("real/meshes/b.obj"), "").unwrap();
+        std::fs::write(root.join("elsewhere/secret.obj"), "").unwrap();
+        std::os::unix::fs::symlink(root.join("real"), root.join("alias")).unwrap();
+        std::os::unix::fs::symlink(root.join("elsewhere/secret.obj"), root.join("real/meshes/c.obj")).unwrap();
+        let mut dirs = CanonicalDirs::default();
+        for rel in [
+            "real/meshes/a.obj",
+            "real/meshes/b.obj",
+            "alias/meshes/a.obj",
+            "alias/meshes/c.obj",
+            "real/meshes/c.obj",
+            "real/meshes/missing.obj",
+            "nowhere/x.obj",
+        ] {
+            let path = root.join(rel);
+            let expected = std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone());
+            assert_eq!(dirs.canonicalize(&path), expected, "{rel}");
+        }
+        assert_eq!(
+            dirs.canonicalize(&root.join("real/meshes/c.obj")),
+            root.canonicalize().unwrap().join("elsewhere/secret.obj")
+        );
+    }
 
     #[test]
     fn escapes_are_refused_and_package_paths_resolve() {

@@ -57,17 +57,16 @@ fn walk(dir: &Path, depth: usize, mobility: &mut Vec<PathBuf>, plain: &mut Vec<P
     if depth > 12 {
         return Ok(());
     }
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
+    // The entry's type as the folder listing gives it (no stat per file where the file system
+    // records it), without following symbolic links.
+    let mut entries: Vec<(PathBuf, std::fs::FileType)> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().and_then(|e| Some((e.path(), e.file_type().ok()?))))
         .collect();
-    entries.sort();
-    for path in entries {
-        let Ok(meta) = std::fs::symlink_metadata(&path) else {
-            continue;
-        };
-        if meta.is_dir() {
+    entries.sort_by(|a, b| a.0.cmp(&b.0));
+    for (path, kind) in entries {
+        if kind.is_dir() {
             walk(&path, depth + 1, mobility, plain)?;
-        } else if meta.is_file() {
+        } else if kind.is_file() {
             let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
             if name == "mobility.urdf" {
                 mobility.push(path);
