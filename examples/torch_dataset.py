@@ -75,7 +75,11 @@ def read_bytes(root, rel):
     url = root.rstrip("/") + "/" + rel
     try:
         import fsspec
-    except ImportError:
+
+        # ImportError when the scheme's filesystem package is missing (s3fs for s3://: fsspec
+        # alone comes with torch), ValueError when fsspec knows no such scheme.
+        fsspec.get_filesystem_class(url.split("://", 1)[0])
+    except (ImportError, ValueError):
         fsspec = None
     if fsspec is not None:
         with fsspec.open(url, "rb") as f:
