@@ -237,7 +237,8 @@ mod tests {
     use super::*;
 
     // Against std::fs::canonicalize: plain files, a file behind a symlinked folder, a file that
-    // is a symlink (out of its folder), a missing file; the second lookup in a folder is cached.
+    // is a symlink (out of its folder), a missing file; later paths in a folder go through the
+    // folder already resolved.
     #[test]
     fn canonical_dirs_agree_with_canonicalize() {
         let tmp = tempfile::tempdir().unwrap();
