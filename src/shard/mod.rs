@@ -496,16 +496,30 @@ pub fn write_atomic_unless_same(path: &Path, bytes: &[u8]) -> std::io::Result<()
 }
 
 /// Writes `bytes` to `path` atomically: temporary name in the same folder, fsync, rename.
+/// The temporary name is this process's and this write's own (`.NAME.PID-N.tmp`), so writers
+/// of the same file at once (the farm's tasks filling one shared catalog cache, or threads)
+/// each rename a complete file of their own and the last rename wins; a failed write removes
+/// its temporary file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
-    let tmp = dir.join(format!(".{}.tmp", path.file_name().unwrap().to_string_lossy()));
-    {
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(
+        ".{}.{}-{n}.tmp",
+        path.file_name().unwrap().to_string_lossy(),
+        std::process::id()
+    ));
+    let written = (|| {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
     }
-    std::fs::rename(&tmp, path)?;
     if let Ok(d) = File::open(dir) {
         let _ = d.sync_all();
     }
@@ -538,5 +552,28 @@ mod tests {
             1,
             "no temporary left"
         );
+    }
+
+    // Writers of one file at once (threads here; processes take the same path, their ids
+    // telling their temporary names apart) all succeed, the file ends as one writer's
+    // complete bytes, and no temporary file is left.
+    #[test]
+    fn concurrent_writers_of_one_file_each_rename_their_own_temporary() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("mobility.urdf");
+        let contents: Vec<Vec<u8>> = (0..8u8).map(|k| vec![k; 4096 + k as usize]).collect();
+        std::thread::scope(|scope| {
+            for bytes in &contents {
+                let path = &path;
+                scope.spawn(move || {
+                    for _ in 0..40 {
+                        super::write_atomic(path, bytes).unwrap();
+                    }
+                });
+            }
+        });
+        let last = std::fs::read(&path).unwrap();
+        assert!(contents.contains(&last), "a torn file of {} bytes", last.len());
+        assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 1, "no temporary left");
     }
 }
