@@ -103,36 +103,15 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
                 if f != 0.5 || rng.random_bool(0.5) {
                     stile(body, xs, za, zb);
                 }
-                let (l, r) = (xs - t / 2.0, xs + t / 2.0);
-                doors.push((
-                    Opening {
-                        x0: xa,
-                        x1: l,
-                        z0: za,
-                        z1: zb,
-                    },
-                    Hinge::Left,
-                ));
-                doors.push((
-                    Opening {
-                        x0: r,
-                        x1: xb,
-                        z0: za,
-                        z1: zb,
-                    },
-                    Hinge::Right,
-                ));
-            } else if !plinth && h < 0.6 && rng.random_bool(0.3) {
-                doors.push((
-                    Opening {
-                        x0: xa,
-                        x1: xb,
-                        z0: za,
-                        z1: zb,
-                    },
-                    Hinge::Bottom,
-                ));
+                for (x0, x1, hinge) in [(xa, xs - t / 2.0, Hinge::Left), (xs + t / 2.0, xb, Hinge::Right)] {
+                    doors.push((Opening { x0, x1, z0: za, z1: zb }, hinge));
+                }
             } else {
+                let hinge = if !plinth && h < 0.6 && rng.random_bool(0.3) {
+                    Hinge::Bottom
+                } else {
+                    side(rng)
+                };
                 doors.push((
                     Opening {
                         x0: xa,
@@ -140,26 +119,29 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
                         z0: za,
                         z1: zb,
                     },
-                    side(rng),
+                    hinge,
                 ));
             }
         };
-    // `n` drawers stacked between za and zb, xa and xb, rails between them.
-    let drawer_stack = |body: &mut Mesh, drawers: &mut Vec<Opening>, n: usize, [xa, xb]: [f64; 2], za: f64, zb: f64| {
-        let ch = (zb - za - (n - 1) as f64 * t) / n as f64;
-        for k in 0..n {
-            let z = za + k as f64 * (ch + t);
-            if k > 0 {
-                body.cuboid([xa, front, z - t], [xb, d / 2.0 - t, z]);
+    // Two or three drawers (fewer where they would be under 15 cm high) stacked between za and
+    // zb, xa and xb, rails between them.
+    let drawer_stack =
+        |rng: &mut R, body: &mut Mesh, drawers: &mut Vec<Opening>, [xa, xb]: [f64; 2], za: f64, zb: f64| {
+            let n = rng.random_range(2..=3usize).min(((zb - za) / 0.15) as usize).max(1);
+            let ch = (zb - za - (n - 1) as f64 * t) / n as f64;
+            for k in 0..n {
+                let z = za + k as f64 * (ch + t);
+                if k > 0 {
+                    body.cuboid([xa, front, z - t], [xb, d / 2.0 - t, z]);
+                }
+                drawers.push(Opening {
+                    x0: xa,
+                    x1: xb,
+                    z0: z,
+                    z1: z + ch,
+                });
             }
-            drawers.push(Opening {
-                x0: xa,
-                x1: xb,
-                z0: z,
-                z1: z + ch,
-            });
-        }
-    };
+        };
     match rng.random_range(0..20u8) {
         // Doors alone.
         0..=12 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
@@ -170,31 +152,14 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
             let left = rng.random_bool(0.5);
             let xs = if left { x0 + cw } else { x1 - cw };
             stile(&mut body, xs, z0, z1);
-            let column = if left { [x0, xs - t / 2.0] } else { [xs + t / 2.0, x1] };
-            let n = rng.random_range(2..=3usize).min(((z1 - z0) / 0.15) as usize).max(1);
-            drawer_stack(&mut body, &mut drawers, n, column, z0, z1);
-            let (opening, hinge) = if left {
-                (
-                    Opening {
-                        x0: xs + t / 2.0,
-                        x1,
-                        z0,
-                        z1,
-                    },
-                    Hinge::Right,
-                )
+            let (column, door, hinge) = if left {
+                ([x0, xs - t / 2.0], [xs + t / 2.0, x1], Hinge::Right)
             } else {
-                (
-                    Opening {
-                        x0,
-                        x1: xs - t / 2.0,
-                        z0,
-                        z1,
-                    },
-                    Hinge::Left,
-                )
+                ([xs + t / 2.0, x1], [x0, xs - t / 2.0], Hinge::Left)
             };
-            doors.push((opening, hinge));
+            drawer_stack(rng, &mut body, &mut drawers, column, z0, z1);
+            let [xa, xb] = door;
+            doors.push((Opening { x0: xa, x1: xb, z0, z1 }, hinge));
         }
         13..=14 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
         // One or two drawers above doors.
@@ -227,10 +192,7 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
             door_row(rng, &mut body, &mut doors, [x0, x1], z0, zs - t / 2.0);
         }
         // Drawers alone, stacked.
-        _ => {
-            let n = rng.random_range(2..=3usize).min(((z1 - z0) / 0.15) as usize).max(1);
-            drawer_stack(&mut body, &mut drawers, n, [x0, x1], z0, z1);
-        }
+        _ => drawer_stack(rng, &mut body, &mut drawers, [x0, x1], z0, z1),
     }
     // A shelf or two behind the doors (part of the body), never through a drawer's tray.
     if let Some(top) = doors.iter().map(|(opening, _)| opening.z1).reduce(f64::max) {
