@@ -230,7 +230,8 @@ pub struct GenerateArgs {
     pub min_part_points: Option<usize>,
     /// Catalog categories, comma-separated, or all (StorageFurniture, Lamp, Chair, Refrigerator,
     /// Oven, Microwave, Dishwasher, Table, Laptop, Box, Bucket, Safe, Faucet)
-    /// [default: StorageFurniture,Lamp,Chair]
+    /// [default: StorageFurniture,Lamp,Chair]. With --input: keep only the objects whose
+    /// meta.json model_cat is one of these (any PartNet-Mobility name; splits as without it)
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
     /// How the catalog builds storage furniture: method (a grid of cells, the measured tables),

@@ -63,7 +63,12 @@ pub struct GenerateConfig {
     /// `--out` was an object-storage URL: where the staged units are uploaded.
     #[serde(skip)]
     pub remote: Option<crate::store::RemoteUrl>,
+    /// The catalog's categories (unused with inputs, where they stay the default).
     pub categories: Vec<String>,
+    /// With inputs, `--categories`: only the objects whose `meta.json` `model_cat` is one of
+    /// these. Recorded only when given, so earlier manifests are what they were.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub input_categories: Option<Vec<String>>,
     /// Recorded only when not the default, so earlier manifests are what they were.
     #[serde(skip_serializing_if = "crate::catalog::StorageStyle::is_default")]
     pub storage_style: crate::catalog::StorageStyle,
@@ -117,6 +122,13 @@ impl GenerateConfig {
             crate::store::Location::Local(dir) => (dir, None),
             crate::store::Location::Remote(url) => (crate::store::staging_folder(&url), Some(url)),
         };
+        let given_categories = args.categories.clone().or(job.categories);
+        // With inputs the list filters by PartNet-Mobility's category; "all" keeps every object.
+        let input_categories = match &given_categories {
+            Some(list) if !catalog && !list.iter().any(|c| c.eq_ignore_ascii_case("all")) => Some(list.clone()),
+            _ => None,
+        };
+        let categories = if catalog { given_categories } else { None };
         let config = Self {
             name: job.name.unwrap_or_else(|| {
                 if input.is_empty() {
@@ -128,12 +140,13 @@ impl GenerateConfig {
             input,
             out,
             remote,
-            categories: crate::catalog::expand_all(args.categories.clone().or(job.categories).unwrap_or_else(|| {
+            categories: crate::catalog::expand_all(categories.unwrap_or_else(|| {
                 crate::catalog::DEFAULT_CATEGORIES
                     .iter()
                     .map(|s| s.to_string())
                     .collect()
             })),
+            input_categories,
             storage_style: args.storage_style.or(job.storage_style).unwrap_or_default(),
             objects: args.objects.or(job.objects),
             poses: args.poses.or(job.poses).unwrap_or(18),
@@ -219,6 +232,11 @@ impl GenerateConfig {
         }
         if self.input.is_empty() {
             crate::catalog::parse_categories(&self.categories).map_err(anyhow::Error::msg)?;
+        }
+        if let Some(list) = &self.input_categories {
+            if list.is_empty() || list.iter().any(|c| c.trim().is_empty()) {
+                bail!("--categories must name at least one category, without empty names");
+            }
         }
         Ok(())
     }

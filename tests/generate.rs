@@ -169,6 +169,86 @@ fn real_objects_generate_and_match_the_oracles() {
     assert_success(&oracle, "cloud_trimesh.py");
 }
 
+// `--categories` with `--input` keeps the objects of the named PartNet-Mobility categories
+// (the expected ids read here from each meta.json), each with the split and the manifest entry
+// it has in the run over every object (`--categories all`: no filter); a name no input has is
+// a usage error (exit 2) naming the categories the inputs do have.
+#[test]
+fn input_categories_keep_their_objects_and_splits() {
+    let Some(data) = shared_data() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let pm = data.join("partnet-mobility");
+    let p = pm.to_str().unwrap();
+    let common = ["--input", p, "--poses", "1", "--points", "500"];
+    let (all, some) = (tmp.path().join("all"), tmp.path().join("some"));
+    let mut args = common.to_vec();
+    args.extend(["--categories", "all"]);
+    let run = generate(&all, &args);
+    assert_eq!(
+        run.status.code(),
+        Some(3),
+        "the malformed bottle is skipped: {}",
+        stderr(&run)
+    );
+    let mut args = common.to_vec();
+    args.extend(["--categories", "StorageFurniture,Laptop"]);
+    let run = generate(&some, &args);
+    assert_success(&run, "generate --categories StorageFurniture,Laptop");
+
+    let mut expected: Vec<String> = std::fs::read_dir(&pm)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|dir| {
+            let meta: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("meta.json")).unwrap()).unwrap();
+            matches!(meta["model_cat"].as_str(), Some("StorageFurniture" | "Laptop"))
+        })
+        .map(|dir| dir.file_name().unwrap().to_str().unwrap().to_string())
+        .collect();
+    expected.sort();
+    assert!(expected.len() >= 2, "the shared data holds cabinets and a laptop");
+    let objects = |dir: &Path| {
+        read_json(&dir.join("manifest.json"))["objects"]
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    let kept = objects(&some);
+    let ids: Vec<String> = kept.iter().map(|o| o["id"].as_str().unwrap().to_string()).collect();
+    assert_eq!(ids, expected);
+    let everything = objects(&all);
+    assert!(everything.len() > kept.len());
+    for o in &kept {
+        let same = everything
+            .iter()
+            .find(|a| a["id"] == o["id"])
+            .expect("in the whole run");
+        assert_eq!(
+            o, same,
+            "an object's entry (split, parts, samples) does not depend on the filter"
+        );
+    }
+    let m = read_json(&some.join("manifest.json"));
+    assert_eq!(
+        m["config"]["input_categories"],
+        serde_json::json!(["StorageFurniture", "Laptop"])
+    );
+    assert!(read_json(&all.join("manifest.json"))["config"]
+        .get("input_categories")
+        .is_none());
+
+    let mut args = common.to_vec();
+    args.extend(["--categories", "StorageFurniture,Fridge"]);
+    let run = generate(&tmp.path().join("typo"), &args);
+    assert_eq!(run.status.code(), Some(2), "{}", stderr(&run));
+    let err = stderr(&run);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("'Fridge'") && err.contains("Microwave") && err.contains("StorageFurniture"),
+        "{err}"
+    );
+}
+
 // Same inputs and seed, different thread counts: byte-identical shards and manifest; no
 // temporary files left behind; a different seed changes the data.
 #[test]

@@ -342,6 +342,32 @@ fn work_items(plan: &Plan, units: &[usize], poses: usize) -> Vec<Item> {
     items
 }
 
+/// The inputs' objects whose category (`meta.json`'s `model_cat`) is one of `wanted`, in their
+/// order. A name that no object has is a usage error listing the categories found, so that a
+/// misspelt category (`Fridge` for `Refrigerator`) does not quietly drop its objects.
+fn keep_categories(sources: Vec<ObjectSource>, wanted: &[String]) -> Result<Vec<ObjectSource>, UsageError> {
+    let with_category: Vec<(ObjectSource, String)> = sources
+        .into_iter()
+        .map(|s| {
+            let c = category(&s.urdf);
+            (s, c)
+        })
+        .collect();
+    let found: std::collections::BTreeSet<&str> = with_category.iter().map(|(_, c)| c.as_str()).collect();
+    if let Some(missing) = wanted.iter().find(|w| !found.contains(w.as_str())) {
+        let found: Vec<&str> = found.into_iter().collect();
+        return Err(UsageError::new(format!(
+            "--categories: no input object has category '{missing}' (meta.json model_cat; the inputs have {})",
+            found.join(", ")
+        )));
+    }
+    Ok(with_category
+        .into_iter()
+        .filter(|(_, c)| wanted.contains(c))
+        .map(|(s, _)| s)
+        .collect())
+}
+
 /// The job plan (`plan.json`) and, index for index with its objects, the parsed models.
 struct Plan {
     job: JobPlan,
@@ -397,6 +423,9 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
             sources.extend(found);
         }
         sources.sort();
+        if let Some(wanted) = &config.input_categories {
+            sources = keep_categories(sources, wanted)?;
+        }
         if let Some(n) = config.objects {
             sources.truncate(n);
         }
