@@ -4,15 +4,16 @@
 //! drawers above them or drawers alone: 2.9 parts an object, 81 % of moving parts rotating, a
 //! door about an eighth of the cloud and a drawer a fifth (README, "Real objects"), against the
 //! method's generator (`storage`): a grid of up to 12 small cells, deep drawers, 5.1 parts.
-//! Grips are part of their door or drawer, as in the corpus. Two layouts that the corpus's
+//! Grips are part of their door or drawer, as in the corpus. Three layouts that the corpus's
 //! test cabinets fail on are drawn on purpose: a pair of doors of unequal width (three pairs in
-//! ten; corpus 46456), and a column of drawers beside a door (one unit in ten). Front faces -y,
+//! ten; corpus 46456), a column of drawers beside a door (one unit in ten), and one or two
+//! pull-out trays inside behind a door (about one unit in ten; corpus 46120). Front faces -y,
 //! z up, metres.
 
 use rand::Rng;
 
 use super::fronts::{drawer, open_box, wide_door, Grip, Hinge, Opening};
-use super::{Mesh, Object};
+use super::{Mesh, Object, GAP};
 
 const BODY: (&str, [f64; 3]) = ("link_0", [0.0; 3]);
 
@@ -195,11 +196,13 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         _ => drawer_stack(rng, &mut body, &mut drawers, [x0, x1], z0, z1),
     }
     // A shelf or two behind the doors (part of the body), never through a drawer's tray.
+    let mut lowest_shelf = f64::INFINITY;
     if let Some(top) = doors.iter().map(|(opening, _)| opening.z1).reduce(f64::max) {
         let shelves = rng.random_range(0..3u32);
         for k in 1..=shelves {
             let z = z0 + (top - z0) * k as f64 / (shelves + 1) as f64;
             body.cuboid([x0, front + 0.03, z - t / 2.0], [x1, d / 2.0 - t, z + t / 2.0]);
+            lowest_shelf = lowest_shelf.min(z - t / 2.0);
         }
     }
     let mut o = Object::new(body);
@@ -210,7 +213,7 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
     } else {
         rng.random_range(1.55..1.75)
     };
-    for (opening, hinge) in doors {
+    for &(opening, hinge) in &doors {
         wide_door(&mut o, BODY, opening, front, ft, hinge, upper, grip);
     }
     for opening in drawers {
@@ -220,7 +223,58 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         let travel = depth * rng.random_range(0.5..0.85);
         drawer(&mut o, "link_0", opening, front, depth, tray_h, travel, grip);
     }
+    // Pull-out trays behind a door (corpus 46120): in two of five units whose doors open past
+    // a right angle, behind one side-hinged door at least 30 cm high, below the lowest shelf.
+    // Drawn last, so that every other unit is what it was. A tray is blocked by its door until
+    // the door opens past about 95 degrees; the pose sampler redraws those poses (about half
+    // the draws of such a unit), so behind one door only: a pose then needs few draws.
+    if upper >= 2.2 && rng.random_bool(0.4) {
+        let tall: Vec<Opening> = doors
+            .iter()
+            .filter(|(opening, hinge)| *hinge != Hinge::Bottom && opening.z1.min(lowest_shelf) - opening.z0 > 0.3)
+            .map(|(opening, _)| *opening)
+            .collect();
+        if !tall.is_empty() {
+            let opening = tall[rng.random_range(0..tall.len())];
+            let room = opening.z1.min(lowest_shelf) - opening.z0;
+            let n = if room > 0.55 && rng.random_bool(0.5) { 2 } else { 1 };
+            let setback = rng.random_range(0.025..0.045);
+            let tray_d = (d / 2.0 - t - GAP - (front + setback)) * rng.random_range(0.8..1.0);
+            let wall_h = rng.random_range(0.04..0.09);
+            for k in 0..n {
+                let z = opening.z0 + GAP + room * (0.08 + 0.45 * k as f64) * rng.random_range(0.8..1.2);
+                let travel = tray_d * rng.random_range(0.5..0.85);
+                pull_out_tray(&mut o, opening, front + setback, tray_d, z, wall_h, travel);
+            }
+        }
+    }
     o
+}
+
+/// A pull-out tray inside the carcass behind a door's `opening`: a bottom board with low walls
+/// (`wall_h`), from y = `y_front` back `tray_d`, standing on z = `z`, 3.5 cm in from the
+/// opening's sides (the door's own thickness sweeps the first 2 cm at a right angle), sliding
+/// out along -y by up to `travel`.
+fn pull_out_tray(o: &mut Object, opening: Opening, y_front: f64, tray_d: f64, z: f64, wall_h: f64, travel: f64) {
+    let (xa, xb) = (opening.x0 + 0.035, opening.x1 - 0.035);
+    let (wall, board) = (0.01, 0.012);
+    let y_back = y_front + tray_d;
+    let mut m = Mesh::default();
+    m.cuboid([xa, y_front, z], [xb, y_back, z + board])
+        .cuboid([xa, y_front, z + board], [xb, y_front + wall, z + wall_h])
+        .cuboid([xa, y_back - wall, z + board], [xb, y_back, z + wall_h])
+        .cuboid([xa, y_front + wall, z + board], [xa + wall, y_back - wall, z + wall_h])
+        .cuboid([xb - wall, y_front + wall, z + board], [xb, y_back - wall, z + wall_h]);
+    let origin = [(xa + xb) / 2.0, y_front, z];
+    o.child(
+        "prismatic",
+        BODY.0,
+        Some(m.relative_to(origin)),
+        origin,
+        [0.0; 3],
+        [0.0, -1.0, 0.0],
+        Some((0.0, travel)),
+    );
 }
 
 #[cfg(test)]
@@ -230,32 +284,48 @@ mod tests {
 
     use super::*;
 
-    /// Each moving front's extent on the front plane (body x and z, metres), its joint kind.
-    fn fronts(o: &Object) -> Vec<(&'static str, [f64; 4])> {
+    /// Each moving part of the body's extent on the front plane (body x and z, metres), its
+    /// joint kind, and whether it lies wholly behind the carcass's front plane at rest (a
+    /// tray inside, not a front).
+    fn fronts(o: &Object) -> Vec<(&'static str, [f64; 4], bool)> {
+        let body = o.links.iter().find(|l| l.name == BODY.0).unwrap();
+        let front = body
+            .mesh
+            .as_ref()
+            .unwrap()
+            .vertices
+            .iter()
+            .map(|v| v[1])
+            .fold(f64::INFINITY, f64::min);
         o.joints
             .iter()
             .filter(|j| j.parent == BODY.0 && j.kind != "fixed")
             .map(|j| {
                 let link = o.links.iter().find(|l| l.name == j.child).unwrap();
                 let mut rect = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+                let mut y_min = f64::INFINITY;
                 for v in &link.mesh.as_ref().unwrap().vertices {
                     let (x, z) = (j.xyz[0] + v[0], j.xyz[2] + v[2]);
                     rect = [rect[0].min(x), rect[1].max(x), rect[2].min(z), rect[3].max(z)];
+                    y_min = y_min.min(j.xyz[1] + v[1]);
                 }
-                (j.kind, rect)
+                (j.kind, rect, y_min > front + 0.01)
             })
             .collect()
     }
 
     // The layouts the corpus's failures call for are built, and no two fronts overlap on the
-    // front plane: doors of unequal width side by side (46456), and a column of drawers beside
-    // a door; every front stays inside the carcass's width.
+    // front plane: doors of unequal width side by side (46456), a column of drawers beside a
+    // door, and pull-out trays inside behind a door (46120), each within its door's opening
+    // and clear of the other trays; every front stays inside the carcass's width.
     #[test]
-    fn kitchen_units_include_unequal_door_pairs_and_drawers_beside_doors() {
-        let (mut unequal, mut beside) = (0, 0);
+    fn kitchen_units_include_unequal_door_pairs_drawers_beside_doors_and_trays() {
+        let (mut unequal, mut beside, mut trays) = (0, 0, 0);
         for i in 0..200u64 {
             let o = kitchen_cabinet(&mut ChaCha8Rng::seed_from_u64(i));
-            let fronts = fronts(&o);
+            let parts = fronts(&o);
+            let fronts: Vec<_> = parts.iter().filter(|p| !p.2).map(|p| (p.0, p.1)).collect();
+            let inside: Vec<[f64; 4]> = parts.iter().filter(|p| p.2).map(|p| p.1).collect();
             for (a, (kind_a, ra)) in fronts.iter().enumerate() {
                 for (kind_b, rb) in &fronts[a + 1..] {
                     let overlap_x = ra[1].min(rb[1]) - ra[0].max(rb[0]);
@@ -274,8 +344,23 @@ mod tests {
                     }
                 }
             }
+            for (k, tray) in inside.iter().enumerate() {
+                trays += 1;
+                let behind = |r: &[f64; 4]| r[0] < tray[0] && tray[1] < r[1] && r[2] < tray[2] && tray[3] < r[3];
+                assert!(
+                    fronts.iter().any(|(kind, r)| *kind == "revolute" && behind(r)),
+                    "unit {i}: tray {tray:?} is behind no door"
+                );
+                for other in &inside[k + 1..] {
+                    assert!(
+                        other[2] > tray[3] || tray[2] > other[3],
+                        "unit {i}: trays {tray:?} and {other:?} meet"
+                    );
+                }
+            }
         }
         assert!(unequal >= 5, "{unequal} unequal door pairs in 200 units");
         assert!(beside >= 5, "{beside} drawers beside a door in 200 units");
+        assert!(trays >= 10, "{trays} pull-out trays in 200 units");
     }
 }
