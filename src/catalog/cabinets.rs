@@ -4,11 +4,12 @@
 //! drawers above them or drawers alone: 2.9 parts an object, 81 % of moving parts rotating, a
 //! door about an eighth of the cloud and a drawer a fifth (README, "Real objects"), against the
 //! method's generator (`storage`): a grid of up to 12 small cells, deep drawers, 5.1 parts.
-//! Grips are part of their door or drawer, as in the corpus. Three layouts that the corpus's
-//! test cabinets fail on are drawn on purpose: a pair of doors of unequal width (three pairs in
-//! ten; corpus 46456), a column of drawers beside a door (one unit in ten), and one or two
-//! pull-out trays inside behind a door (about one unit in ten; corpus 46120). Front faces -y,
-//! z up, metres.
+//! Grips are part of their door or drawer, as in the corpus. Layouts that the corpus's test
+//! cabinets fail on are drawn on purpose: a pair of doors of unequal width (three pairs in
+//! ten), a column of drawers beside a door (one unit in ten), two doors stacked on one hinge
+//! line, the lower a quarter to under a half of the height (one tall unit in two; corpus
+//! 46456), and one or two pull-out trays inside behind a door (about one unit in ten; corpus
+//! 46120). Front faces -y, z up, metres.
 
 use rand::Rng;
 
@@ -205,7 +206,6 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
             lowest_shelf = lowest_shelf.min(z - t / 2.0);
         }
     }
-    let mut o = Object::new(body);
     let grip = Grip::random(rng);
     let ft = rng.random_range(0.016..0.022);
     let upper = if rng.random_bool(0.25) {
@@ -213,21 +213,68 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
     } else {
         rng.random_range(1.55..1.75)
     };
-    for &(opening, hinge) in &doors {
-        wide_door(&mut o, BODY, opening, front, ft, hinge, upper, grip);
-    }
-    for opening in drawers {
-        // Shallow, wide drawers (thinness about 0.3 in the corpus).
-        let depth = (d - 2.0 * t) * rng.random_range(0.6..0.9);
-        let tray_h = (opening.z1 - opening.z0) * rng.random_range(0.4..0.7);
-        let travel = depth * rng.random_range(0.5..0.85);
-        drawer(&mut o, "link_0", opening, front, depth, tray_h, travel, grip);
+    // Shallow, wide drawers (thinness about 0.3 in the corpus): depth, tray height, travel.
+    let drawers: Vec<(Opening, [f64; 3])> = drawers
+        .into_iter()
+        .map(|opening| {
+            let depth = (d - 2.0 * t) * rng.random_range(0.6..0.9);
+            let tray_h = (opening.z1 - opening.z0) * rng.random_range(0.4..0.7);
+            let travel = depth * rng.random_range(0.5..0.85);
+            (opening, [depth, tray_h, travel])
+        })
+        .collect();
+    // The two layouts below are drawn after everything else, so that a unit that has neither
+    // is what it was before them (same draws, same links in the same order).
+    // Stacked doors (corpus 46456): on one tall unit in two, every side-hinged door over 90 cm
+    // high becomes two on the same hinge line, a rail between them, the lower (or, one in
+    // four, the upper) a quarter to under a half of the height.
+    // Parts stay within the corpus's 2 to 5.
+    let parts = |doors: &[(Opening, Hinge)]| 1 + doors.len() + drawers.len();
+    let splits = doors
+        .iter()
+        .filter(|(opening, hinge)| *hinge != Hinge::Bottom && opening.z1 - opening.z0 >= 0.9)
+        .count();
+    if h > 1.2 && rng.random_bool(0.5) && parts(&doors) + splits <= 5 {
+        let share = if rng.random_bool(0.75) {
+            rng.random_range(0.2..0.45)
+        } else {
+            rng.random_range(0.55..0.8)
+        };
+        let mut stacked = Vec::with_capacity(doors.len() * 2);
+        for (opening, hinge) in doors {
+            if hinge == Hinge::Bottom || opening.z1 - opening.z0 < 0.9 {
+                stacked.push((opening, hinge));
+                continue;
+            }
+            let zs = opening.z0 + (opening.z1 - opening.z0) * share;
+            body.cuboid(
+                [opening.x0, front, zs - t / 2.0],
+                [opening.x1, d / 2.0 - t, zs + t / 2.0],
+            );
+            lowest_shelf = lowest_shelf.min(zs - t / 2.0);
+            stacked.push((
+                Opening {
+                    z1: zs - t / 2.0,
+                    ..opening
+                },
+                hinge,
+            ));
+            stacked.push((
+                Opening {
+                    z0: zs + t / 2.0,
+                    ..opening
+                },
+                hinge,
+            ));
+        }
+        doors = stacked;
     }
     // Pull-out trays behind a door (corpus 46120): in two of five units whose doors open past
     // a right angle, behind one side-hinged door at least 30 cm high, below the lowest shelf.
-    // Drawn last, so that every other unit is what it was. A tray is blocked by its door until
-    // the door opens past about 95 degrees; the pose sampler redraws those poses (about half
-    // the draws of such a unit), so behind one door only: a pose then needs few draws.
+    // A tray is blocked by its door until the door opens past about 95 degrees; the pose
+    // sampler redraws those poses (about half the draws of such a unit), so behind one door
+    // only: a pose then needs few draws.
+    let mut trays = Vec::new();
     if upper >= 2.2 && rng.random_bool(0.4) {
         let tall: Vec<Opening> = doors
             .iter()
@@ -237,16 +284,26 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         if !tall.is_empty() {
             let opening = tall[rng.random_range(0..tall.len())];
             let room = opening.z1.min(lowest_shelf) - opening.z0;
-            let n = if room > 0.55 && rng.random_bool(0.5) { 2 } else { 1 };
+            let n = if room > 0.55 && rng.random_bool(0.5) { 2 } else { 1 }.min(5 - parts(&doors).min(5));
             let setback = rng.random_range(0.025..0.045);
             let tray_d = (d / 2.0 - t - GAP - (front + setback)) * rng.random_range(0.8..1.0);
             let wall_h = rng.random_range(0.04..0.09);
             for k in 0..n {
                 let z = opening.z0 + GAP + room * (0.08 + 0.45 * k as f64) * rng.random_range(0.8..1.2);
                 let travel = tray_d * rng.random_range(0.5..0.85);
-                pull_out_tray(&mut o, opening, front + setback, tray_d, z, wall_h, travel);
+                trays.push((opening, front + setback, tray_d, z, wall_h, travel));
             }
         }
+    }
+    let mut o = Object::new(body);
+    for &(opening, hinge) in &doors {
+        wide_door(&mut o, BODY, opening, front, ft, hinge, upper, grip);
+    }
+    for (opening, [depth, tray_h, travel]) in drawers {
+        drawer(&mut o, "link_0", opening, front, depth, tray_h, travel, grip);
+    }
+    for (opening, y_front, tray_d, z, wall_h, travel) in trays {
+        pull_out_tray(&mut o, opening, y_front, tray_d, z, wall_h, travel);
     }
     o
 }
@@ -315,12 +372,12 @@ mod tests {
     }
 
     // The layouts the corpus's failures call for are built, and no two fronts overlap on the
-    // front plane: doors of unequal width side by side (46456), a column of drawers beside a
-    // door, and pull-out trays inside behind a door (46120), each within its door's opening
-    // and clear of the other trays; every front stays inside the carcass's width.
+    // front plane: doors of unequal width side by side, a column of drawers beside a door,
+    // doors stacked on one hinge line (46456), and pull-out trays inside behind a door
+    // (46120), each within its door's opening and clear of the other trays.
     #[test]
-    fn kitchen_units_include_unequal_door_pairs_drawers_beside_doors_and_trays() {
-        let (mut unequal, mut beside, mut trays) = (0, 0, 0);
+    fn kitchen_units_include_the_layouts_the_corpus_fails_on() {
+        let (mut unequal, mut beside, mut stacked, mut trays) = (0, 0, 0, 0);
         for i in 0..200u64 {
             let o = kitchen_cabinet(&mut ChaCha8Rng::seed_from_u64(i));
             let parts = fronts(&o);
@@ -342,6 +399,9 @@ mod tests {
                     if side_by_side && kind_a != kind_b {
                         beside += 1;
                     }
+                    if overlap_x > 0.1 && *kind_a == "revolute" && *kind_b == "revolute" {
+                        stacked += 1;
+                    }
                 }
             }
             for (k, tray) in inside.iter().enumerate() {
@@ -361,6 +421,7 @@ mod tests {
         }
         assert!(unequal >= 5, "{unequal} unequal door pairs in 200 units");
         assert!(beside >= 5, "{beside} drawers beside a door in 200 units");
+        assert!(stacked >= 5, "{stacked} doors stacked on one hinge line in 200 units");
         assert!(trays >= 10, "{trays} pull-out trays in 200 units");
     }
 }
