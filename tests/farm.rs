@@ -161,6 +161,53 @@ fn resume_after_sigkill_gives_the_uninterrupted_bytes() {
     }
 }
 
+// A duplicate task beside a live one (a Kubernetes pod restarted on another node while the
+// first still runs, a `--resume` started by hand next to a running job): both write the same
+// units into one folder at once. Each writes its own temporaries, the sweep of the one that
+// finishes first leaves the other's live temporaries alone, and both end with the
+// uninterrupted bytes.
+#[test]
+fn a_duplicate_task_beside_a_live_one_ends_with_the_same_bytes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let reference = tmp.path().join("reference");
+    assert_success(&run(generate_cmd(&reference, &cache, &[])), "uninterrupted generate");
+    let units = unit_records(&reference);
+    let mut overlapped = 0;
+    for round in 0..3 {
+        let dir = tmp.path().join(format!("twice-{round}"));
+        let first = generate_cmd(&dir, &cache, &[])
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("khfarm starts");
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while !has_tmp_shard(&dir) && !dir.join("manifest.json").exists() {
+            assert!(Instant::now() < deadline, "the first task never wrote a shard");
+            std::thread::sleep(Duration::from_micros(300));
+        }
+        let second = run(generate_cmd(&dir, &cache, &["--resume"]));
+        let first = first.wait_with_output().unwrap();
+        assert_success(&first, "the first task");
+        assert_success(&second, "the duplicate task");
+        let finished_before = stderr(&second)
+            .lines()
+            .find_map(|l| {
+                let counts = l.strip_prefix("khfarm: resuming ")?.rsplit(": ").next()?;
+                counts.split(" of ").next()?.parse::<usize>().ok()
+            })
+            .expect("the resume says how many units it found finished");
+        if finished_before < units {
+            overlapped += 1;
+        }
+        assert_same_tree(&reference, &dir, &format!("round {round}: two tasks at once"));
+        assert_success(&khfarm(&["verify", dir.to_str().unwrap()]), "verify");
+    }
+    assert!(
+        overlapped >= 1,
+        "the duplicate started before the first task had finished"
+    );
+}
+
 // A resume with another setting, or with nothing to resume, is refused in one line, exit 2.
 #[test]
 fn resume_refuses_another_configuration() {

@@ -1043,18 +1043,25 @@ fn relative(path: &Path, root: &Path) -> String {
 }
 
 /// Shards a previous run left behind that this run did not write, and the temporary files of
-/// writes a crash interrupted (shards and unit records).
+/// writes whose writer is gone (`shard::temp::is_stale`: a crash interrupted them).
 fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry], records: &[UnitRecord]) -> anyhow::Result<()> {
-    let stale = |dir: &str, name: &str| {
+    let stale = |dir: &str, name: &str, entry: &std::fs::DirEntry| {
         let rel = format!("{dir}/{name}");
-        if dir == UNITS_DIR && !name.starts_with('.') {
-            return !records.iter().any(|r| format!("{}.json", r.unit) == name);
+        if name.starts_with('.') && name.ends_with(".tmp") {
+            // A temporary of a live writer (a duplicate of a finished unit, still writing the
+            // same bytes) stays: removing it would fail that writer's rename.
+            let age = entry
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .unwrap_or_default();
+            return crate::shard::temp::is_stale(name, age);
         }
-        let old_shard = dir != UNITS_DIR
-            && name.starts_with("shard-")
-            && name.ends_with(".mcap")
-            && !shards.iter().any(|s| s.path == rel);
-        old_shard || (name.starts_with('.') && name.ends_with(".tmp"))
+        if dir == UNITS_DIR {
+            return !name.starts_with('.') && !records.iter().any(|r| format!("{}.json", r.unit) == name);
+        }
+        name.starts_with("shard-") && name.ends_with(".mcap") && !shards.iter().any(|s| s.path == rel)
     };
     for dir in [Split::Train.name(), Split::Test.name(), UNITS_DIR] {
         let Ok(entries) = std::fs::read_dir(out.join(dir)) else {
@@ -1062,7 +1069,7 @@ fn remove_stale_shards(out: &Path, shards: &[crate::shard::ShardEntry], records:
         };
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().to_string();
-            if stale(dir, &name) {
+            if stale(dir, &name, &e) {
                 std::fs::remove_file(e.path())
                     .with_context(|| format!("cannot remove stale file {}", e.path().display()))?;
             }

@@ -15,6 +15,7 @@ pub mod manifest;
 pub mod prediction;
 pub mod reader;
 pub mod split;
+pub mod temp;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -239,7 +240,9 @@ impl SplitWriter {
         })?;
         let name = format!("shard-{:05}.mcap", self.first_shard as usize + self.shards.len());
         let path = dir.join(&name);
-        let tmp = dir.join(format!(".{name}.tmp"));
+        // This writer's own temporary: a duplicate of this unit writing at once (a restarted
+        // task beside a live one) must not write into the same file.
+        let tmp = temp::temp_path(&path);
         let file = File::create(&tmp).map_err(|source| ShardError::Io {
             path: tmp.clone(),
             source,
@@ -496,20 +499,13 @@ pub fn write_atomic_unless_same(path: &Path, bytes: &[u8]) -> std::io::Result<()
 }
 
 /// Writes `bytes` to `path` atomically: temporary name in the same folder, fsync, rename.
-/// The temporary name is this process's and this write's own (`.NAME.PID-N.tmp`), so writers
-/// of the same file at once (the farm's tasks filling one shared catalog cache, or threads)
-/// each rename a complete file of their own and the last rename wins; a failed write removes
-/// its temporary file.
+/// The temporary is this write's own ([`temp::temp_path`]), so writers of the same file at once
+/// (the farm's tasks filling one shared catalog cache, or threads) each rename a complete file
+/// of their own and the last rename wins; a failed write removes its temporary file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
-    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(
-        ".{}.{}-{n}.tmp",
-        path.file_name().unwrap().to_string_lossy(),
-        std::process::id()
-    ));
+    let tmp = temp::temp_path(path);
     let written = (|| {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
