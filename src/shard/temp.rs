@@ -64,12 +64,26 @@ fn owner(name: &str) -> Option<(&str, u32)> {
     Some((host, pid))
 }
 
-/// Whether a process of this id runs on this host; `None` where the platform cannot say.
+/// Whether a process of this id runs on this host; `None` where the platform cannot say. A
+/// zombie is not running: a killed writer whose parent has not reaped it (a `serve` job child
+/// killed with its service, reparented to a container's init that never reaps) writes no more.
 fn alive(pid: u32) -> Option<bool> {
     if pid == std::process::id() {
         return Some(true);
     }
-    cfg!(target_os = "linux").then(|| Path::new("/proc").join(pid.to_string()).exists())
+    if !cfg!(target_os = "linux") {
+        return None;
+    }
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return Some(false);
+    };
+    Some(!matches!(stat_state(&stat), Some('Z' | 'X' | 'x')))
+}
+
+/// The state letter of a `/proc/PID/stat` line: the field after the command name, which is in
+/// parentheses and may itself hold spaces and parentheses.
+fn stat_state(stat: &str) -> Option<char> {
+    stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
 /// Whether the temporary file `name` (a dot file ending in `.tmp`), last modified `age` ago,
@@ -120,10 +134,37 @@ mod tests {
         let other = ".train-00001.json.other_node-17-4.tmp";
         assert_eq!(owner(other), Some(("other_node", 17)));
         assert!(!is_stale(other, fresh) && is_stale(other, old));
+        assert_eq!(stat_state("42 (a) b (c)) Z 1 42 0"), Some('Z'));
+        assert_eq!(stat_state("7 (khfarm) S 1 7"), Some('S'));
         // Names older versions wrote (`.NAME.tmp`, `.NAME.PID-N.tmp`) are leftovers.
         for legacy in [".shard-00003.mcap.tmp", ".plan.json.123-0.tmp"] {
             assert_eq!(owner(legacy), None, "{legacy}");
             assert!(is_stale(legacy, fresh), "{legacy}");
         }
+    }
+
+    // A running child is alive; once killed it is not, though its parent has not reaped it
+    // yet (a zombie).
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_zombie_writer_is_gone() {
+        let mut running = std::process::Command::new("sleep").arg("30").spawn().unwrap();
+        assert_eq!(alive(running.id()), Some(true));
+        running.kill().unwrap();
+        let pid = running.id();
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|s| stat_state(&s))
+            != Some('Z')
+        {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the killed child never became a zombie"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(alive(pid), Some(false), "a zombie writes no more");
+        running.wait().unwrap();
     }
 }
