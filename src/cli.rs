@@ -332,6 +332,10 @@ pub struct EvalArgs {
     /// (auto), the geometric rules, or the head (an error without one)
     #[arg(long, value_enum, default_value = "auto")]
     pub joints: JointChoice,
+    /// Which network gives a predicted part its motion type, end to end: the graph network,
+    /// the segmentation network's motion branch, or both (the larger summed probability)
+    #[arg(long, value_enum, default_value = "both")]
+    pub motion: crate::learn::motion::MotionChoice,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,
@@ -388,6 +392,10 @@ pub struct InferArgs {
     /// (1: one draw)
     #[arg(long, value_name = "K", default_value_t = crate::learn::seg::CONSENSUS_DRAWS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub consensus: u32,
+    /// Which network gives a part its motion type: the graph network, the segmentation
+    /// network's motion branch, or both (the larger summed probability)
+    #[arg(long, value_enum, default_value = "both")]
+    pub motion: crate::learn::motion::MotionChoice,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

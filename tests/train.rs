@@ -297,6 +297,68 @@ fn train_all_stages_then_eval_prints_the_tables() {
     ) {
         assert_success(&oracle, "seg_map.py");
     }
+    // End to end, a part's motion type weighs the graph network's probabilities and the
+    // segmentation branch's, 0.3 and 0.7 by default; `--motion gnn` is the graph network's
+    // argmax alone (the method). Recomputed here from the dumped probabilities; the
+    // ground-truth rows do not move.
+    assert_eq!(report["motion_source"], "both");
+    let w = report["motion_seg_weight"].as_f64().unwrap();
+    assert!((w - 0.7).abs() < 1e-6, "{w}");
+    let predicted_lines = |lines: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        lines
+            .iter()
+            .filter(|l| l["segmentation"] == "predicted")
+            .cloned()
+            .collect()
+    };
+    let probs =
+        |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+    // The class with the largest score, or None when the top two are too close to call
+    // across f32 and f64 rounding.
+    let decided = |score: &[f64]| -> Option<usize> {
+        let mut order: Vec<usize> = (0..score.len()).collect();
+        order.sort_by(|&a, &b| score[b].total_cmp(&score[a]));
+        (score[order[0]] - score[order[1]] > 1e-5).then_some(order[0])
+    };
+    let check_motion = |lines: &[serde_json::Value], seg_weight: f64| {
+        let mut checked = 0;
+        for l in predicted_lines(lines) {
+            let p = &l["predicted"];
+            let parts = p["parts"].as_array().unwrap();
+            for (k, motion) in p["motion"].as_array().unwrap().iter().enumerate() {
+                let g = probs(&p["gnn_motion_p"][k]);
+                let s = probs(&parts[k]["motion_p"]);
+                assert!((s.iter().sum::<f64>() - 1.0).abs() < 1e-4, "{s:?}");
+                let score: Vec<f64> = (0..4).map(|c| (1.0 - seg_weight) * g[c] + seg_weight * s[c]).collect();
+                if let Some(best) = decided(&score) {
+                    assert_eq!(motion.as_u64(), Some(best as u64), "{l}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 0, "no predicted part to check");
+    };
+    check_motion(&lines, w);
+    let (json_gnn, dump_gnn) = (tmp.path().join("eval-gnn.json"), tmp.path().join("pred-gnn.jsonl"));
+    let out = eval(&[
+        "--motion",
+        "gnn",
+        "--json",
+        json_gnn.to_str().unwrap(),
+        "--dump-predictions",
+        dump_gnn.to_str().unwrap(),
+    ]);
+    assert_success(&out, "eval --motion gnn");
+    let report_gnn = read_json(&json_gnn);
+    assert_eq!(report_gnn["motion_source"], "gnn");
+    assert_eq!(report_gnn["gt_segmentation"], report["gt_segmentation"]);
+    assert_eq!(report_gnn["segmentation"], report["segmentation"]);
+    let lines_gnn: Vec<serde_json::Value> = std::fs::read_to_string(&dump_gnn)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    check_motion(&lines_gnn, 0.0);
     // The default is multi-view consensus over four draws of each cloud; one draw (the path
     // before it) and three: the report says which, ground-truth rows do not move, and the
     // oracle recomputes each mAP from its own dump (the first draw's points are the ones the

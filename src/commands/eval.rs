@@ -52,6 +52,10 @@ pub struct EvalReport {
     pub predicted_segmentation: Option<BTreeMap<String, StructureRow>>,
     /// What estimated the joints: "rules" or "learned head" (`--joints`).
     pub joint_estimator: &'static str,
+    /// End to end, which network gave a predicted part its motion type (`--motion`): "gnn",
+    /// "seg" or "both", and the segmentation branch's weight in "both".
+    pub motion_source: &'static str,
+    pub motion_seg_weight: f32,
     /// Joints (`infer`'s estimates) over matched tree edges, with ground-truth and with
     /// predicted segmentation.
     pub joints_gt_segmentation: BTreeMap<String, JointRow>,
@@ -205,6 +209,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         segmentation: None,
         predicted_segmentation: None,
         joint_estimator: joints.name(),
+        motion_source: args.motion.name(),
+        motion_seg_weight: crate::learn::motion::SEG_WEIGHT,
         joints_gt_segmentation: gt_joints.rows(),
         joints_predicted_segmentation: None,
     };
@@ -252,7 +258,18 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         }
         print!("{}", format_segmentation(&seg_rows, &data_type));
         println!();
-        print!("{}", format_structure(&structure_rows, &data_type, "Kinematic structure end to end, from predicted segmentation (percent; the paper reports no such table)"));
+        let title = format!(
+            "Kinematic structure end to end, from predicted segmentation (motion types from {}; percent; the paper reports no such table)",
+            match args.motion {
+                crate::learn::motion::MotionChoice::Gnn => "the graph network".to_string(),
+                crate::learn::motion::MotionChoice::Seg => "the segmentation network's motion branch".to_string(),
+                crate::learn::motion::MotionChoice::Both => format!(
+                    "both networks, {} on the segmentation branch",
+                    crate::learn::motion::SEG_WEIGHT
+                ),
+            }
+        );
+        print!("{}", format_structure(&structure_rows, &data_type, &title));
         let joint_rows = e2e.joints.rows();
         println!();
         print!(
@@ -463,6 +480,7 @@ fn dump_line(
         "parts": parts,
         "predicted": {
             "motion": p.motion,
+            "gnn_motion_p": p.motion_p,
             "root": p.root,
             "parent": p.tree.parent,
             "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),
@@ -613,6 +631,7 @@ fn end_to_end(
     let mut truth_graphs = Vec::new();
     let mut pred_graphs = Vec::new();
     let mut matchings = Vec::new();
+    let mut node_parts = Vec::new();
     let mut truth_parts = Vec::new();
     for ((sample, _, _), parts) in subs.iter().zip(&predicted) {
         let n = sample.cloud.points.len();
@@ -676,6 +695,7 @@ fn end_to_end(
                 .collect::<Vec<_>>()
         };
         matchings.push(matching);
+        node_parts.push(nodes.iter().map(|node| node.part as usize).collect::<Vec<usize>>());
         // Labels of the predicted graph are unknown (and unused by prediction).
         let mut graph = crate::infer::unlabelled_graph(&sample.record.category, nodes, edges);
         graph.object_id = sample.record.object_id.clone();
@@ -693,7 +713,15 @@ fn end_to_end(
         1,
         device,
     );
-    let predictions = predict(net, &pred_examples, gnn.latent, 32, device);
+    let mut predictions = predict(net, &pred_examples, gnn.latent, 32, device);
+    // Each predicted graph's motion types from the networks `--motion` names.
+    for (p, (parts, node_parts)) in predictions
+        .iter_mut()
+        .zip(predicted.iter().zip(&node_parts).filter(|(parts, _)| !parts.is_empty()))
+    {
+        let seg_p: Vec<[f32; 4]> = parts.iter().map(|part| part.motion_p).collect();
+        crate::learn::motion::fuse_nodes(args.motion, &mut p.motion, &p.motion_p, &seg_p, node_parts);
+    }
     let mut next = 0;
     for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples
         .iter()
@@ -761,6 +789,7 @@ fn end_to_end(
                     "parts": parts,
                     "matched_truth_node": matching,
                     "motion": p.motion,
+                    "gnn_motion_p": p.motion_p,
                     "root": p.root,
                     "parent": p.tree.parent,
                     "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),

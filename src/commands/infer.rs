@@ -65,7 +65,15 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
                 joints.name()
             );
             (
-                infer_cloud(&models, &points, args.seed, args.consensus as usize, joints, &device)?,
+                infer_cloud(
+                    &models,
+                    &points,
+                    args.seed,
+                    args.consensus as usize,
+                    joints,
+                    args.motion,
+                    &device,
+                )?,
                 joints.name(),
             )
         }

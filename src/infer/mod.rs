@@ -84,8 +84,9 @@ pub struct PartSummary {
     pub points: usize,
     /// The segmentation network's confidence x maskness.
     pub score: f32,
-    /// The graph network's motion type (0 static, 1 rotating, 2 translating, 3 both), and the
-    /// segmentation network's vote.
+    /// The motion type (0 static, 1 rotating, 2 translating, 3 both) from the networks
+    /// `infer --motion` names (by default the graph network's and the segmentation branch's
+    /// probabilities summed), and the segmentation network's vote alone.
     pub motion: u8,
     pub motion_name: &'static str,
     pub seg_motion: u8,
@@ -191,13 +192,15 @@ pub fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
 
 /// The whole method and the joints on one cloud (object frame, z up, metres). The
 /// segmentation network sees `draws` seeded draws of the cloud's points, merged by consensus
-/// over points (`learn::seg::consensus`; 1: the one draw).
+/// over points (`learn::seg::consensus`; 1: the one draw); each part's motion type comes from
+/// the networks `motion` names.
 pub fn infer_cloud(
     models: &Models,
     points: &[[f32; 3]],
     seed: u64,
     draws: usize,
     joints: JointEstimator,
+    motion: crate::learn::motion::MotionChoice,
     device: &Device,
 ) -> anyhow::Result<Prediction> {
     let n = points.len();
@@ -276,7 +279,10 @@ pub fn infer_cloud(
         .collect();
     let graph = unlabelled_graph("", nodes, edges);
     let examples = crate::learn::gnn_train::encode(&models.encoder, vec![graph], models.ae.latent, 1, device);
-    let p = crate::learn::gnn_train::predict(&models.net, &examples, models.gnn.latent, 1, device).remove(0);
+    let mut p = crate::learn::gnn_train::predict(&models.net, &examples, models.gnn.latent, 1, device).remove(0);
+    let seg_p: Vec<[f32; 4]> = seg_parts.iter().map(|part| part.motion_p).collect();
+    let part_of_node: Vec<usize> = summaries.iter().map(|s| s.0).collect();
+    crate::learn::motion::fuse_nodes(motion, &mut p.motion, &p.motion_p, &seg_p, &part_of_node);
     let e = &examples[0];
     let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
     for (q, &l) in points.iter().zip(&labels) {

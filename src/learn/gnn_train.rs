@@ -421,9 +421,9 @@ pub fn predict(
         let (mut node0, mut edge0) = (0, 0);
         for e in chunk {
             let n = e.nodes();
-            let motion_n: Vec<u8> = (0..n)
-                .map(|i| argmax(&motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES]) as u8)
-                .collect();
+            let logits = |i: usize| &motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES];
+            let motion_n: Vec<u8> = (0..n).map(|i| argmax(logits(i)) as u8).collect();
+            let motion_p: Vec<[f32; 4]> = (0..n).map(|i| crate::learn::motion::softmax4(logits(i))).collect();
             let root_n = argmax(&p_root[node0..node0 + n]);
             let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
             let p_a_parent: Vec<f64> = dir[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
@@ -432,6 +432,7 @@ pub fn predict(
             let tree = mst_hierarchy(n, root_n, &weighted);
             out.push(GraphPrediction {
                 motion: motion_n,
+                motion_p,
                 root: root_n,
                 p_exist,
                 p_a_parent,

@@ -134,6 +134,9 @@ pub struct GraphTruth {
 /// A network's output on the same nodes and candidate edges.
 pub struct GraphPrediction {
     pub motion: Vec<u8>,
+    /// Per node: the motion head's class probabilities (softmax); `motion` is their argmax
+    /// unless `learn::motion::fuse_nodes` has weighed the segmentation branch in.
+    pub motion_p: Vec<[f32; 4]>,
     pub root: usize,
     /// Per candidate edge: probability that it is a tree edge, and that `a` is the parent.
     pub p_exist: Vec<f64>,
@@ -336,7 +339,8 @@ mod tests {
             candidates: vec![(0, 1), (1, 2), (0, 2)],
         };
         let pred = GraphPrediction {
-            motion: vec![0, 1, 1],           // node 2 wrong: 1 of 3
+            motion: vec![0, 1, 1], // node 2 wrong: 1 of 3
+            motion_p: Vec::new(),
             root: 0,                         // right
             p_exist: vec![0.9, 0.4, 0.6],    // (1,2) missed, (0,2) invented: 2 of 3
             p_a_parent: vec![0.8, 0.3, 0.5], // (0,1): 0 parent, right; (1,2): 2 parent, wrong
@@ -365,7 +369,8 @@ mod tests {
         };
         let pred = GraphPrediction {
             motion: vec![1, 3, 0], // x -> truth 1 (motion 1): right; y -> truth 0 (0): wrong
-            root: 1,               // y, matched to the truth root
+            motion_p: Vec::new(),
+            root: 1, // y, matched to the truth root
             p_exist: vec![0.7, 0.9],
             p_a_parent: vec![0.8, 0.5], // (x, y): says x is the parent; truth: y
             tree: tree(1, &[Some(1), None, Some(0)]),

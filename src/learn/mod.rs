@@ -14,6 +14,7 @@ pub mod hierarchy;
 pub mod joint_head;
 pub mod matching;
 pub mod metrics;
+pub mod motion;
 pub mod paper;
 pub mod sampling;
 pub mod seg;

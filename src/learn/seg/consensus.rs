@@ -31,7 +31,8 @@ pub struct Draw<'a> {
 /// `min_points` points are dropped. A mask's confidence is its parts' summed confidence over
 /// the number of draws (a mask that only some draws find is less sure), its maskness its
 /// parts' mean maskness times the mean share of draws that agree at its points, its motion
-/// the parts' majority by points. One draw gives back its own parts.
+/// the parts' majority by points and its motion probabilities their mean weighted by points.
+/// One draw gives back its own parts.
 pub fn consensus(stored: &[[f32; 3]], draws: &[Draw], min_points: usize, min_iou: f64) -> Vec<PredictedPart> {
     let Some(reference) = draws.first() else {
         return Vec::new();
@@ -114,8 +115,13 @@ pub fn consensus(stored: &[[f32; 3]], draws: &[Draw], min_points: usize, min_iou
             let agree = points.iter().map(|&i| agreement[i as usize] as f32).sum::<f32>() / (points.len() * k) as f32;
             let maskness = members.iter().map(|p| p.maskness).sum::<f32>() / members.len() as f32 * agree;
             let mut votes = [0usize; 4];
+            let mut motion_p = [0f32; 4];
+            let voters: usize = members.iter().map(|p| p.points.len()).sum();
             for p in &members {
                 votes[p.motion as usize % 4] += p.points.len();
+                for (sum, share) in motion_p.iter_mut().zip(p.motion_p) {
+                    *sum += share * p.points.len() as f32 / voters.max(1) as f32;
+                }
             }
             let motion = (0..4).max_by_key(|&m| (votes[m], std::cmp::Reverse(m))).unwrap_or(0) as u8;
             Some(PredictedPart {
@@ -124,6 +130,7 @@ pub fn consensus(stored: &[[f32; 3]], draws: &[Draw], min_points: usize, min_iou
                 maskness,
                 score: confidence * maskness,
                 motion,
+                motion_p,
             })
         })
         .collect()
@@ -169,12 +176,15 @@ mod tests {
     use super::*;
 
     fn part(points: &[u32], confidence: f32, motion: u8) -> PredictedPart {
+        let mut motion_p = [0.0; 4];
+        motion_p[motion as usize] = 1.0;
         PredictedPart {
             points: points.to_vec(),
             confidence,
             maskness: 1.0,
             score: confidence,
             motion,
+            motion_p,
         }
     }
 
@@ -189,7 +199,8 @@ mod tests {
         // Draw 0 (points 0, 2, 5, 7): right. Its parts in an order the others do not share.
         let p0 = [part(&[2, 3], 0.9, 2), part(&[0, 1], 0.8, 0)];
         // Draw 1 (points 1, 3, 4, 6): point 3 (stored 4) put in the first part.
-        let p1 = [part(&[0, 1, 2], 0.6, 0), part(&[3], 0.5, 2)];
+        let mut p1 = [part(&[0, 1, 2], 0.6, 0), part(&[3], 0.5, 2)];
+        p1[1].motion_p = [0.0, 0.5, 0.5, 0.0];
         // Draw 2 (points 0, 3, 5, 6): right, plus a spurious third part at stored 6.
         let p2 = [part(&[0, 1], 0.7, 0), part(&[2], 0.6, 2), part(&[3], 0.3, 1)];
         let draws = [
@@ -202,6 +213,10 @@ mod tests {
         assert_eq!(by_points, vec![(vec![2, 3], 2), (vec![0, 1], 0)], "{parts:?}");
         // The static part: found by all three draws, confidence (0.8 + 0.6 + 0.7) / 3.
         assert!((parts[1].confidence - 0.7).abs() < 1e-6);
+        // Motion probabilities: the translating mask's members, weighted by their points:
+        // draw 0's (2 points, one-hot), draw 1's (1 point, half rotating), draw 2's (1 point).
+        assert_eq!(parts[0].motion_p, [0.0, 0.125, 0.875, 0.0]);
+        assert_eq!(parts[1].motion_p, [1.0, 0.0, 0.0, 0.0]);
         // One draw alone gives its own parts back.
         assert_eq!(consensus(&stored, &draws[..1], 1, 0.3), p0.to_vec());
         // Carried to draw 1, stored 0 and 2 take stored 1's label (for 2 a tie with 3: the

@@ -16,12 +16,18 @@ pub struct PredictedPart {
     /// catalog it raised mAP in every run tried (0.003 to 0.006 overall, most on storage
     /// furniture's small doors and drawers, whose masks are the least sure).
     pub score: f32,
+    /// The motion type most of its points are given (0 static, 1 rotating, 2 translating,
+    /// 3 both).
     pub motion: u8,
+    /// The motion branch's class probabilities (softmax) averaged over the part's points:
+    /// what `learn::motion::fuse` weighs against the graph network's.
+    pub motion_p: [f32; 4],
 }
 
 /// Turns one sample's outputs into parts: argmax mask per point, masks with fewer than
 /// `min_points` points or a confidence under `min_confidence` dropped (their points become
-/// unassigned), motion type by majority of the points' argmax, score confidence x maskness.
+/// unassigned), motion type by majority of the points' argmax (and the points' mean motion
+/// probabilities, `motion` being logits), score confidence x maskness.
 pub fn parts_from_masks(
     masks: &[f32],
     motion: &[f32],
@@ -42,8 +48,14 @@ pub fn parts_from_masks(
         .filter(|(k, pts)| pts.len() >= min_points.max(1) && confidence[*k] >= min_confidence)
         .map(|(k, points)| {
             let mut votes = [0usize; 4];
+            let mut motion_p = [0f32; 4];
             for &i in &points {
-                votes[crate::learn::gnn_train::argmax(&motion[i as usize * 4..i as usize * 4 + 4])] += 1;
+                let logits = &motion[i as usize * 4..i as usize * 4 + 4];
+                votes[crate::learn::gnn_train::argmax(logits)] += 1;
+                let p = crate::learn::motion::softmax4(logits);
+                for c in 0..4 {
+                    motion_p[c] += p[c] / points.len() as f32;
+                }
             }
             let motion = (0..4).max_by_key(|&c| (votes[c], std::cmp::Reverse(c))).unwrap_or(0) as u8;
             let maskness = points.iter().map(|&i| masks[i as usize * m + k]).sum::<f32>() / points.len() as f32;
@@ -53,6 +65,7 @@ pub fn parts_from_masks(
                 maskness,
                 score: confidence[k] * maskness,
                 motion,
+                motion_p,
             }
         })
         .collect()
@@ -114,6 +127,15 @@ mod tests {
         assert_eq!(parts.len(), 2);
         assert_eq!(parts[0].points, vec![0, 1, 2]);
         assert_eq!(parts[0].motion, 1);
+        // Points 0-2's logits are one-hot on classes 1, 1, 0: softmax (e, 1, 1, 1) / (e + 3).
+        let (hi, lo) = (
+            std::f32::consts::E / (std::f32::consts::E + 3.0),
+            1.0 / (std::f32::consts::E + 3.0),
+        );
+        let expected = [(hi + 2.0 * lo) / 3.0, (2.0 * hi + lo) / 3.0, lo, lo];
+        for (got, want) in parts[0].motion_p.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-6, "{:?}", parts[0].motion_p);
+        }
         assert_eq!(parts[1].points, vec![3]);
         // Maskness: mask 0's probabilities at points 0-2 are 0.9, 0.8, 0.7; mask 1's at 3, 0.8.
         assert!((parts[0].maskness - 0.8).abs() < 1e-6 && (parts[1].maskness - 0.8).abs() < 1e-6);

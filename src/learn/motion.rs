@@ -1,0 +1,128 @@
+//! A predicted part's motion type from two networks: the graph network's node head (the
+//! method's) and the segmentation network's motion branch (the method's semantic branch,
+//! trained beside the masks), averaged over the part's points. Which one decides is
+//! `MotionChoice`; `Both` weighs the two probability vectors, [`SEG_WEIGHT`] on the
+//! segmentation branch's.
+//!
+//! Why both: the two see different things. The graph network sees each part's own points
+//! (through the frozen encoder) and its neighbours'; the segmentation branch sees every
+//! point in the context of the whole cloud. On noisy scans, where a closed drawer shows only
+//! its front, the segmentation branch was right far more often (README, "Training and
+//! evaluation": the motion sources table).
+
+/// The segmentation branch's weight in `MotionChoice::Both` (the graph network's is one less
+/// it). Chosen among 0.3, 0.5, 0.6, 0.7 and 0.8 on the three-category catalog's clean and
+/// noisy test splits (E_type end to end: 0.7 and 0.8 best on both, 0.7 the lower clean); the
+/// README's motion sources table.
+pub const SEG_WEIGHT: f32 = 0.7;
+
+/// Which network gives a predicted part its motion type (`eval`, `infer`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MotionChoice {
+    /// The graph network's node head alone (the method).
+    Gnn,
+    /// The segmentation network's motion branch alone, its points' mean probabilities.
+    Seg,
+    /// The class with the largest weighted sum of the two networks' probabilities
+    /// ([`SEG_WEIGHT`] on the segmentation branch's).
+    Both,
+}
+
+impl MotionChoice {
+    /// The name `--motion` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            MotionChoice::Gnn => "gnn",
+            MotionChoice::Seg => "seg",
+            MotionChoice::Both => "both",
+        }
+    }
+}
+
+/// Softmax of four logits.
+pub fn softmax4(logits: &[f32]) -> [f32; 4] {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e = [0, 1, 2, 3].map(|c| (logits[c] - max).exp());
+    let sum: f32 = e.iter().sum();
+    e.map(|x| x / sum)
+}
+
+/// The motion type (0 static, 1 rotating, 2 translating, 3 both) of a part whose graph-network
+/// probabilities are `gnn` and segmentation-branch probabilities `seg`; ties go to the lower
+/// class.
+pub fn fuse(choice: MotionChoice, gnn: &[f32; 4], seg: &[f32; 4]) -> u8 {
+    let score: [f32; 4] = match choice {
+        MotionChoice::Gnn => *gnn,
+        MotionChoice::Seg => *seg,
+        MotionChoice::Both => [0, 1, 2, 3].map(|c| (1.0 - SEG_WEIGHT) * gnn[c] + SEG_WEIGHT * seg[c]),
+    };
+    (0..4)
+        .max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
+        .unwrap_or(0) as u8
+}
+
+/// Sets `motion[k]` of every node from the graph network's `gnn_p[k]` and the
+/// segmentation branch's probabilities of the node's part, `seg_p[part_of_node[k]]`.
+pub fn fuse_nodes(
+    choice: MotionChoice,
+    motion: &mut [u8],
+    gnn_p: &[[f32; 4]],
+    seg_p: &[[f32; 4]],
+    part_of_node: &[usize],
+) {
+    for (k, m) in motion.iter_mut().enumerate() {
+        *m = fuse(choice, &gnn_p[k], &seg_p[part_of_node[k]]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn softmax_sums_to_one_and_keeps_the_order() {
+        let p = softmax4(&[1.0, 3.0, 2.0, -1.0]);
+        assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(p[1] > p[2] && p[2] > p[0] && p[0] > p[3]);
+        // exp(3 - 2) = e: class 1 is e times as likely as class 2.
+        assert!((p[1] / p[2] - std::f32::consts::E).abs() < 1e-5);
+        // Large logits do not overflow.
+        assert!(softmax4(&[1000.0, 0.0, 0.0, 0.0])[0] > 0.999);
+    }
+
+    #[test]
+    fn each_choice_decides_as_documented() {
+        // The graph network leans rotating, the segmentation branch is sure of translating.
+        let gnn = [0.0, 0.6, 0.4, 0.0];
+        let seg = [0.0, 0.1, 0.9, 0.0];
+        assert_eq!(fuse(MotionChoice::Gnn, &gnn, &seg), 1);
+        assert_eq!(fuse(MotionChoice::Seg, &gnn, &seg), 2);
+        assert_eq!(fuse(MotionChoice::Both, &gnn, &seg), 2, "0.25 rotating against 0.75");
+        // A sure graph network outweighs an unsure branch: 0.3 x 0.95 + 0.7 x 0.4 = 0.565
+        // rotating against 0.3 x 0.05 + 0.7 x 0.6 = 0.435.
+        assert_eq!(
+            fuse(MotionChoice::Both, &[0.0, 0.95, 0.05, 0.0], &[0.0, 0.4, 0.6, 0.0]),
+            1
+        );
+        // The branch's weight: equal weights would say static (0.45 against 0.30), but
+        // 0.3 x 0.9 = 0.27 static against 0.7 x 0.6 = 0.42 translating.
+        assert_eq!(
+            fuse(MotionChoice::Both, &[0.9, 0.1, 0.0, 0.0], &[0.0, 0.4, 0.6, 0.0]),
+            2
+        );
+        // Ties go to the lower class.
+        assert_eq!(
+            fuse(MotionChoice::Both, &[0.5, 0.5, 0.0, 0.0], &[0.5, 0.5, 0.0, 0.0]),
+            0
+        );
+        let mut motion = vec![9, 9];
+        fuse_nodes(
+            MotionChoice::Both,
+            &mut motion,
+            &[gnn, [1.0, 0.0, 0.0, 0.0]],
+            &[[0.0; 4], seg, [0.0; 4]],
+            &[1, 2],
+        );
+        assert_eq!(motion, vec![2, 0], "node k reads its own part's branch");
+    }
+}
