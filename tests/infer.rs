@@ -234,6 +234,8 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     }
     // `train --stage all` trained the joint head, so it estimated the joints.
     assert_eq!(prediction["joint_estimator"], "learned head");
+    // Both networks weighed the motion types, by default.
+    assert_eq!(prediction["motion_source"], "both");
     // The true structure with the run's head: the joints of the stored sample, in a URDF
     // yourdfpy loads.
     let stored = read_json(&data.join("manifest.json"));
@@ -254,6 +256,7 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     assert_success(&truth_run, "infer --truth-structure --run");
     let pt = read_json(&truth_out.join("prediction.json"));
     assert_eq!(pt["joint_estimator"], "learned head");
+    assert_eq!(pt["motion_source"], "truth");
     // The head makes a rotating joint's type, with its probability; other types are the
     // motion's own and carry none.
     for joint in pt["prediction"]["joints"].as_array().unwrap() {

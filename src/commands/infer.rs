@@ -119,6 +119,8 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         "khfarm": env!("CARGO_PKG_VERSION"),
         "input": source,
         "joint_estimator": estimator,
+        // Which network gave the parts their motion types (`--motion`), or the sample's truth.
+        "motion_source": if args.truth_structure { "truth" } else { args.motion.name() },
         "run": args.run,
         "truth_structure": args.truth_structure,
         "seed": args.seed,
