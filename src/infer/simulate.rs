@@ -46,7 +46,18 @@ pub struct JointCheck {
 /// Runs the check on `urdf` (meshes beside it); `tolerance_m` bounds the drift off the pivot
 /// and the extra contact depth.
 pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointCheck>> {
-    let robot = urdf_rs::read_file(urdf).map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
+    let mut robot = urdf_rs::read_file(urdf).map_err(|e| anyhow::anyhow!("{}: {e}", urdf.display()))?;
+    // rapier3d-urdf 0.12 places each child link from its parent's pose as it is when the
+    // child's joint comes up, so a joint listed before its parent's joint starts its child
+    // away from where the joint holds it (the solver then snaps it over, past its limits).
+    let order = parents_first(
+        &robot
+            .joints
+            .iter()
+            .map(|j| (j.parent.link.as_str(), j.child.link.as_str()))
+            .collect::<Vec<_>>(),
+    );
+    robot.joints = order.iter().map(|&k| robot.joints[k].clone()).collect();
     // Parsed and its meshes loaded once; every joint's run starts from a copy.
     let options = UrdfLoaderOptions {
         create_colliders_from_collision_shapes: true,
@@ -54,8 +65,25 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
         make_roots_fixed: true,
         ..Default::default()
     };
-    let (loaded, _) = UrdfRobot::from_file(urdf, options, None)
+    // rapier3d-urdf parses with its own urdf-rs (0.9); its joints get the same order.
+    let (_, mut theirs) = UrdfRobot::from_file(urdf, options.clone(), None)
         .map_err(|e| anyhow::anyhow!("{}: rapier3d-urdf: {e}", urdf.display()))?;
+    anyhow::ensure!(
+        theirs.joints.len() == order.len()
+            && order
+                .iter()
+                .zip(&robot.joints)
+                .all(|(&k, j)| theirs.joints[k].name == j.name),
+        "{}: rapier3d-urdf read the joints in another order than urdf-rs",
+        urdf.display()
+    );
+    theirs.joints = order.iter().map(|&k| theirs.joints[k].clone()).collect();
+    let mesh_dir = urdf
+        .canonicalize()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| std::path::PathBuf::from("."));
+    let loaded = UrdfRobot::from_robot(&theirs, options, &mesh_dir);
     let mut checks = Vec::new();
     for (j, joint) in robot.joints.iter().enumerate() {
         let kind = match joint.joint_type {
@@ -71,6 +99,28 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
         checks.push(check_joint(&loaded, &robot, j, kind, targets, tolerance_m)?);
     }
     Ok(checks)
+}
+
+/// The order in which to take joints given as (parent link, child link) so that every joint
+/// comes after the joint that moves its parent link (a root's joints first, then breadth
+/// first); joints in no tree from a root (a cycle) keep their order at the end.
+pub fn parents_first(joints: &[(&str, &str)]) -> Vec<usize> {
+    let children: std::collections::HashSet<&str> = joints.iter().map(|j| j.1).collect();
+    let mut placed = vec![false; joints.len()];
+    let mut order = Vec::with_capacity(joints.len());
+    let mut ready: std::collections::VecDeque<&str> =
+        joints.iter().map(|j| j.0).filter(|p| !children.contains(p)).collect();
+    while let Some(link) = ready.pop_front() {
+        for (k, j) in joints.iter().enumerate() {
+            if !placed[k] && j.0 == link {
+                placed[k] = true;
+                order.push(k);
+                ready.push_back(j.1);
+            }
+        }
+    }
+    order.extend((0..joints.len()).filter(|&k| !placed[k]));
+    order
 }
 
 struct World {
@@ -289,4 +339,56 @@ fn penetration(w: &World, a: usize, b: usize) -> f32 {
         }
     }
     deepest
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Root a, b fixed to it away from the origin, c sliding on b along x; the URDF lists c's
+    // joint before b's. rapier3d-urdf 0.12 alone placed c from b's unset pose and the check
+    // failed ("moved 75.3 degrees off its axis"); parents first, it passes.
+    #[test]
+    fn a_joint_listed_before_its_parents_joint_checks_as_it_should() {
+        let inertial = |m: f64| {
+            format!(
+                r#"<inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="{m}"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>"#
+            )
+        };
+        let urdf = format!(
+            r#"<robot name="m">
+  <link name="c">{}</link>
+  <link name="b">{}</link>
+  <link name="a">{}</link>
+  <joint name="slide" type="prismatic"><parent link="b"/><child link="c"/><origin xyz="0.566 0.071 0.078" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="-0.47" upper="0.11" effort="100" velocity="1"/></joint>
+  <joint name="hold" type="fixed"><parent link="a"/><child link="b"/><origin xyz="-0.228 -0.289 0.351" rpy="0 0 0"/></joint>
+</robot>
+"#,
+            inertial(11.0),
+            inertial(16.0),
+            inertial(60.0)
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("object.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let checks = check_urdf(&path, 0.05).unwrap();
+        assert_eq!(checks.len(), 1);
+        let slide = &checks[0];
+        assert!(slide.passed, "{slide:?}");
+        assert!(slide.motion_axis_error_deg < 1.0, "{slide:?}");
+        for (reached, target) in slide.reached.iter().zip(slide.targets) {
+            assert!((reached - target).abs() < 0.01, "{slide:?}");
+        }
+    }
+
+    #[test]
+    fn parents_first_orders_a_chain_and_keeps_a_cycle() {
+        assert_eq!(parents_first(&[("c", "d"), ("b", "c"), ("a", "b")]), [2, 1, 0]);
+        // Two roots' trees, breadth first; a root listed twice takes its joints once.
+        assert_eq!(
+            parents_first(&[("b", "c"), ("a", "b"), ("x", "y"), ("a", "e")]),
+            [1, 3, 2, 0]
+        );
+        assert_eq!(parents_first(&[("a", "b"), ("b", "a")]), [0, 1], "no root: as written");
+    }
 }

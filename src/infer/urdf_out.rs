@@ -72,9 +72,22 @@ pub fn write_urdf(out: &Path, points: &[[f32; 3]], prediction: &Prediction, voxe
         );
         meshes.push(name);
     }
+    // Joints parents first (breadth first from the root): loaders that place each child from
+    // its parent's pose in file order (rapier3d-urdf 0.12) need the parent placed first.
     let mut joints = Vec::new();
-    for j in &prediction.joints {
-        joint_xml(&mut urdf, j, &origin, &mut joints);
+    let mut ready = std::collections::VecDeque::from([prediction.root]);
+    let mut written = vec![false; prediction.joints.len()];
+    while let Some(part) = ready.pop_front() {
+        for (k, j) in prediction.joints.iter().enumerate() {
+            if !written[k] && j.parent == part {
+                written[k] = true;
+                joint_xml(&mut urdf, j, &origin, &members, &mut joints);
+                ready.push_back(j.child);
+            }
+        }
+    }
+    for (j, _) in prediction.joints.iter().zip(&written).filter(|(_, &w)| !w) {
+        joint_xml(&mut urdf, j, &origin, &members, &mut joints);
     }
     urdf.push_str("</robot>\n");
     let path = out.join("object.urdf");
@@ -113,14 +126,21 @@ fn link_xml(urdf: &mut String, name: &str, mesh: Option<&str>, pts: &[[f32; 3]],
     urdf.push_str("  </link>\n");
 }
 
-fn joint_xml(urdf: &mut String, j: &PredictedJoint, origin: &[[f64; 3]], names: &mut Vec<String>) {
+fn joint_xml(
+    urdf: &mut String,
+    j: &PredictedJoint,
+    origin: &[[f64; 3]],
+    members: &[Vec<[f32; 3]>],
+    names: &mut Vec<String>,
+) {
     let (parent, child) = (format!("part_{}", j.parent), format!("part_{}", j.child));
     let offset = [0, 1, 2].map(|k| origin[j.child][k] - origin[j.parent][k]);
-    // An axis along -x is written as +x with its limits negated (the same joint): rapier3d-urdf
-    // 0.12 turns a -x joint the wrong way (the frame completion finds no rotation between
-    // opposite vectors), found by `--simulate`.
+    // An axis towards -x is written towards +x with its limits negated (the same joint):
+    // rapier3d-urdf 0.12 turns such a joint the wrong way. Found by `--simulate`, first for -x
+    // itself (the frame completion finds no rotation between opposite vectors), then for a
+    // chair's back hinged along (-0.94, -0.35, 0), which reached -2.37 rad of a 1.49 target.
     let raw = j.estimate.as_ref().map_or([1.0, 0.0, 0.0], |e| e.axis);
-    let flip = raw[0] < -0.999_999;
+    let flip = raw[0] < 0.0;
     let axis = xyz(if flip {
         raw.map(|c| if c == 0.0 { 0.0 } else { -c })
     } else {
@@ -165,8 +185,11 @@ fn joint_xml(urdf: &mut String, j: &PredictedJoint, origin: &[[f64; 3]], names: 
             None,
         ),
         Some(JointKind::PrismaticContinuous) => {
+            // The helper link between the slide and the turn weighs what the child weighs: at
+            // 0.05 kg against a seat's 12 (inertia 1e-6 against 0.1) rapier's solver let the
+            // pair spin off its axes (142 degrees, found by `--simulate` on a swivel chair).
             let slider = format!("part_{}_slider", j.child);
-            link_xml(urdf, &slider, None, &[], [0.0; 3]);
+            link_xml(urdf, &slider, None, &members[j.child], origin[j.child]);
             one(
                 urdf,
                 format!("joint_{}_slide", j.child),
@@ -283,6 +306,151 @@ pub fn voxel_shell_obj(pts: &[[f32; 3]], voxel_m: f64, origin: [f64; 3]) -> Stri
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // Three parts in a chain 2 -> 1 -> 0, the joints listed child 0's first: the URDF writes
+    // them parents first, as loaders that place links in file order need (rapier3d-urdf 0.12).
+    #[test]
+    fn joints_are_written_parents_first() {
+        use crate::infer::{PartSummary, PredictedJoint, Prediction};
+        let points: Vec<[f32; 3]> = (0..30).map(|i| [0.01 * i as f32, 0.0, 0.0]).collect();
+        let part = |id: usize| PartSummary {
+            id,
+            points: 10,
+            score: 1.0,
+            motion: 0,
+            motion_name: "static",
+            seg_motion: 0,
+            centroid_m: [0.0; 3],
+            extent_m: [0.1; 3],
+        };
+        let joint = |parent: usize, child: usize| PredictedJoint {
+            parent,
+            child,
+            p_exist: 1.0,
+            p_direction: 1.0,
+            estimate: None,
+        };
+        let prediction = Prediction {
+            parts: (0..3).map(part).collect(),
+            labels: (0..30).map(|i| (i / 10) as u16).collect(),
+            root: 2,
+            parent: vec![Some(1), Some(2), None],
+            edges: Vec::new(),
+            joints: vec![joint(1, 0), joint(2, 1)],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let files = write_urdf(dir.path(), &points, &prediction, 0.02).unwrap();
+        assert_eq!(files.joints, ["joint_1", "joint_0"]);
+        let text = std::fs::read_to_string(&files.urdf).unwrap();
+        let at = |name: &str| text.find(&format!("<joint name=\"{name}\"")).unwrap();
+        assert!(at("joint_1") < at("joint_0"), "{text}");
+    }
+
+    // A chair's parts as `infer` made them from a scan: a base, a seat that slides and swivels
+    // on it, a back hinged towards -x. Written, the back's axis points towards +x with its
+    // limits negated, the slider link weighs what the seat weighs, and every joint passes the
+    // rapier check (before: the back reached -2.37 rad of a 1.49 target, the slide spun 142
+    // degrees off its axis).
+    #[test]
+    fn a_swivel_chair_with_a_back_towards_minus_x_simulates() {
+        use crate::infer::joint::{JointEstimate, JointKind, LimitSource};
+        use crate::infer::{PartSummary, PredictedJoint, Prediction};
+        let block = |lo: [f32; 3], hi: [f32; 3]| -> Vec<[f32; 3]> {
+            let mut pts = Vec::new();
+            for i in 0..6 {
+                for j in 0..6 {
+                    for k in 0..6 {
+                        let t = [i, j, k].map(|n| n as f32 / 5.0);
+                        pts.push([0, 1, 2].map(|c| lo[c] + t[c] * (hi[c] - lo[c])));
+                    }
+                }
+            }
+            pts
+        };
+        let base = block([-0.05, -0.05, 0.0], [0.05, 0.05, 0.4]);
+        let seat = block([-0.25, -0.25, 0.45], [0.25, 0.25, 0.5]);
+        let back = block([-0.25, 0.3, 0.5], [0.25, 0.32, 0.9]);
+        let points: Vec<[f32; 3]> = [base.clone(), seat.clone(), back.clone()].concat();
+        let labels: Vec<u16> = [(0u16, &base), (1, &seat), (2, &back)]
+            .iter()
+            .flat_map(|(l, pts)| std::iter::repeat_n(*l, pts.len()))
+            .collect();
+        let part = |id: usize| PartSummary {
+            id,
+            points: 216,
+            score: 1.0,
+            motion: 1,
+            motion_name: "rotating",
+            seg_motion: 1,
+            centroid_m: [0.0; 3],
+            extent_m: [0.1; 3],
+        };
+        let estimate = |kind, axis, pivot_m, limits| JointEstimate {
+            kind,
+            axis,
+            pivot_m,
+            limits,
+            limit_source: LimitSource::ObservedExtent,
+            axis_confidence: 1.0,
+            kind_confidence: None,
+            contact_points: 10,
+            contact_m: 0.01,
+        };
+        let axis_back = [-0.936029, -0.351922, 0.0];
+        let prediction = Prediction {
+            parts: (0..3).map(part).collect(),
+            labels,
+            root: 0,
+            parent: vec![None, Some(0), Some(1)],
+            edges: Vec::new(),
+            joints: vec![
+                PredictedJoint {
+                    parent: 0,
+                    child: 1,
+                    p_exist: 1.0,
+                    p_direction: 1.0,
+                    estimate: Some(estimate(
+                        JointKind::PrismaticContinuous,
+                        [0.0, 0.0, 1.0],
+                        [0.0, 0.0, 0.45],
+                        Some([0.0, 0.15]),
+                    )),
+                },
+                PredictedJoint {
+                    parent: 1,
+                    child: 2,
+                    p_exist: 1.0,
+                    p_direction: 1.0,
+                    estimate: Some(estimate(
+                        JointKind::Revolute,
+                        axis_back,
+                        [0.0, 0.31, 0.5],
+                        Some([-0.084712, 1.486084]),
+                    )),
+                },
+            ],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let files = write_urdf(dir.path(), &points, &prediction, 0.04).unwrap();
+        let text = std::fs::read_to_string(&files.urdf).unwrap();
+        assert!(
+            text.contains(
+                "<axis xyz=\"0.936029 0.351922 0.000000\"/>\n    <limit lower=\"-1.486084\" upper=\"0.084712\""
+            ),
+            "{text}"
+        );
+        let mass = |link: &str| -> String {
+            let at = text.find(&format!("<link name=\"{link}\">")).unwrap();
+            let m = text[at..].find("<mass value=\"").unwrap() + at + 13;
+            text[m..m + text[m..].find('"').unwrap()].to_string()
+        };
+        assert_eq!(mass("part_1_slider"), mass("part_1"));
+        let checks = crate::infer::simulate::check_urdf(Path::new(&files.urdf), 0.06).unwrap();
+        assert_eq!(checks.len(), 3, "{checks:?}");
+        for c in &checks {
+            assert!(c.passed, "{c:?}");
+        }
+    }
 
     #[test]
     fn one_voxel_is_a_closed_outward_cube() {
