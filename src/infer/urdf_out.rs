@@ -221,7 +221,13 @@ fn joint_xml(
     }
 }
 
+/// Three numbers as a URDF `xyz`, to the micrometre. A value that rounds to zero is written
+/// `0.000000`, never `-0.000000`: rapier3d-urdf 0.12 builds a joint's two frames from the axis
+/// once as written and once turned by the joint's origin (which makes -0 into +0), and with a
+/// -0 in the axis the two frames differ by a turn about it (a lamp's hinge with z = -0 sat
+/// 0.38 rad off its zero; found by `--simulate`).
 fn xyz(v: [f64; 3]) -> String {
+    let v = v.map(|c| if c.abs() < 5e-7 { 0.0 } else { c });
     format!("{:.6} {:.6} {:.6}", v[0], v[1], v[2])
 }
 
@@ -450,6 +456,12 @@ mod tests {
         for c in &checks {
             assert!(c.passed, "{c:?}");
         }
+    }
+
+    #[test]
+    fn no_negative_zero_is_written() {
+        assert_eq!(xyz([-0.0, -1e-9, 0.187738]), "0.000000 0.000000 0.187738");
+        assert_eq!(xyz([-0.25, 1e-6, -0.000001]), "-0.250000 0.000001 -0.000001");
     }
 
     #[test]
