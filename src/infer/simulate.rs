@@ -78,6 +78,17 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
         urdf.display()
     );
     theirs.joints = order.iter().map(|&k| theirs.joints[k].clone()).collect();
+    // An axis written with -0 (say `0.19 -0.98 -0`) gets two joint frames a turn apart in
+    // rapier3d-urdf 0.12 (one built from the axis as written, one from it turned by the
+    // origin, where -0 becomes +0): the joint's zero is then off its rest pose. +0 is the same
+    // axis.
+    for joint in &mut theirs.joints {
+        for c in joint.axis.xyz.iter_mut() {
+            if *c == 0.0 {
+                *c = 0.0;
+            }
+        }
+    }
     let mesh_dir = urdf
         .canonicalize()
         .ok()
@@ -378,6 +389,27 @@ mod tests {
         assert!(slide.motion_axis_error_deg < 1.0, "{slide:?}");
         for (reached, target) in slide.reached.iter().zip(slide.targets) {
             assert!((reached - target).abs() < 0.01, "{slide:?}");
+        }
+    }
+
+    // A hinge whose axis is written with a negative zero reaches its limits from its rest
+    // pose (before: 0.38 rad short at one end and past the other).
+    #[test]
+    fn an_axis_written_with_a_negative_zero_turns_from_its_rest_pose() {
+        let urdf = r#"<robot name="m">
+  <link name="a"><inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="20"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+  <link name="b"><inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="5"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+  <joint name="hinge" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0.1 0.2 0.3" rpy="0 0 0"/><axis xyz="0.187738 -0.982219 -0.000000"/><limit lower="-1.009509" upper="0.561288" effort="100" velocity="1"/></joint>
+</robot>
+"#;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("object.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let checks = check_urdf(&path, 0.05).unwrap();
+        let hinge = &checks[0];
+        assert!(hinge.passed, "{hinge:?}");
+        for (reached, target) in hinge.reached.iter().zip(hinge.targets) {
+            assert!((reached - target).abs() < 0.01, "{hinge:?}");
         }
     }
 
