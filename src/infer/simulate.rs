@@ -58,15 +58,21 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
             .collect::<Vec<_>>(),
     );
     robot.joints = order.iter().map(|&k| robot.joints[k].clone()).collect();
-    // Parsed and its meshes loaded once; every joint's run starts from a copy.
+    // Its meshes loaded once (`from_robot` below); every joint's run starts from a copy.
     let options = UrdfLoaderOptions {
         create_colliders_from_collision_shapes: true,
         apply_imported_mass_props: true,
         make_roots_fixed: true,
         ..Default::default()
     };
-    // rapier3d-urdf parses with its own urdf-rs (0.9); its joints get the same order.
-    let (_, mut theirs) = UrdfRobot::from_file(urdf, options.clone(), None)
+    // rapier3d-urdf parses with its own urdf-rs (0.9); its joints get the same order. This
+    // parse only reads the file: no colliders, so no meshes.
+    let parse_only = UrdfLoaderOptions {
+        create_colliders_from_collision_shapes: false,
+        create_colliders_from_visual_shapes: false,
+        ..options.clone()
+    };
+    let (_, mut theirs) = UrdfRobot::from_file(urdf, parse_only, None)
         .map_err(|e| anyhow::anyhow!("{}: rapier3d-urdf: {e}", urdf.display()))?;
     anyhow::ensure!(
         theirs.joints.len() == order.len()
