@@ -120,12 +120,13 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
 
 /// The order in which to take joints given as (parent link, child link) so that every joint
 /// comes after the joint that moves its parent link (a root's joints first, then breadth
-/// first); joints in no tree from a root (a cycle) keep their order at the end.
-pub fn parents_first(joints: &[(&str, &str)]) -> Vec<usize> {
-    let children: std::collections::HashSet<&str> = joints.iter().map(|j| j.1).collect();
+/// first); joints in no tree from a root (a cycle) keep their order at the end. The check
+/// orders URDFs from anywhere so, and `urdf_out` writes its joints in this order.
+pub fn parents_first<L: Copy + Eq + std::hash::Hash>(joints: &[(L, L)]) -> Vec<usize> {
+    let children: std::collections::HashSet<L> = joints.iter().map(|j| j.1).collect();
     let mut placed = vec![false; joints.len()];
     let mut order = Vec::with_capacity(joints.len());
-    let mut ready: std::collections::VecDeque<&str> =
+    let mut ready: std::collections::VecDeque<L> =
         joints.iter().map(|j| j.0).filter(|p| !children.contains(p)).collect();
     while let Some(link) = ready.pop_front() {
         for (k, j) in joints.iter().enumerate() {

@@ -72,22 +72,12 @@ pub fn write_urdf(out: &Path, points: &[[f32; 3]], prediction: &Prediction, voxe
         );
         meshes.push(name);
     }
-    // Joints parents first (breadth first from the root): loaders that place each child from
-    // its parent's pose in file order (rapier3d-urdf 0.12) need the parent placed first.
+    // Joints parents first: loaders that place each child from its parent's pose in file order
+    // (rapier3d-urdf 0.12) need the parent placed first.
     let mut joints = Vec::new();
-    let mut ready = std::collections::VecDeque::from([prediction.root]);
-    let mut written = vec![false; prediction.joints.len()];
-    while let Some(part) = ready.pop_front() {
-        for (k, j) in prediction.joints.iter().enumerate() {
-            if !written[k] && j.parent == part {
-                written[k] = true;
-                joint_xml(&mut urdf, j, &origin, &members, &mut joints);
-                ready.push_back(j.child);
-            }
-        }
-    }
-    for (j, _) in prediction.joints.iter().zip(&written).filter(|(_, &w)| !w) {
-        joint_xml(&mut urdf, j, &origin, &members, &mut joints);
+    let links: Vec<(usize, usize)> = prediction.joints.iter().map(|j| (j.parent, j.child)).collect();
+    for k in super::simulate::parents_first(&links) {
+        joint_xml(&mut urdf, &prediction.joints[k], &origin, &members, &mut joints);
     }
     urdf.push_str("</robot>\n");
     let path = out.join("object.urdf");
@@ -141,11 +131,7 @@ fn joint_xml(
     // chair's back hinged along (-0.94, -0.35, 0), which reached -2.37 rad of a 1.49 target.
     let raw = j.estimate.as_ref().map_or([1.0, 0.0, 0.0], |e| e.axis);
     let flip = raw[0] < 0.0;
-    let axis = xyz(if flip {
-        raw.map(|c| if c == 0.0 { 0.0 } else { -c })
-    } else {
-        raw
-    });
+    let axis = xyz(if flip { raw.map(|c| -c) } else { raw });
     let limit = |l: Option<[f64; 2]>| match l {
         Some([lo, hi]) => format!("    <limit lower=\"{lo:.6}\" upper=\"{hi:.6}\" effort=\"100\" velocity=\"1\"/>\n"),
         None => "    <limit effort=\"100\" velocity=\"1\"/>\n".into(),
@@ -313,22 +299,26 @@ pub fn voxel_shell_obj(pts: &[[f32; 3]], voxel_m: f64, origin: [f64; 3]) -> Stri
 mod tests {
     use super::*;
 
-    // Three parts in a chain 2 -> 1 -> 0, the joints listed child 0's first: the URDF writes
-    // them parents first, as loaders that place links in file order need (rapier3d-urdf 0.12).
-    #[test]
-    fn joints_are_written_parents_first() {
-        use crate::infer::{PartSummary, PredictedJoint, Prediction};
-        let points: Vec<[f32; 3]> = (0..30).map(|i| [0.01 * i as f32, 0.0, 0.0]).collect();
-        let part = |id: usize| PartSummary {
+    /// A part's summary as `write_urdf` reads it (only the count of parts matters to it).
+    fn part(id: usize, points: usize) -> crate::infer::PartSummary {
+        crate::infer::PartSummary {
             id,
-            points: 10,
+            points,
             score: 1.0,
             motion: 0,
             motion_name: "static",
             seg_motion: 0,
             centroid_m: [0.0; 3],
             extent_m: [0.1; 3],
-        };
+        }
+    }
+
+    // Three parts in a chain 2 -> 1 -> 0, the joints listed child 0's first: the URDF writes
+    // them parents first, as loaders that place links in file order need (rapier3d-urdf 0.12).
+    #[test]
+    fn joints_are_written_parents_first() {
+        use crate::infer::{PredictedJoint, Prediction};
+        let points: Vec<[f32; 3]> = (0..30).map(|i| [0.01 * i as f32, 0.0, 0.0]).collect();
         let joint = |parent: usize, child: usize| PredictedJoint {
             parent,
             child,
@@ -337,7 +327,7 @@ mod tests {
             estimate: None,
         };
         let prediction = Prediction {
-            parts: (0..3).map(part).collect(),
+            parts: (0..3).map(|id| part(id, 10)).collect(),
             labels: (0..30).map(|i| (i / 10) as u16).collect(),
             root: 2,
             parent: vec![Some(1), Some(2), None],
@@ -360,7 +350,7 @@ mod tests {
     #[test]
     fn a_swivel_chair_with_a_back_towards_minus_x_simulates() {
         use crate::infer::joint::{JointEstimate, JointKind, LimitSource};
-        use crate::infer::{PartSummary, PredictedJoint, Prediction};
+        use crate::infer::{PredictedJoint, Prediction};
         let block = |lo: [f32; 3], hi: [f32; 3]| -> Vec<[f32; 3]> {
             let mut pts = Vec::new();
             for i in 0..6 {
@@ -381,16 +371,6 @@ mod tests {
             .iter()
             .flat_map(|(l, pts)| std::iter::repeat_n(*l, pts.len()))
             .collect();
-        let part = |id: usize| PartSummary {
-            id,
-            points: 216,
-            score: 1.0,
-            motion: 1,
-            motion_name: "rotating",
-            seg_motion: 1,
-            centroid_m: [0.0; 3],
-            extent_m: [0.1; 3],
-        };
         let estimate = |kind, axis, pivot_m, limits| JointEstimate {
             kind,
             axis,
@@ -404,7 +384,7 @@ mod tests {
         };
         let axis_back = [-0.936029, -0.351922, 0.0];
         let prediction = Prediction {
-            parts: (0..3).map(part).collect(),
+            parts: (0..3).map(|id| part(id, 216)).collect(),
             labels,
             root: 0,
             parent: vec![None, Some(0), Some(1)],
