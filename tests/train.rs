@@ -265,11 +265,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     let map = report["segmentation"]["Overall"]["map_50"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&map), "{map}");
     assert!(report["predicted_segmentation"]["Overall"]["tree_f1"].as_f64().unwrap() >= 0.0);
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&dump)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = read_jsonl(&dump);
     let gt: Vec<&serde_json::Value> = lines.iter().filter(|l| l["segmentation"] == "ground_truth").collect();
     assert_eq!(gt.len(), samples);
     let wrong_roots = gt
@@ -353,11 +349,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     assert_eq!(report_gnn["motion_source"], "gnn");
     assert_eq!(report_gnn["gt_segmentation"], report["gt_segmentation"]);
     assert_eq!(report_gnn["segmentation"], report["segmentation"]);
-    let lines_gnn: Vec<serde_json::Value> = std::fs::read_to_string(&dump_gnn)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines_gnn = read_jsonl(&dump_gnn);
     check_motion(&lines_gnn, 0.0);
     // The default is multi-view consensus over four draws of each cloud; one draw (the path
     // before it) and three: the report says which, ground-truth rows do not move, and the

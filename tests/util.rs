@@ -74,6 +74,15 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// Every line of a JSON-lines file (`eval --dump-predictions`).
+pub fn read_jsonl(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+        .collect()
+}
+
 /// Asserts that two dataset folders hold the same files with the same bytes.
 pub fn assert_same_tree(expected: &Path, got: &Path, what: &str) {
     let (a, b) = (tree_bytes(expected), tree_bytes(got));
