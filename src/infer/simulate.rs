@@ -1,13 +1,20 @@
-//! The simulation check of an inferred URDF: loaded into rapier3d with impulse joints
-//! (rapier3d-urdf, root fixed, no gravity, no contacts between the object's own links; impulse
-//! joints rather than a multibody, whose reduced coordinates could not drift off a pivot, and
-//! whose motors panic in rapier 0.31's constraint solver), each moving joint in
-//! turn is driven by a position motor to its lower and then its upper limit (a quarter turn for
-//! continuous joints) while the others hold at zero. A joint passes when its child reached the
-//! target along the predicted axis (and not about or along anything else), stayed on its pivot,
-//! and never went deeper into its parent's mesh than at rest plus a tolerance (parry contact
-//! depth between the two links' meshes). NaN poses, a drift off the pivot or a missed target
-//! are failures, not warnings.
+//! The simulation check of an inferred URDF: loaded into rapier3d as a multibody
+//! (rapier3d-urdf, reduced-coordinate joints, root fixed, no gravity, no contacts between the
+//! object's own links), each moving joint in turn is driven by a position motor to its lower
+//! and then its upper limit (a quarter turn for continuous joints) while the others hold at
+//! zero. A joint passes when its child reached the target along the predicted axis (and not
+//! about or along anything else), stayed on its pivot (which tests the frames rapier3d-urdf
+//! builds from the file), and never went deeper into its parent's mesh than at rest plus a
+//! tolerance (parry contact depth between the two links' meshes). NaN poses, a drift off the
+//! pivot or a missed target are failures, not warnings.
+//!
+//! Why a multibody, never-sleeping bodies and eight solver iterations: with impulse joints a
+//! chain of hinges carrying a heavy part (a lamp's arms and its shade, 26 times their mass)
+//! crept at a third of a radian a second, so rapier put the bodies to sleep (under 0.5 rad/s for
+//! 2 s) short of their targets; awake, impulse joints wobbled off their axes, and a multibody
+//! driven against a limit at rapier's default four iterations swung across its whole range
+//! (`a_chain_of_hinges_with_a_heavy_tip_reaches_every_limit` needs all three). A multibody
+//! that sleeps also panicked in rapier 0.31 (an index out of range).
 
 use std::path::Path;
 
@@ -20,6 +27,8 @@ const DT: f32 = 1.0 / 120.0;
 const STEPS: usize = 480;
 /// Contact depth is sampled every this many steps.
 const SAMPLE_EVERY: usize = 24;
+/// Velocity solver iterations a step (rapier's default is 4).
+const SOLVER_ITERATIONS: usize = 8;
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct JointCheck {
@@ -144,29 +153,36 @@ pub fn parents_first<L: Copy + Eq + std::hash::Hash>(joints: &[(L, L)]) -> Vec<u
 struct World {
     bodies: RigidBodySet,
     colliders: ColliderSet,
-    joints_set: ImpulseJointSet,
+    multibodies: MultibodyJointSet,
     links: Vec<(RigidBodyHandle, Vec<ColliderHandle>)>,
-    joints: Vec<ImpulseJointHandle>,
+    /// Per URDF joint; `None` where rapier could not add it to a multibody (a loop).
+    joints: Vec<Option<MultibodyJointHandle>>,
 }
 
 /// A fresh world holding `robot`.
 fn load(robot: &UrdfRobot) -> World {
     let mut bodies = RigidBodySet::new();
     let mut colliders = ColliderSet::new();
-    let mut joints_set = ImpulseJointSet::new();
-    let handles = robot
-        .clone()
-        .insert_using_impulse_joints(&mut bodies, &mut colliders, &mut joints_set);
+    let mut multibodies = MultibodyJointSet::new();
+    let handles = robot.clone().insert_using_multibody_joints(
+        &mut bodies,
+        &mut colliders,
+        &mut multibodies,
+        rapier3d_urdf::UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
+    );
     // The object's links may overlap (voxel shells of touching parts): no contacts among them.
     for (_, collider) in colliders.iter_mut() {
         collider.set_collision_groups(InteractionGroups::none());
+    }
+    for (_, body) in bodies.iter_mut() {
+        *body.activation_mut() = RigidBodyActivation::cannot_sleep();
     }
     World {
         links: handles.links.into_iter().map(|l| (l.body, l.colliders)).collect(),
         joints: handles.joints.into_iter().map(|j| j.joint).collect(),
         bodies,
         colliders,
-        joints_set,
+        multibodies,
     }
 }
 
@@ -208,10 +224,19 @@ fn check_joint(
     let mut pipeline = PhysicsPipeline::new();
     let params = IntegrationParameters {
         dt: DT,
+        num_solver_iterations: SOLVER_ITERATIONS,
         ..Default::default()
     };
     let (mut islands, mut broad, mut narrow) = (IslandManager::new(), DefaultBroadPhase::new(), NarrowPhase::new());
-    let (mut multibodies, mut ccd) = (MultibodyJointSet::new(), CCDSolver::new());
+    let (mut impulse_joints, mut ccd) = (ImpulseJointSet::new(), CCDSolver::new());
+    if world.joints[j].is_none() {
+        return Ok(failed(
+            joint,
+            kind,
+            targets,
+            "rapier3d could not add the joint to a multibody (a loop of joints?)",
+        ));
+    }
     let mut reached = [0.0f64; 2];
     let mut deepest = rest_depth;
     let mut axis_error = 0.0f64;
@@ -219,7 +244,10 @@ fn check_joint(
     for (t, &target) in targets.iter().enumerate() {
         // Every moving joint holds at 0 but this one, which goes to the target.
         for (k, handle) in world.joints.iter().enumerate() {
-            let Some(l) = world.joints_set.get_mut(*handle, true) else {
+            let Some((multibody, link)) = handle.and_then(|h| world.multibodies.get_mut(h)) else {
+                continue;
+            };
+            let Some(l) = multibody.link_mut(link).map(|l| &mut l.joint.data) else {
                 continue;
             };
             let axis = match robot.joints[k].joint_type {
@@ -228,10 +256,23 @@ fn check_joint(
                 _ => continue,
             };
             let goal = if k == j { target as f32 } else { 0.0 };
-            l.data.set_motor_position(axis, goal, 200.0, 30.0);
-            l.data.set_motor_max_force(axis, f32::MAX);
+            l.set_motor_position(axis, goal, 200.0, 30.0);
+            l.set_motor_max_force(axis, f32::MAX);
         }
         for step in 0..STEPS {
+            // rapier panics on a NaN joint position (a clamp in its motor constraint): stop at
+            // the first non-finite pose instead.
+            let finite = world.links.iter().all(|l| {
+                let p = world.bodies[l.0].position();
+                p.translation
+                    .vector
+                    .iter()
+                    .chain(p.rotation.coords.iter())
+                    .all(|c| c.is_finite())
+            });
+            if !finite {
+                break;
+            }
             pipeline.step(
                 &Vector3::zeros(),
                 &params,
@@ -240,8 +281,8 @@ fn check_joint(
                 &mut narrow,
                 &mut world.bodies,
                 &mut world.colliders,
-                &mut world.joints_set,
-                &mut multibodies,
+                &mut impulse_joints,
+                &mut world.multibodies,
                 &mut ccd,
                 &(),
                 &(),
@@ -417,6 +458,103 @@ mod tests {
         assert!(hinge.passed, "{hinge:?}");
         for (reached, target) in hinge.reached.iter().zip(hinge.targets) {
             assert!((reached - target).abs() < 0.01, "{hinge:?}");
+        }
+    }
+
+    // The chain of five hinges that infer wrote for a noisy catalog lamp (lamp-00019, pose 0,
+    // its meshes left out), its shade 26 times as heavy as the arms that carry it.
+    #[test]
+    fn a_chain_of_hinges_with_a_heavy_tip_reaches_every_limit() {
+        let urdf = r#"<robot name="khfarm_inferred">
+  <link name="part_0">
+    <inertial>
+      <origin xyz="0.090005 0.004055 0.083358" rpy="0 0 0"/>
+      <mass value="0.111940"/>
+      <inertia ixx="2.722306e-4" ixy="0" ixz="0" iyy="5.621446e-4" iyz="0" izz="3.158203e-4"/>
+    </inertial>
+  </link>
+  <link name="part_1">
+    <inertial>
+      <origin xyz="-0.050337 0.006597 0.110764" rpy="0 0 0"/>
+      <mass value="0.083243"/>
+      <inertia ixx="3.498579e-4" ixy="0" ixz="0" iyy="4.124857e-4" iyz="0" izz="8.148736e-5"/>
+    </inertial>
+  </link>
+  <link name="part_2">
+    <inertial>
+      <origin xyz="0.024714 0.005937 0.110374" rpy="0 0 0"/>
+      <mass value="0.050000"/>
+      <inertia ixx="2.100715e-4" ixy="0" ixz="0" iyy="2.138795e-4" iyz="0" izz="1.786863e-5"/>
+    </inertial>
+  </link>
+  <link name="part_3">
+    <inertial>
+      <origin xyz="-0.000283 0.001167 0.034911" rpy="0 0 0"/>
+      <mass value="0.325142"/>
+      <inertia ixx="1.266780e-3" ixy="0" ixz="0" iyy="1.228019e-3" iyz="0" izz="2.120549e-3"/>
+    </inertial>
+  </link>
+  <link name="part_4">
+    <inertial>
+      <origin xyz="0.055935 -0.010860 0.021112" rpy="0 0 0"/>
+      <mass value="1.293856"/>
+      <inertia ixx="1.076043e-2" ixy="0" ixz="0" iyy="1.205343e-2" iyz="0" izz="1.345579e-2"/>
+    </inertial>
+  </link>
+  <link name="part_5">
+    <inertial>
+      <origin xyz="-0.033824 0.009765 0.081188" rpy="0 0 0"/>
+      <mass value="0.050000"/>
+      <inertia ixx="1.160121e-4" ixy="0" ixz="0" iyy="1.362192e-4" iyz="0" izz="3.251369e-5"/>
+    </inertial>
+  </link>
+  <joint name="joint_2" type="revolute">
+    <parent link="part_3"/>
+    <child link="part_2"/>
+    <origin xyz="-0.015644 -0.005622 0.073768" rpy="0 0 0"/>
+    <axis xyz="0.187738 -0.982219 0.000000"/>
+    <limit lower="-1.009509" upper="0.561288" effort="100" velocity="1"/>
+  </joint>
+  <joint name="joint_5" type="revolute">
+    <parent link="part_2"/>
+    <child link="part_5"/>
+    <origin xyz="0.036468 -0.007367 0.211010" rpy="0 0 0"/>
+    <axis xyz="0.337274 0.941406 0.000000"/>
+    <limit lower="-0.444541" upper="1.126255" effort="100" velocity="1"/>
+  </joint>
+  <joint name="joint_1" type="revolute">
+    <parent link="part_5"/>
+    <child link="part_1"/>
+    <origin xyz="-0.049089 0.004968 0.153255" rpy="0 0 0"/>
+    <axis xyz="0.137202 0.990543 0.000000"/>
+    <limit lower="-0.356091" upper="1.214705" effort="100" velocity="1"/>
+  </joint>
+  <joint name="joint_0" type="revolute">
+    <parent link="part_1"/>
+    <child link="part_0"/>
+    <origin xyz="-0.091977 0.002595 0.244177" rpy="0 0 0"/>
+    <axis xyz="0.048091 -0.998843 0.000000"/>
+    <limit lower="-0.758962" upper="0.811834" effort="100" velocity="1"/>
+  </joint>
+  <joint name="joint_4" type="revolute">
+    <parent link="part_0"/>
+    <child link="part_4"/>
+    <origin xyz="0.155249 0.015475 0.200704" rpy="0 0 0"/>
+    <axis xyz="0.018735 -0.999824 0.000000"/>
+    <limit lower="-0.331001" upper="1.239795" effort="100" velocity="1"/>
+  </joint>
+</robot>
+"#;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("object.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let checks = check_urdf(&path, 0.03).unwrap();
+        assert_eq!(checks.len(), 5);
+        for check in &checks {
+            assert!(check.passed, "{check:?}");
+            for (reached, target) in check.reached.iter().zip(check.targets) {
+                assert!((reached - target).abs() < 0.02, "{check:?}");
+            }
         }
     }
 
