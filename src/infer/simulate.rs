@@ -122,7 +122,9 @@ pub fn check_urdf(urdf: &Path, tolerance_m: f64) -> anyhow::Result<Vec<JointChec
             urdf_rs::JointType::Continuous => [-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2],
             _ => [joint.limit.lower, joint.limit.upper],
         };
-        checks.push(check_joint(&loaded, &robot, j, kind, targets, tolerance_m)?);
+        checks.push(guarded(&robot.joints[j].name, kind, targets, || {
+            check_joint(&loaded, &robot, j, kind, targets, tolerance_m)
+        })?);
     }
     Ok(checks)
 }
@@ -231,7 +233,7 @@ fn check_joint(
     let (mut impulse_joints, mut ccd) = (ImpulseJointSet::new(), CCDSolver::new());
     if world.joints[j].is_none() {
         return Ok(failed(
-            joint,
+            &joint.name,
             kind,
             targets,
             "rapier3d could not add the joint to a multibody (a loop of joints?)",
@@ -300,7 +302,7 @@ fn check_joint(
             .all(|c| c.is_finite())
         {
             return Ok(failed(
-                joint,
+                &joint.name,
                 kind,
                 targets,
                 "the simulation produced a non-finite pose",
@@ -358,9 +360,31 @@ fn check_joint(
     })
 }
 
-fn failed(joint: &urdf_rs::Joint, kind: &str, targets: [f64; 2], reason: &str) -> JointCheck {
+/// `check`'s result, or a failed check when it panics: a panic inside rapier (on a state this
+/// check did not foresee) fails the joint, as a non-finite pose does, instead of ending infer
+/// after its files are written.
+fn guarded(
+    joint: &str,
+    kind: &str,
+    targets: [f64; 2],
+    check: impl FnOnce() -> anyhow::Result<JointCheck>,
+) -> anyhow::Result<JointCheck> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(check)) {
+        Ok(result) => result,
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("no message");
+            Ok(failed(joint, kind, targets, &format!("rapier3d panicked: {what}")))
+        }
+    }
+}
+
+fn failed(joint: &str, kind: &str, targets: [f64; 2], reason: &str) -> JointCheck {
     JointCheck {
-        joint: joint.name.clone(),
+        joint: joint.into(),
         kind: kind.into(),
         targets,
         reached: [f64::NAN; 2],
@@ -556,6 +580,34 @@ mod tests {
                 assert!((reached - target).abs() < 0.02, "{check:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_panic_in_the_simulation_fails_the_joint() {
+        let joint = "hinge";
+        let value = 0.5;
+        let check = guarded(joint, "revolute", [0.0, 1.0], || {
+            panic!("min > max, or either was NaN. min = {value}")
+        })
+        .unwrap();
+        assert!(!check.passed);
+        assert_eq!(check.joint, "hinge");
+        assert_eq!(
+            check.reason.as_deref(),
+            Some("rapier3d panicked: min > max, or either was NaN. min = 0.5")
+        );
+        let check = guarded(joint, "revolute", [0.0, 1.0], || panic!("plain")).unwrap();
+        assert_eq!(check.reason.as_deref(), Some("rapier3d panicked: plain"));
+        // A check that returns is passed through as it is.
+        let passed = guarded(joint, "revolute", [0.0, 1.0], || {
+            Ok(JointCheck {
+                passed: true,
+                reason: None,
+                ..failed(joint, "revolute", [0.0, 1.0], "")
+            })
+        })
+        .unwrap();
+        assert!(passed.passed);
     }
 
     #[test]
