@@ -172,8 +172,10 @@ fn joint_xml(
         ),
         Some(JointKind::PrismaticContinuous) => {
             // The helper link between the slide and the turn weighs what the child weighs: at
-            // 0.05 kg against a seat's 12 (inertia 1e-6 against 0.1) rapier's solver let the
-            // pair spin off its axes (142 degrees, found by `--simulate` on a swivel chair).
+            // 0.05 kg against a seat's 12 (inertia 1e-6 against 0.1) rapier's impulse joints
+            // let the pair spin off its axes (142 degrees, found by `--simulate` on a swivel
+            // chair). The check's multibody passes the light one too; a simulator with joints
+            // as constraints between free bodies, as impulse joints are, may not.
             let slider = format!("part_{}_slider", j.child);
             link_xml(urdf, &slider, None, &members[j.child], origin[j.child]);
             one(
