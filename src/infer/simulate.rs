@@ -264,15 +264,7 @@ fn check_joint(
         for step in 0..STEPS {
             // rapier panics on a NaN joint position (a clamp in its motor constraint): stop at
             // the first non-finite pose instead.
-            let finite = world.links.iter().all(|l| {
-                let p = world.bodies[l.0].position();
-                p.translation
-                    .vector
-                    .iter()
-                    .chain(p.rotation.coords.iter())
-                    .all(|c| c.is_finite())
-            });
-            if !finite {
+            if !world.links.iter().all(|l| finite(world.bodies[l.0].position())) {
                 break;
             }
             pipeline.step(
@@ -294,13 +286,7 @@ fn check_joint(
             }
         }
         let delta = rest.inverse() * relative(&world);
-        if !delta
-            .translation
-            .vector
-            .iter()
-            .chain(delta.rotation.coords.iter())
-            .all(|c| c.is_finite())
-        {
+        if !finite(&delta) {
             return Ok(failed(
                 &joint.name,
                 kind,
@@ -358,6 +344,15 @@ fn check_joint(
         passed: reason.is_none(),
         reason,
     })
+}
+
+/// Whether every coordinate of `pose` is finite.
+fn finite(pose: &Isometry3<f32>) -> bool {
+    pose.translation
+        .vector
+        .iter()
+        .chain(pose.rotation.coords.iter())
+        .all(|c| c.is_finite())
 }
 
 /// `check`'s result, or a failed check when it panics: a panic inside rapier (on a state this
@@ -428,6 +423,14 @@ fn penetration(w: &World, a: usize, b: usize) -> f32 {
 mod tests {
     use super::*;
 
+    /// The check on a URDF given as text (no meshes), written to a temporary folder.
+    fn check_text(urdf: &str, tolerance_m: f64) -> Vec<JointCheck> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("object.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        check_urdf(&path, tolerance_m).unwrap()
+    }
+
     // Root a, b fixed to it away from the origin, c sliding on b along x; the URDF lists c's
     // joint before b's. rapier3d-urdf 0.12 alone placed c from b's unset pose and the check
     // failed ("moved 75.3 degrees off its axis"); parents first, it passes.
@@ -451,10 +454,7 @@ mod tests {
             inertial(16.0),
             inertial(60.0)
         );
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("object.urdf");
-        std::fs::write(&path, urdf).unwrap();
-        let checks = check_urdf(&path, 0.05).unwrap();
+        let checks = check_text(&urdf, 0.05);
         assert_eq!(checks.len(), 1);
         let slide = &checks[0];
         assert!(slide.passed, "{slide:?}");
@@ -474,10 +474,7 @@ mod tests {
   <joint name="hinge" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0.1 0.2 0.3" rpy="0 0 0"/><axis xyz="0.187738 -0.982219 -0.000000"/><limit lower="-1.009509" upper="0.561288" effort="100" velocity="1"/></joint>
 </robot>
 "#;
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("object.urdf");
-        std::fs::write(&path, urdf).unwrap();
-        let checks = check_urdf(&path, 0.05).unwrap();
+        let checks = check_text(urdf, 0.05);
         let hinge = &checks[0];
         assert!(hinge.passed, "{hinge:?}");
         for (reached, target) in hinge.reached.iter().zip(hinge.targets) {
@@ -569,10 +566,7 @@ mod tests {
   </joint>
 </robot>
 "#;
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("object.urdf");
-        std::fs::write(&path, urdf).unwrap();
-        let checks = check_urdf(&path, 0.03).unwrap();
+        let checks = check_text(urdf, 0.03);
         assert_eq!(checks.len(), 5);
         for check in &checks {
             assert!(check.passed, "{check:?}");
