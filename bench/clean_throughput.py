@@ -2,7 +2,7 @@
 """Clean-sample throughput: khfarm against an independent Python reference, in one run.
 
 usage: bench/clean_throughput.py [--data ../shared/data/partnet-mobility] [--poses 18] [--points 10000]
-                                 [--khfarm target/release/khfarm] [--repeat 3]
+                                 [--khfarm target/release/khfarm] [--repeat 3] [--zstd-level L]...
 
 khfarm: `generate --threads 1` end to end (process start, URDF parse, mesh load, pose draws with
 interpenetration tests, sampling, part graph, MCAP encoding with zstd, sha256, manifest).
@@ -55,12 +55,13 @@ def reference(urdfs, poses, points, seed=0):
     return samples, end - start, end - load_start
 
 
-def khfarm(binary, data, poses, points, repeat):
+def khfarm(binary, data, poses, points, repeat, level=None):
     best = None
+    extra = [] if level is None else ["--zstd-level", str(level)]
     for _ in range(repeat):
         out = tempfile.mkdtemp()
         start = time.perf_counter()
-        run = subprocess.run([binary, "generate", "--input", data, "--out", out, "--poses", str(poses), "--points", str(points), "--threads", "1", "--timings"], capture_output=True, text=True)
+        run = subprocess.run([binary, "generate", "--input", data, "--out", out, "--poses", str(poses), "--points", str(points), "--threads", "1", "--timings", *extra], capture_output=True, text=True)
         secs = time.perf_counter() - start
         if run.returncode not in (0, 3):
             sys.exit(run.stderr)
@@ -111,9 +112,12 @@ def main():
     ap.add_argument("--points", type=int, default=10000)
     ap.add_argument("--khfarm", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(here, "..", "target")), "release", "khfarm"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--zstd-level", type=int, action="append", default=[],
+                    help="also time khfarm with --zstd-level L (repeatable); rows in the same run")
     args = ap.parse_args()
     data = os.path.abspath(args.data)
     k_samples, k_secs, good, k_same = khfarm(args.khfarm, data, args.poses, args.points, args.repeat)
+    levels = [(l, khfarm(args.khfarm, data, args.poses, args.points, args.repeat, l)[1]) for l in args.zstd_level]
     urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
     runs = [reference(urdfs, args.poses, args.points) for _ in range(args.repeat)]
     r_samples, r_secs = runs[0][0], min(r[1] for r in runs)
@@ -128,6 +132,9 @@ def main():
     print(f"| yourdfpy + trimesh, URDF and mesh loading included | 1 | {r_samples} | {l_secs:.2f} | {l_rate:.1f} | {l_rate / r_rate:.2f}x |")
     print(f"| yourdfpy + trimesh, whole process (interpreter start, imports, loading) | 1 | {r_samples} | {w_secs:.2f} | {w_rate:.1f} | {w_rate / r_rate:.2f}x |")
     print(f"| khfarm generate (end to end, whole process) | 1 | {k_samples} | {k_secs:.2f} | {k_rate:.1f} | {k_rate / r_rate:.1f}x; {k_rate / l_rate:.1f}x the reference with loading; {k_rate / w_rate:.1f}x its whole process |")
+    for level, secs in levels:
+        rate = k_samples / secs
+        print(f"| khfarm generate --zstd-level {level} (whole process) | 1 | {k_samples} | {secs:.2f} | {rate:.1f} | {rate / r_rate:.1f}x; {rate / l_rate:.1f}x the reference with loading; {rate / w_rate:.1f}x its whole process |")
     print(f"| khfarm poses + FK + interpenetration + sampling stages (--timings) | 1 | {k_samples} | {k_same:.2f} | {k_samples / k_same:.1f} | {k_samples / k_same / r_rate:.1f}x |")
 
 

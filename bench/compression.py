@@ -2,10 +2,11 @@
 """`generate --compression zstd|lz4|none`: write cost, whole-process time, size and read time.
 
 usage: compression.py --khfarm BIN --input DIR [--poses 6] [--points 4096] [--threads 1]
-                      [--repeats 3]
+                      [--repeats 3] [--zstd-levels -1,-3]
 
-For each choice (runs alternating, --repeats rounds): `khfarm generate --input DIR --poses P
---points N --threads T --timings` into a fresh folder, timing the whole process and reading the
+For each choice (zstd at its default level 1, lz4, none, and zstd at each of --zstd-levels;
+runs alternating, --repeats rounds): `khfarm generate --input DIR --poses P --points N
+--threads T --compression C [--zstd-level L] --timings` into a fresh folder, timing the whole process and reading the
 "encode, compress, hash, write" stage from --timings; the shards' total bytes from the
 manifest; then the read side twice: `khfarm verify` (every message decoded, every sample
 checked) and a pass of the PyPI `mcap` reader over every message's bytes (chunks decompressed,
@@ -51,15 +52,18 @@ def main():
     ap.add_argument("--points", type=int, default=4096)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--zstd-levels", default="", help="comma-separated zstd levels to add as rows, e.g. -1,-3")
     args = ap.parse_args()
+    choices = CHOICES + [f"zstd {int(l)}" for l in args.zstd_levels.split(",") if l.strip()]
     tmp = tempfile.mkdtemp(prefix="khfarm-compression-")
-    best = {c: {} for c in CHOICES}
+    best = {c: {} for c in choices}
     for r in range(args.repeats):
-        for c in CHOICES:
-            out = os.path.join(tmp, f"{c}-{r}")
+        for c in choices:
+            out = os.path.join(tmp, f"{c.replace(' ', '')}-{r}")
+            flags = ["--compression", c] if " " not in c else ["--compression", "zstd", "--zstd-level", c.split()[1]]
             wall, run = timed([args.khfarm, "generate", "--input", args.input, "--poses", str(args.poses),
                                "--points", str(args.points), "--threads", str(args.threads),
-                               "--compression", c, "--timings", "--out", out])
+                               *flags, "--timings", "--out", out])
             stage = re.search(r"encode, compress, hash, write\s+([\d.]+) s\s+([\d.]+)%", run.stderr)
             manifest = json.load(open(os.path.join(out, "manifest.json")))
             shards = [os.path.join(out, s["path"]) for s in manifest["shards"]]
@@ -79,9 +83,9 @@ def main():
     print(f"generate --input {args.input} --poses {args.poses} --points {args.points} "
           f"--threads {args.threads}: {z['samples']} samples; best of {args.repeats} rounds alternating")
     print()
-    print("| --compression | generate s (vs zstd) | write stage s (% of thread time) | MB of shards (vs zstd) | verify s | PyPI mcap read s |")
+    print("| --compression (--zstd-level) | generate s (vs zstd) | write stage s (% of thread time) | MB of shards (vs zstd) | verify s | PyPI mcap read s |")
     print("|---|---:|---:|---:|---:|---:|")
-    for c in CHOICES:
+    for c in choices:
         b = best[c]
         print(f"| {c} | {b['wall']:.2f} ({b['wall'] / z['wall']:.2f}x) | {b['write']:.3f} ({b['write_pct']:.1f} %) | "
               f"{b['bytes'] / 1e6:.1f} ({b['bytes'] / z['bytes']:.2f}x) | {b['verify']:.2f} | {b['read']:.2f} |")

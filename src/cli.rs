@@ -254,6 +254,11 @@ pub struct GenerateArgs {
     /// MCAP chunk compression [default: zstd]
     #[arg(long, value_enum)]
     pub compression: Option<crate::shard::ShardCompression>,
+    /// zstd level, -7 to 22 (with zstd compression); negative levels write faster and larger
+    /// files [default: 1]
+    #[arg(long, value_name = "LEVEL", allow_negative_numbers = true,
+          value_parser = clap::value_parser!(i32).range(crate::shard::ZSTD_MIN_LEVEL as i64..=crate::shard::ZSTD_MAX_LEVEL as i64))]
+    pub zstd_level: Option<i32>,
     /// With --noisy: also write each view's depth (/depth, foxglove.RawImage 32FC1), camera
     /// (/camera_info, foxglove.CameraCalibration) and camera pose (/tf)
     #[arg(long)]

@@ -38,6 +38,7 @@ pub struct JobSpec {
     pub renderer: Option<crate::render::RendererKind>,
     pub sensor: Option<crate::sensor::SensorKind>,
     pub compression: Option<crate::shard::ShardCompression>,
+    pub zstd_level: Option<i32>,
     pub mesh_root: Option<Vec<PathBuf>>,
     pub cache: Option<PathBuf>,
 }
@@ -94,6 +95,9 @@ pub struct GenerateConfig {
     /// Recorded only when not the default, so the manifests of zstd jobs are what they were.
     #[serde(skip_serializing_if = "crate::shard::ShardCompression::is_default")]
     pub compression: crate::shard::ShardCompression,
+    /// Recorded only when not the default (1), for the same reason.
+    #[serde(skip_serializing_if = "is_default_zstd_level")]
+    pub zstd_level: i32,
     pub mesh_root: Vec<PathBuf>,
     #[serde(skip)]
     pub cache: PathBuf,
@@ -176,6 +180,10 @@ impl GenerateConfig {
                 .unwrap_or(crate::render::RendererKind::Wgpu),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
             compression: args.compression.or(job.compression).unwrap_or_default(),
+            zstd_level: args
+                .zstd_level
+                .or(job.zstd_level)
+                .unwrap_or(crate::shard::ZSTD_DEFAULT_LEVEL),
             mesh_root: if !args.mesh_root.is_empty() {
                 args.mesh_root.clone()
             } else {
@@ -227,6 +235,18 @@ impl GenerateConfig {
         if !(0.0..0.1).contains(&self.penetration_tolerance) {
             bail!("--penetration-tolerance must be in [0, 0.1) (a fraction of the object's diagonal)");
         }
+        if !(crate::shard::ZSTD_MIN_LEVEL..=crate::shard::ZSTD_MAX_LEVEL).contains(&self.zstd_level) {
+            bail!(
+                "zstd_level must be between {} and {}",
+                crate::shard::ZSTD_MIN_LEVEL,
+                crate::shard::ZSTD_MAX_LEVEL
+            );
+        }
+        if self.zstd_level != crate::shard::ZSTD_DEFAULT_LEVEL
+            && self.compression != crate::shard::ShardCompression::Zstd
+        {
+            bail!("--zstd-level needs --compression zstd");
+        }
         if self.max_draws == 0 {
             bail!("--max-draws must be at least 1");
         }
@@ -240,4 +260,8 @@ impl GenerateConfig {
         }
         Ok(())
     }
+}
+
+fn is_default_zstd_level(level: &i32) -> bool {
+    *level == crate::shard::ZSTD_DEFAULT_LEVEL
 }

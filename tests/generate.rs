@@ -442,33 +442,35 @@ fn real_cabinet_whose_doors_graze_its_frame_keeps_every_pose() {
     }
 }
 
-// `--compression`: lz4 and uncompressed shards hold the same samples as zstd ones (read back
-// by khfarm's verify and, independently, by the PyPI mcap reader), are larger, and only a
-// non-default choice appears in the manifest's config.
+// `--compression` and `--zstd-level`: lz4, uncompressed and zstd -3 shards hold the same
+// samples as zstd level 1 ones (read back by khfarm's verify and, independently, by the PyPI
+// mcap reader), are larger, and only a non-default choice appears in the manifest's config.
 #[test]
 fn every_compression_holds_the_same_samples() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
     let mut summaries = Vec::new();
     let mut sizes = Vec::new();
-    for compression in ["zstd", "lz4", "none"] {
-        let out = tmp.path().join(compression);
-        let run = generate(
-            &out,
-            &[
-                "--objects",
-                "3",
-                "--poses",
-                "2",
-                "--points",
-                "2000",
-                "--compression",
-                compression,
-                "--cache",
-                cache.to_str().unwrap(),
-            ],
-        );
-        assert_success(&run, &format!("generate --compression {compression}"));
+    for (compression, level) in [("zstd", None), ("lz4", None), ("none", None), ("zstd", Some("-3"))] {
+        let name = format!("{compression}{}", level.unwrap_or(""));
+        let out = tmp.path().join(&name);
+        let mut args = vec![
+            "--objects",
+            "3",
+            "--poses",
+            "2",
+            "--points",
+            "2000",
+            "--compression",
+            compression,
+            "--cache",
+            cache.to_str().unwrap(),
+        ];
+        if let Some(level) = level {
+            args.extend(["--zstd-level", level]);
+        }
+        let run = generate(&out, &args);
+        assert_success(&run, &format!("generate {args:?}"));
         assert_success(
             &khfarm(&["verify", out.to_str().unwrap()]),
             &format!("verify ({compression})"),
@@ -480,6 +482,11 @@ fn every_compression_holds_the_same_samples() {
             (compression != "zstd").then_some(compression),
             "{compression}"
         );
+        assert_eq!(
+            m["config"].get("zstd_level").map(|v| v.as_i64().unwrap().to_string()),
+            level.map(String::from),
+            "{name}: the level is recorded only when not 1"
+        );
         sizes.push(
             m["shards"]
                 .as_array()
@@ -488,18 +495,18 @@ fn every_compression_holds_the_same_samples() {
                 .map(|s| s["bytes"].as_u64().unwrap())
                 .sum::<u64>(),
         );
-        let summary = tmp.path().join(format!("{compression}.json"));
+        let summary = tmp.path().join(format!("{name}.json"));
         if let Some(read) = python_oracle(
             "examples/read_shards.py",
             &[out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap()],
         ) {
-            assert_success(&read, &format!("examples/read_shards.py ({compression})"));
+            assert_success(&read, &format!("examples/read_shards.py ({name})"));
             summaries.push(read_json(&summary));
         }
     }
     assert!(
-        sizes[0] < sizes[1] && sizes[1] < sizes[2],
-        "zstd < lz4 < none bytes: {sizes:?}"
+        sizes[0] < sizes[1] && sizes[1] < sizes[2] && sizes[0] < sizes[3] && sizes[3] < sizes[2],
+        "zstd < lz4 < none and zstd < zstd -3 < none bytes: {sizes:?}"
     );
     for s in summaries.iter().skip(1) {
         assert_eq!(*s, summaries[0], "the samples differ between compressions");
@@ -512,6 +519,20 @@ fn every_compression_holds_the_same_samples() {
         tmp.path().join("x").to_str().unwrap(),
     ]);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    let y = tmp.path().join("y");
+    for (args, says) in [
+        (&["--zstd-level", "23"][..], "not in -7..=22"),
+        (
+            &["--zstd-level", "-2", "--compression", "lz4"][..],
+            "--zstd-level needs --compression zstd",
+        ),
+    ] {
+        let mut all = vec!["generate", "--out", y.to_str().unwrap()];
+        all.extend(args);
+        let bad = khfarm(&all);
+        assert_eq!(bad.status.code(), Some(2), "{args:?}: {}", stderr(&bad));
+        assert!(stderr(&bad).contains(says), "{args:?}: {}", stderr(&bad));
+    }
 }
 
 /// Peak RSS (KiB, getrusage of the child through tests/oracle/peak_rss.py) of one catalog

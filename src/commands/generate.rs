@@ -555,6 +555,7 @@ fn run_plan(
     let shard_opts = ShardOptions {
         shard_samples: config.shard_samples,
         compression: config.compression,
+        zstd_level: config.zstd_level,
         save_depth: config.save_depth,
         ..Default::default()
     };

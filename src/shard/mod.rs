@@ -75,8 +75,10 @@ pub struct ShardOptions {
     pub shard_samples: usize,
     /// Chunk compression. Default: zstd.
     pub compression: ShardCompression,
-    /// zstd level. Default: 1 (level 3 costs 20% more time for 7% smaller float clouds).
-    pub zstd_level: u32,
+    /// zstd level, `ZSTD_MIN_LEVEL..=ZSTD_MAX_LEVEL`. Default: 1 (level 3 costs 20% more time
+    /// for 7% smaller float clouds; the negative levels trade bytes for speed: README,
+    /// "Performance").
+    pub zstd_level: i32,
     /// Add `/depth` (foxglove.RawImage, 32FC1) and `/camera_info` (foxglove.CameraCalibration)
     /// per view, and the cameras in `/tf`. Default: false.
     pub save_depth: bool,
@@ -90,12 +92,28 @@ pub struct ShardOptions {
     pub chunk_bytes: u64,
 }
 
+/// The zstd levels `generate --zstd-level` accepts: zstd's negative ("fast") levels down to -7,
+/// beyond which the clouds' bytes barely compress, and its ordinary levels up to 22.
+pub const ZSTD_MIN_LEVEL: i32 = -7;
+pub const ZSTD_MAX_LEVEL: i32 = 22;
+/// The default zstd level (`ShardOptions::zstd_level`).
+pub const ZSTD_DEFAULT_LEVEL: i32 = 1;
+
+/// The `u32` that the mcap crate's `WriteOptions::compression_level` wants for a zstd level:
+/// mcap 0.26 hands it to zstd as `level as i32` (`ChunkWriter::zstd_encoder`), so a negative
+/// level goes through as its two's-complement bits. A unit test writes a negative level and
+/// checks that the chunks are larger than level 1's and decode to the same messages, so an mcap
+/// release that clamped or rejected it would fail there.
+fn mcap_zstd_level(level: i32) -> u32 {
+    level as u32
+}
+
 impl Default for ShardOptions {
     fn default() -> Self {
         Self {
             shard_samples: 256,
             compression: ShardCompression::Zstd,
-            zstd_level: 1,
+            zstd_level: ZSTD_DEFAULT_LEVEL,
             save_depth: false,
             chunk_bytes: 384 << 10,
         }
@@ -257,7 +275,11 @@ impl SplitWriter {
                 ShardCompression::Lz4 => Some(mcap::Compression::Lz4),
                 ShardCompression::None => None,
             })
-            .compression_level(self.opts.zstd_level)
+            .compression_level(match self.opts.compression {
+                ShardCompression::Zstd => mcap_zstd_level(self.opts.zstd_level),
+                // lz4's level 1, as before the zstd level was a choice.
+                ShardCompression::Lz4 | ShardCompression::None => 1,
+            })
             .compression_threads(0)
             .profile("")
             .library(format!("khfarm {}", env!("CARGO_PKG_VERSION")))

@@ -242,4 +242,45 @@ mod tests {
             Err(ReadError::Checksum { .. })
         ));
     }
+
+    // zstd levels go through the mcap crate's u32 as zstd's own: a negative level writes other,
+    // larger chunks than level 1 (so it was not clamped to a default), level 5 smaller ones,
+    // and every level's shard reads back the same samples (through the chunks' CRCs).
+    #[test]
+    fn every_zstd_level_reads_back_the_same_samples_negative_levels_larger() {
+        let tmp = tempfile::tempdir().unwrap();
+        let opts = SampleOptions {
+            poses: 4,
+            points: 3000,
+            ..Default::default()
+        };
+        let (_, samples) = catalog_object_samples(tmp.path(), 5, 2, 2, &opts);
+        let write = |level: i32| {
+            let out = tmp.path().join(format!("level{level}"));
+            let mut writer = SplitWriter::new(
+                &out,
+                Split::Train,
+                ShardOptions {
+                    zstd_level: level,
+                    ..Default::default()
+                },
+            );
+            for s in &samples {
+                writer.write(s).unwrap();
+            }
+            let shard = writer.finish().unwrap().remove(0);
+            let read = read_shard(&out.join(&shard.path), Some(&shard.sha256)).unwrap();
+            assert_eq!(read.len(), samples.len());
+            for (r, s) in read.iter().zip(&samples) {
+                assert_eq!(r.cloud, s.cloud, "level {level}");
+                assert_eq!(r.record, s.record, "level {level}");
+            }
+            shard.bytes
+        };
+        let (fast, default, five) = (write(-3), write(1), write(5));
+        assert!(fast > default, "level -3: {fast} bytes, level 1: {default}");
+        assert!(five < default, "level 5: {five} bytes, level 1: {default}");
+        let fastest = write(crate::shard::ZSTD_MIN_LEVEL);
+        assert!(fastest >= fast, "level -7: {fastest} bytes, level -3: {fast}");
+    }
 }
