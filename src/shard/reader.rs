@@ -189,7 +189,20 @@ fn decode_cloud(data: &[u8]) -> Result<LabelledCloud, String> {
 mod tests {
     use super::*;
     use crate::dataset::{catalog_object_samples, SampleOptions, Split};
-    use crate::shard::{ShardOptions, SplitWriter};
+    use crate::shard::{ShardEntry, ShardOptions, SplitWriter};
+
+    /// `samples` written in order as the train split of `out`; the shards written.
+    fn write_train_split(
+        out: &std::path::Path,
+        opts: ShardOptions,
+        samples: &[crate::dataset::Sample],
+    ) -> Vec<ShardEntry> {
+        let mut writer = SplitWriter::new(out, Split::Train, opts);
+        for s in samples {
+            writer.write(s).unwrap();
+        }
+        writer.finish().unwrap()
+    }
 
     // Round trip: samples of a catalog object written into two shards read back equal, in order,
     // with the manifest's checksums; a corrupted shard is refused.
@@ -204,18 +217,14 @@ mod tests {
         let (model, samples) = catalog_object_samples(tmp.path(), 3, 2, 2, &opts);
         assert_eq!(samples.len(), 3);
         let out = tmp.path().join("out");
-        let mut writer = SplitWriter::new(
+        let shards = write_train_split(
             &out,
-            Split::Train,
             ShardOptions {
                 shard_samples: 2,
                 ..Default::default()
             },
+            &samples,
         );
-        for s in &samples {
-            writer.write(s).unwrap();
-        }
-        let shards = writer.finish().unwrap();
         assert_eq!(shards.iter().map(|s| s.samples).collect::<Vec<_>>(), vec![2, 1]);
         let mut read = Vec::new();
         for s in &shards {
@@ -257,18 +266,15 @@ mod tests {
         let (_, samples) = catalog_object_samples(tmp.path(), 5, 2, 2, &opts);
         let write = |level: i32| {
             let out = tmp.path().join(format!("level{level}"));
-            let mut writer = SplitWriter::new(
+            let shard = write_train_split(
                 &out,
-                Split::Train,
                 ShardOptions {
                     zstd_level: level,
                     ..Default::default()
                 },
-            );
-            for s in &samples {
-                writer.write(s).unwrap();
-            }
-            let shard = writer.finish().unwrap().remove(0);
+                &samples,
+            )
+            .remove(0);
             let read = read_shard(&out.join(&shard.path), Some(&shard.sha256)).unwrap();
             assert_eq!(read.len(), samples.len());
             for (r, s) in read.iter().zip(&samples) {
