@@ -4,8 +4,10 @@
 //! reject hostile or malformed input with a message that names the file, line and element
 //! (DTDs and entity declarations, non-numeric or non-finite numbers, oversized files) and to fill
 //! the URDF specification's defaults that `urdf-rs` insists on (`<limit>` without `effort` or
-//! `velocity`, as every PartNet-Mobility file has). The filled-in text then goes through
-//! `urdf-rs`, the parser of record. Mesh file names are resolved here too (relative, `./`, `../`,
+//! `velocity`, as every PartNet-Mobility file has). The same document then gives `urdf-rs`'s
+//! `Robot` directly (`document`, checked against `urdf-rs` on every real URDF of the workplace);
+//! what it leaves (URDF 1.1 and 1.2 conversions, anything serde would read its own way) goes
+//! through `urdf-rs`, the parser of record, as filled-in text. Mesh file names are resolved here too (relative, `./`, `../`,
 //! `package://`, `file://`) and confined to the allowed roots.
 //!
 //! This module does no kinematics and loads no mesh bytes: it only says what the file says.
@@ -15,6 +17,7 @@
 //!   used downstream; khfarm samples visual geometry only.
 //! - xacro files are not expanded.
 
+mod document;
 pub mod mesh;
 pub mod object;
 
@@ -138,6 +141,7 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         .filter(|(_, b)| *b == b'\n')
         .map(|(i, _)| i)
         .collect();
+    let version = document::urdf_version(root);
     let line_at = |byte: usize| 1 + newlines.partition_point(|&n| n < byte) as u32;
     let mut inserts: Vec<(usize, String)> = Vec::new();
     let mut filled = Vec::new();
@@ -147,11 +151,10 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
     for node in root.descendants().filter(|n| n.is_element()) {
         let line = line_at(node.range().start);
         let tag = node.tag_name().name();
-        let context = element_context(&node);
         let invalid = |msg: String| UrdfError::Invalid {
             path: p(),
             line,
-            element: context.clone(),
+            element: element_context(&node),
             msg,
         };
         match tag {
@@ -204,10 +207,11 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
             if lower > upper {
                 return Err(invalid(format!("lower={lower} is greater than upper={upper}")));
             }
-            // Insert the missing required attributes right after `<limit`.
+            // Insert the missing required attributes right after `<limit`. (From URDF 1.2 a
+            // missing one means no limit, and urdf-rs fills it in itself.)
             let mut add = String::new();
             for key in ["effort", "velocity"] {
-                if node.attribute(key).is_none() {
+                if node.attribute(key).is_none() && version < (1, 2) {
                     add.push_str(&format!(" {key}=\"0\""));
                     filled.push(format!("joint '{joint}' <limit>: {key}=\"0\" (URDF default)"));
                 }
@@ -218,14 +222,15 @@ pub fn read_str(text: &str, path: &Path) -> Result<UrdfModel, UrdfError> {
         }
     }
 
-    let normalised = splice(text, &inserts);
-    // urdf-rs re-sorts links and joints through a full xml-rs parse and print before its serde
-    // parse; khfarm's own pass already knows every element, so it hands serde the sorted text
-    // directly (urdf-rs's parse stays for URDF 1.1 quaternions, which it converts).
-    let robot = robot_from_normalised(&normalised).map_err(|e| UrdfError::Parse {
-        path: p(),
-        msg: one_line(&e),
-    })?;
+    // The document already parsed gives urdf-rs's `Robot` directly where its meaning is plain
+    // (`document`); elsewhere the filled-in text goes through urdf-rs's serde parse.
+    let robot = match document::robot_from_document(&doc) {
+        Some(robot) => robot,
+        None => robot_from_normalised(&splice(text, &inserts)).map_err(|e| UrdfError::Parse {
+            path: p(),
+            msg: one_line(&e),
+        })?,
+    };
     filled.sort();
     Ok(UrdfModel {
         path: p(),
@@ -251,13 +256,24 @@ fn robot_from_normalised(normalised: &str) -> Result<urdf_rs::Robot, String> {
 /// `<visual>` and `<inertial>` children before its `<collision>` ones, then every `<joint>`,
 /// then every `<material>`, each element's own text as written; comments and other elements
 /// are left out, as there. None where urdf-rs's own pass must run: text that does not parse,
-/// or holds a `quat_xyzw` (converted there to rpy).
+/// or whose meaning depends on the URDF version (a `quat_xyzw`, a URDF 1.2 robot, a limit's
+/// `acceleration`, `deceleration` or `jerk`).
 fn sorted_for_serde(text: &str) -> Option<String> {
     let doc = roxmltree::Document::parse(text).ok()?;
-    if doc.descendants().any(|n| n.attribute("quat_xyzw").is_some()) {
+    let root = doc.root_element();
+    // urdf-rs converts these by the URDF version before its serde parse (`convert_versioned`):
+    // quaternions to rpy from 1.1, limits' defaults and checks from 1.2, and before 1.2 it
+    // drops the limits' `acceleration`, `deceleration` and `jerk`.
+    let versioned = |n: roxmltree::Node| {
+        n.attribute("quat_xyzw").is_some()
+            || (n.has_tag_name("limit")
+                && ["acceleration", "deceleration", "jerk"]
+                    .iter()
+                    .any(|a| n.attribute(*a).is_some()))
+    };
+    if document::urdf_version(root) >= (1, 2) || doc.descendants().any(versioned) {
         return None;
     }
-    let root = doc.root_element();
     let start_tag = |node: roxmltree::Node| -> &str {
         // Up to the first '>' outside a quoted attribute value.
         let tag = &text[node.range()];
@@ -449,6 +465,35 @@ mod tests {
             compared >= 190 && sorted >= 190,
             "{compared} URDFs compared, {sorted} sorted by khfarm"
         );
+    }
+
+    // What depends on the URDF version reads as urdf-rs reads it: a limit's acceleration is
+    // dropped before 1.2; from 1.2 a missing limit is infinite; a 1.1 quaternion becomes rpy.
+    #[test]
+    fn versioned_urdfs_read_as_urdf_rs_reads_them() {
+        let robot = |version: &str, limit: &str, origin: &str| {
+            format!(
+                r#"<robot name="r" {version}><link name="a"/><link name="b"/><joint name="j" type="revolute">
+                <origin {origin}/><parent link="a"/><child link="b"/><limit {limit}/></joint></robot>"#
+            )
+        };
+        for text in [
+            robot(
+                "",
+                r#"lower="-1" upper="1" effort="1" velocity="1" acceleration="5""#,
+                "",
+            ),
+            robot(r#"version="1.2""#, r#"lower="-1" velocity="1" acceleration="5""#, ""),
+            robot(
+                r#"version="1.1""#,
+                r#"lower="-1" upper="1" velocity="1""#,
+                r#"quat_xyzw="0 0 0.7071068 0.7071068""#,
+            ),
+        ] {
+            let ours = read(&text).unwrap().robot;
+            let theirs = urdf_rs::read_from_string(&text).unwrap();
+            assert_eq!(format!("{ours:?}"), format!("{theirs:?}"), "{text}");
+        }
     }
 
     // Guards: PartNet-Mobility's `<limit lower upper/>` (no velocity) must load, and the fill is reported.
