@@ -197,6 +197,11 @@ impl GenerateConfig {
             threads: args.threads.unwrap_or(0),
             timings: args.timings,
         };
+        // A level given at all (even zstd's default, 1) with another compression is a mistake
+        // the user should hear of, not a choice silently dropped.
+        if args.zstd_level.or(job.zstd_level).is_some() && config.compression != crate::shard::ShardCompression::Zstd {
+            bail!("--zstd-level needs --compression zstd");
+        }
         config.validate()?;
         Ok(config)
     }

@@ -526,6 +526,11 @@ fn every_compression_holds_the_same_samples() {
             &["--zstd-level", "-2", "--compression", "lz4"][..],
             "--zstd-level needs --compression zstd",
         ),
+        // zstd's default level, given with another compression: refused too.
+        (
+            &["--zstd-level", "1", "--compression", "none"][..],
+            "--zstd-level needs --compression zstd",
+        ),
     ] {
         let mut all = vec!["generate", "--out", y.to_str().unwrap()];
         all.extend(args);
