@@ -25,12 +25,20 @@ pub(super) fn robot_from_document(doc: &roxmltree::Document) -> Option<Robot> {
     // urdf-rs reads the root's `<link>`, `<joint>` and `<material>` elements and nothing else
     // of the document (its sort drops the rest: `<gazebo>`, `<transmission>`, comments).
     let read = |c: &Node| ["link", "joint", "material"].iter().any(|name| c.has_tag_name(*name));
+    // XML normalises white space in attribute values and roxmltree does, xml-rs (under urdf-rs)
+    // keeps a raw tab or line break: values written with one, or with a character reference,
+    // are left to urdf-rs.
+    let raw = doc.input_text();
+    let verbatim = |a: &roxmltree::Attribute| {
+        let value = &raw[a.range_value()];
+        !value.contains(['\t', '\n', '\r']) && !value.contains("&#")
+    };
     let plain = |n: Node| match n.node_type() {
         roxmltree::NodeType::Root | roxmltree::NodeType::Comment => true,
         roxmltree::NodeType::Element => {
             n.tag_name().namespace().is_none()
                 && n.attributes()
-                    .all(|a| a.namespace().is_none() && a.name() != "quat_xyzw")
+                    .all(|a| a.namespace().is_none() && a.name() != "quat_xyzw" && verbatim(&a))
         }
         roxmltree::NodeType::Text => n.text().is_some_and(|t| t.trim().is_empty()),
         roxmltree::NodeType::PI => false,
@@ -506,6 +514,11 @@ mod tests {
             <geometry><box size="1 1 1"/></geometry></visual></link></robot>"#;
         let (ours, theirs) = both(skipped);
         assert_eq!(ours.expect("converted"), theirs.unwrap());
+        // Entity references expanded, as urdf-rs expands them.
+        let escaped = r#"<robot name="r&amp;d"><link name="a"><visual>
+            <geometry><mesh filename="&lt;c&gt; &quot;d&apos;.obj"/></geometry></visual></link></robot>"#;
+        let (ours, theirs) = both(escaped);
+        assert_eq!(ours.expect("converted"), theirs.unwrap());
     }
 
     // A missing `<limit>` velocity or effort is 0, as `read_str` fills it in for urdf-rs.
@@ -546,6 +559,13 @@ mod tests {
             // A namespace, a processing instruction, a URDF 1.1 quaternion.
             r#"<robot name="r" xmlns:x="urn:x"><x:link name="a"/></robot>"#,
             r#"<robot name="r"><link name="a"><?pi data?></link></robot>"#,
+            // A raw line break or tab in an attribute (XML normalises it, xml-rs keeps it), a
+            // character reference.
+            "<robot name=\"r\"><link name=\"a\"><visual><geometry><mesh filename=\"a\nb.obj\"/>\
+             </geometry></visual></link></robot>",
+            "<robot name=\"r\"><link name=\"a\"><visual><origin xyz=\"1\t2 3\"/><geometry>\
+             <box size=\"1 1 1\"/></geometry></visual></link></robot>",
+            r#"<robot name="r"><link name="a&#65;"/></robot>"#,
             // URDF 1.2, whose limits and geometries urdf-rs reads by other rules.
             r#"<robot name="r" version="1.2"><link name="a"/></robot>"#,
             r#"<robot name="r"><link name="a"><visual><origin quat_xyzw="0 0 0 1"/>
