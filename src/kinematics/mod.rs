@@ -340,6 +340,14 @@ impl KinematicModel {
                 JointKind::Fixed => (0.0, 0.0),
                 _ => (j.limit.lower, j.limit.upper),
             };
+            // URDF 1.2 reads a missing lower or upper as no limit (urdf-rs: infinite); poses
+            // are drawn within the limits, so they must be finite.
+            if !(lower.is_finite() && upper.is_finite()) {
+                return Err(joint_err(
+                    j,
+                    format!("<limit lower=\"{lower}\" upper=\"{upper}\">: poses need finite limits (URDF 1.2 reads a missing one as no limit)"),
+                ));
+            }
             let mimic = match &j.mimic {
                 None => None,
                 Some(m) => {
@@ -652,6 +660,11 @@ mod tests {
         assert!(e.contains("floating joints are not supported"), "{e}");
         let e = model(r#"<robot name="r"><link name="a"/><link name="b"/><joint name="p" type="prismatic"><parent link="a"/><child link="b"/><axis xyz="0 0 0"/><limit lower="0" upper="1"/></joint></robot>"#).unwrap_err();
         assert!(e.contains("zero vector"), "{e}");
+        let e = model(r#"<robot name="r" version="1.2"><link name="a"/><link name="b"/><joint name="p" type="revolute"><parent link="a"/><child link="b"/><limit lower="0" effort="1" velocity="1"/></joint></robot>"#).unwrap_err();
+        assert!(
+            e.contains("<joint name=\"p\">") && e.contains("poses need finite limits"),
+            "{e}"
+        );
     }
 
     #[test]

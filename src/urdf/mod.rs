@@ -7,8 +7,8 @@
 //! `velocity`, as every PartNet-Mobility file has). The same document then gives `urdf-rs`'s
 //! `Robot` directly (`document`, checked against `urdf-rs` on every real URDF of the workplace);
 //! what it leaves (URDF 1.1 and 1.2 conversions, anything serde would read its own way) goes
-//! through `urdf-rs`, the parser of record, as filled-in text. Mesh file names are resolved here too (relative, `./`, `../`,
-//! `package://`, `file://`) and confined to the allowed roots.
+//! through `urdf-rs`, the parser of record, as filled-in text. Mesh file names are resolved here
+//! too (relative, `./`, `../`, `package://`, `file://`) and confined to the allowed roots.
 //!
 //! This module does no kinematics and loads no mesh bytes: it only says what the file says.
 //!
