@@ -84,17 +84,15 @@ fn fields(node: Node, attributes: &[&str], single: &[&str], many: &[&str]) -> Op
     {
         return None;
     }
-    let mut seen = [false; 8];
-    for child in node.children().filter(|c| c.is_element()) {
-        let name = child.tag_name().name();
-        if attributes.contains(&name) {
-            return None;
-        }
-        if let Some(i) = single.iter().position(|s| *s == name) {
-            if std::mem::replace(&mut seen[i], true) {
-                return None;
-            }
-        }
+    let elements = || node.children().filter(|c| c.is_element());
+    if elements().any(|c| attributes.contains(&c.tag_name().name())) {
+        return None;
+    }
+    if single
+        .iter()
+        .any(|s| elements().filter(|c| c.has_tag_name(*s)).count() > 1)
+    {
+        return None;
     }
     Some(())
 }
@@ -303,15 +301,10 @@ fn joint(node: Node) -> Option<Joint> {
             "calibration",
             "dynamics",
             "mimic",
+            "safety_controller",
         ],
         &[],
     )?;
-    // `fields` has room for eight single fields; the ninth is checked on its own.
-    if node.attribute("safety_controller").is_some()
-        || node.children().filter(|c| c.has_tag_name("safety_controller")).count() > 1
-    {
-        return None;
-    }
     let joint_type = match node.attribute("type")? {
         "revolute" => JointType::Revolute,
         "continuous" => JointType::Continuous,
