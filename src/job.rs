@@ -247,11 +247,6 @@ impl GenerateConfig {
                 crate::shard::ZSTD_MAX_LEVEL
             );
         }
-        if self.zstd_level != crate::shard::ZSTD_DEFAULT_LEVEL
-            && self.compression != crate::shard::ShardCompression::Zstd
-        {
-            bail!("--zstd-level needs --compression zstd");
-        }
         if self.max_draws == 0 {
             bail!("--max-draws must be at least 1");
         }
