@@ -395,7 +395,6 @@ fn limit(node: Node) -> Option<JointLimit> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
 
     /// `Some(Debug of the Robot)` from the document, beside urdf-rs's own result on the text.
     fn both(text: &str) -> (Option<String>, Result<String, String>) {
@@ -412,58 +411,20 @@ mod tests {
     // PartNet-Mobility files get the attributes khfarm fills in, for urdf-rs.
     #[test]
     fn document_robot_is_urdf_rs_on_every_real_urdf() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
-        if !root.is_dir() {
+        let Some(urdfs) = crate::urdf::real_urdf_texts() else {
             eprintln!("SKIP: ../shared/data is absent");
             return;
-        }
-        let mut stack = vec![root];
+        };
         let (mut compared, mut converted) = (0, 0);
-        while let Some(dir) = stack.pop() {
-            for entry in std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()) {
-                if entry.is_dir() {
-                    stack.push(entry);
-                    continue;
-                }
-                if entry.extension().is_none_or(|e| e != "urdf") {
-                    continue;
-                }
-                let Ok(mut text) = std::fs::read_to_string(&entry) else {
-                    continue;
-                };
-                let Ok(doc) = roxmltree::Document::parse(&text) else {
-                    continue;
-                };
-                // For urdf-rs, each `<limit>`'s missing effort and velocity filled in, as
-                // `read_str` fills them.
-                let mut inserts: Vec<(usize, String)> = doc
-                    .descendants()
-                    .filter(|n| n.has_tag_name("limit"))
-                    .map(|n| {
-                        let add: String = ["effort", "velocity"]
-                            .iter()
-                            .filter(|k| n.attribute(**k).is_none())
-                            .map(|k| format!(" {k}=\"0\""))
-                            .collect();
-                        (n.range().start + "<limit".len(), add)
-                    })
-                    .collect();
-                inserts.sort();
-                for (at, add) in inserts.iter().rev() {
-                    text.insert_str(*at, add);
-                }
-                let Ok(doc) = roxmltree::Document::parse(&text) else {
-                    continue;
-                };
-                compared += 1;
-                let Some(ours) = robot_from_document(&doc) else {
-                    continue;
-                };
-                converted += 1;
-                let theirs = urdf_rs::read_from_string(&text)
-                    .unwrap_or_else(|e| panic!("{}: converted, but urdf-rs rejects it: {e}", entry.display()));
-                assert_eq!(format!("{ours:?}"), format!("{theirs:?}"), "{}", entry.display());
-            }
+        for (path, text) in &urdfs {
+            compared += 1;
+            let Some(ours) = robot_from_document(&roxmltree::Document::parse(text).unwrap()) else {
+                continue;
+            };
+            converted += 1;
+            let theirs = urdf_rs::read_from_string(text)
+                .unwrap_or_else(|e| panic!("{}: converted, but urdf-rs rejects it: {e}", path.display()));
+            assert_eq!(format!("{ours:?}"), format!("{theirs:?}"), "{}", path.display());
         }
         assert!(
             compared >= 190 && converted >= 190,

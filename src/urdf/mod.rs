@@ -411,6 +411,51 @@ pub(crate) fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
+/// Every URDF under the workplace's `../shared/data` (PartNet-Mobility objects, the corpus,
+/// robots' URDFs) that parses as XML, each `<limit>`'s missing `effort` and `velocity` filled
+/// in as `read_str` fills them (urdf-rs requires them); `None` when the data is absent.
+#[cfg(test)]
+pub(crate) fn real_urdf_texts() -> Option<Vec<(PathBuf, String)>> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    if !root.is_dir() {
+        return None;
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![root];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()) {
+            if entry.is_dir() {
+                stack.push(entry);
+                continue;
+            }
+            if entry.extension().is_none_or(|e| e != "urdf") {
+                continue;
+            }
+            let Ok(text) = std::fs::read_to_string(&entry) else {
+                continue;
+            };
+            let Ok(doc) = roxmltree::Document::parse(&text) else {
+                continue;
+            };
+            let inserts: Vec<(usize, String)> = doc
+                .descendants()
+                .filter(|n| n.has_tag_name("limit"))
+                .map(|n| {
+                    let add: String = ["effort", "velocity"]
+                        .iter()
+                        .filter(|k| n.attribute(**k).is_none())
+                        .map(|k| format!(" {k}=\"0\""))
+                        .collect();
+                    (n.range().start + "<limit".len(), add)
+                })
+                .collect();
+            let filled = splice(&text, &inserts);
+            out.push((entry, filled));
+        }
+    }
+    Some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -424,42 +469,25 @@ mod tests {
     // of PartNet-Mobility files get the attributes khfarm fills in, for both.
     #[test]
     fn sorted_parse_is_urdf_rs_on_every_real_urdf() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
-        if !root.is_dir() {
+        let Some(urdfs) = real_urdf_texts() else {
             eprintln!("SKIP: ../shared/data is absent");
             return;
-        }
-        let mut stack = vec![root];
+        };
         let (mut compared, mut sorted) = (0, 0);
-        while let Some(dir) = stack.pop() {
-            for entry in std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()) {
-                if entry.is_dir() {
-                    stack.push(entry);
-                    continue;
-                }
-                if entry.extension().is_none_or(|e| e != "urdf") {
-                    continue;
-                }
-                let Ok(mut text) = std::fs::read_to_string(&entry) else {
-                    continue;
-                };
-                if !text.contains("velocity=") && !text.contains("effort=") {
-                    text = text.replace("<limit ", "<limit effort=\"0\" velocity=\"0\" ");
-                }
-                let (ours, theirs) = (robot_from_normalised(&text), urdf_rs::read_from_string(&text));
-                match (&ours, &theirs) {
-                    (Ok(a), Ok(b)) => assert_eq!(format!("{a:?}"), format!("{b:?}"), "{}", entry.display()),
-                    (Err(_), Err(_)) => {}
-                    _ => panic!(
-                        "{}: ours {:?}, urdf-rs {:?}",
-                        entry.display(),
-                        ours.is_ok(),
-                        theirs.is_ok()
-                    ),
-                }
-                compared += 1;
-                sorted += sorted_for_serde(&text).is_some() as usize;
+        for (path, text) in &urdfs {
+            let (ours, theirs) = (robot_from_normalised(text), urdf_rs::read_from_string(text));
+            match (&ours, &theirs) {
+                (Ok(a), Ok(b)) => assert_eq!(format!("{a:?}"), format!("{b:?}"), "{}", path.display()),
+                (Err(_), Err(_)) => {}
+                _ => panic!(
+                    "{}: ours {:?}, urdf-rs {:?}",
+                    path.display(),
+                    ours.is_ok(),
+                    theirs.is_ok()
+                ),
             }
+            compared += 1;
+            sorted += sorted_for_serde(text).is_some() as usize;
         }
         assert!(
             compared >= 190 && sorted >= 190,
