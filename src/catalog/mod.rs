@@ -20,8 +20,10 @@
 //!   structure matched to it (`scripts/structure_table.py`).
 //!
 //! Moving parts keep a few millimetres of clearance from their neighbours at rest, so the
-//! interpenetration test can judge every pair that does not touch by design. Z is up, the
-//! object's front faces -y, lengths are metres.
+//! interpenetration test can judge every pair that does not touch by design. Z is up, lengths
+//! are metres. The generators build every object with its front facing -y; the base joint
+//! then turns it -90 degrees about z (`BASE_YAW_RAD`), so that the written object faces -x as
+//! PartNet-Mobility's objects do (every real drawer slides along -x; README, "Real objects").
 
 mod appliances;
 mod cabinets;
@@ -399,6 +401,12 @@ struct JointSpec {
     limits: Option<(f64, f64)>,
 }
 
+/// The base joint's turn about z: the generators' -y fronts to PartNet-Mobility's -x. A
+/// segmentation network trained on the catalog scores real cabinets at mAP 0.765 in the
+/// catalog's heading and 0.208 in the corpus's (README, "Real objects"): it does not generalise
+/// across headings, so the catalog is written in the real objects' one.
+pub const BASE_YAW_RAD: f64 = -std::f64::consts::FRAC_PI_2;
+
 #[derive(Default)]
 struct Object {
     links: Vec<LinkSpec>,
@@ -413,7 +421,15 @@ impl Object {
             mesh: None,
         });
         o.link("link_0", Some(body));
-        o.joint("fixed", "base", "link_0", [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], None);
+        o.joint(
+            "fixed",
+            "base",
+            "link_0",
+            [0.0; 3],
+            [0.0, 0.0, BASE_YAW_RAD],
+            [1.0, 0.0, 0.0],
+            None,
+        );
         o
     }
     fn link(&mut self, name: &str, mesh: Option<Mesh>) -> String {
@@ -500,8 +516,18 @@ impl Object {
         }
         for j in &self.joints {
             let f = |v: [f64; 3]| format!("{:.6} {:.6} {:.6}", v[0], v[1], v[2]);
+            // An angle that six decimals would round (the base's quarter turn) in full, so that
+            // the written axes are exactly the turned ones.
+            let angle = |a: f64| {
+                if ((a * 1e6).round() / 1e6) == a {
+                    format!("{a:.6}")
+                } else {
+                    format!("{a}")
+                }
+            };
+            let rpy = format!("{} {} {}", angle(j.rpy[0]), angle(j.rpy[1]), angle(j.rpy[2]));
             let _ = writeln!(urdf, "  <joint name=\"{}\" type=\"{}\">", j.name, j.kind);
-            let _ = writeln!(urdf, "    <origin xyz=\"{}\" rpy=\"{}\"/>", f(j.xyz), f(j.rpy));
+            let _ = writeln!(urdf, "    <origin xyz=\"{}\" rpy=\"{}\"/>", f(j.xyz), rpy);
             if j.kind != "fixed" {
                 let _ = writeln!(urdf, "    <axis xyz=\"{}\"/>", f(j.axis));
             }
@@ -1046,6 +1072,45 @@ mod tests {
         assert!(parse_categories(&["Oven".into(), "Fridge".into()])
             .unwrap_err()
             .contains("'Fridge'"));
+    }
+
+    // The catalog is written in PartNet-Mobility's heading: z up, the front facing -x, so that
+    // every drawer slides along -x in the object frame at rest, as all 16 storage-furniture
+    // and 52 table drawers of the corpus do (scripts/frames_table.py, README "Real objects").
+    #[test]
+    fn objects_face_minus_x_as_partnet_mobility_does() {
+        let tmp = tempfile::tempdir().unwrap();
+        let written = write_catalog(
+            tmp.path(),
+            &CatalogOptions {
+                objects: 40,
+                seed: 5,
+                categories: vec!["StorageFurniture".into(), "Table".into()],
+                storage_style: StorageStyle::Mixed,
+            },
+        )
+        .unwrap();
+        let mut drawers = 0;
+        for dir in &written.objects {
+            let urdf = crate::urdf::read_file(&dir.join("mobility.urdf"), &Default::default()).unwrap();
+            let model = KinematicModel::from_urdf(&urdf).unwrap();
+            let world_from_link = model.forward(&model.rest_values());
+            for joint in &model.joints {
+                if joint.kind != crate::kinematics::JointKind::Prismatic {
+                    continue;
+                }
+                let world_from_joint = world_from_link[joint.parent.0] * joint.parent_from_joint;
+                let axis = world_from_joint.rotation * joint.axis.into_inner();
+                assert!(
+                    (axis.x + 1.0).abs() < 1e-12 && axis.y.abs() < 1e-12 && axis.z.abs() < 1e-12,
+                    "{}: {} slides along {axis:?}",
+                    dir.display(),
+                    joint.name
+                );
+                drawers += 1;
+            }
+        }
+        assert!(drawers >= 20, "{drawers} drawers");
     }
 
     // Kitchen-style storage furniture has the corpus's structure (scripts/structure_table.py:
