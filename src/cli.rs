@@ -386,6 +386,11 @@ pub struct InferArgs {
     /// Which way is up in CLOUD
     #[arg(long, value_enum, default_value = "z-up")]
     pub frame: crate::infer::cloud::UpAxis,
+    /// Which way the object's front faces in CLOUD (z up): the cloud is turned about z so that
+    /// it faces -x, PartNet-Mobility's heading, in which the segmentation network was trained;
+    /// the prediction and the URDF are in the turned frame
+    #[arg(long, value_enum, default_value = "-x", allow_hyphen_values = true)]
+    pub front: crate::infer::cloud::Front,
     /// Load the URDF into rapier3d and drive every joint through its limits; exit 1 when a
     /// joint leaves its axis, its pivot, or goes into its parent
     #[arg(long)]

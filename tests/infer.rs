@@ -298,6 +298,41 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
         assert_success(&oracle, "urdf_yourdfpy.py on the consensus prediction");
     }
 
+    // The scan turned so that its front faces +y (as a user's scanner may have it), then
+    // turned back by `--front +y`: the same points exactly (a quarter turn only swaps and
+    // negates coordinates), so the same labels as the scan as it was.
+    let fused =
+        khfarm::infer::cloud::read_cloud(&scan_dir.join("fused.ply"), khfarm::infer::cloud::UpAxis::ZUp).unwrap();
+    let mut text = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        fused.len()
+    );
+    for [x, y, z] in &fused {
+        text += &format!("{y} {} {z}\n", -x);
+    }
+    let turned = tmp.path().join("turned.ply");
+    std::fs::write(&turned, text).unwrap();
+    let turned_out = tmp.path().join("of");
+    let front = khfarm(&[
+        "infer",
+        turned.to_str().unwrap(),
+        "--front",
+        "+y",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        turned_out.to_str().unwrap(),
+    ]);
+    assert_success(&front, "infer --front +y");
+    let pf = read_json(&turned_out.join("prediction.json"));
+    assert_eq!(pf["prediction"]["labels"], prediction["prediction"]["labels"]);
+    assert!(
+        pf["frame"].as_str().unwrap().contains("+y front faces -x"),
+        "{}",
+        pf["frame"]
+    );
+    assert_eq!(prediction["frame"], "object frame, z up, metres");
+
     let header = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\n{z}end_header\n";
     let cases = [
         (
@@ -351,6 +386,21 @@ fn a_scanned_cloud_through_the_networks_and_bad_input() {
     ]);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
     assert!(stderr(&bad).contains("OBJECT_ID:POSE"), "{}", stderr(&bad));
+    let bad = khfarm(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--sample",
+        &format!("{first}:0"),
+        "--front",
+        "-y",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    assert!(stderr(&bad).contains("--front turns a CLOUD file"), "{}", stderr(&bad));
     // A run folder from another version: a seg record whose layers are not this build's.
     let foreign = tmp.path().join("foreign");
     copy_dir(&run, &foreign);

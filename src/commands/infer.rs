@@ -17,10 +17,19 @@ const VOXEL_REL: f64 = 1.0 / 48.0;
 pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
     let (points, source, stored) = match (&args.cloud, &args.data, &args.sample) {
         (Some(cloud), None, None) => (
-            crate::infer::cloud::read_cloud(cloud, args.frame)?,
+            crate::infer::cloud::read_cloud(cloud, args.frame)?
+                .into_iter()
+                .map(|p| args.front.to_minus_x(p))
+                .collect(),
             serde_json::json!({ "cloud": cloud }),
             None,
         ),
+        (None, Some(_), Some(_)) if args.front != crate::infer::cloud::Front::MinusX => {
+            return Err(UsageError::new(
+                "--front turns a CLOUD file; a stored --sample is in its dataset's object frame",
+            )
+            .into())
+        }
         (None, Some(data), Some(sample)) => {
             let s = stored_sample(data, sample)?;
             let r = &s.record;
@@ -125,7 +134,11 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
         "truth_structure": args.truth_structure,
         "seed": args.seed,
         "points": points.len(),
-        "frame": "object frame, z up, metres",
+        "frame": if args.front == crate::infer::cloud::Front::MinusX {
+            "object frame, z up, metres".to_string()
+        } else {
+            format!("object frame, z up, metres, turned about z so that the input's {} front faces -x", args.front.name())
+        },
         "prediction": prediction,
         "urdf": files,
         "truth": truth,

@@ -26,6 +26,44 @@ pub enum UpAxis {
     YUp,
 }
 
+/// Which way the object's front faces in the file, about z once it is z up. The segmentation
+/// network is trained on objects whose front faces -x, PartNet-Mobility's heading (the catalog
+/// is written so): it segments real cabinets at mAP 0.792 so and at 0.015-0.440 turned away
+/// (README, "Real objects").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Front {
+    #[value(name = "-x")]
+    MinusX,
+    #[value(name = "+x")]
+    PlusX,
+    #[value(name = "-y")]
+    MinusY,
+    #[value(name = "+y")]
+    PlusY,
+}
+
+impl Front {
+    /// `object_point` turned about z by the quarter turns that bring this front to -x. Exact:
+    /// coordinates are only swapped and negated.
+    pub fn to_minus_x(self, [x, y, z]: [f32; 3]) -> [f32; 3] {
+        match self {
+            Front::MinusX => [x, y, z],
+            Front::PlusX => [-x, -y, z],
+            Front::MinusY => [y, -x, z],
+            Front::PlusY => [-y, x, z],
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Front::MinusX => "-x",
+            Front::PlusX => "+x",
+            Front::MinusY => "-y",
+            Front::PlusY => "+y",
+        }
+    }
+}
+
 /// The cloud's points, z up, every one finite; at least one.
 pub fn read_cloud(path: &Path, up: UpAxis) -> Result<Vec<[f32; 3]>, CloudError> {
     let bad = |message: String| CloudError::Bad {
@@ -422,6 +460,25 @@ mod tests {
             read(ascii, UpAxis::YUp).unwrap(),
             vec![[2.0, -3.0, 1.0], [5.0, -6.0, 4.0]]
         );
+    }
+
+    // Each front is brought to -x by a turn about z: a point on the front's side ends up on
+    // -x, lengths and z are kept, and the turn is exact.
+    #[test]
+    fn each_front_is_turned_to_minus_x() {
+        for (front, ahead) in [
+            (Front::MinusX, [-1.0, 0.0]),
+            (Front::PlusX, [1.0, 0.0]),
+            (Front::MinusY, [0.0, -1.0]),
+            (Front::PlusY, [0.0, 1.0]),
+        ] {
+            let p: [f32; 3] = [ahead[0] * 2.0, ahead[1] * 2.0, 0.5];
+            assert_eq!(front.to_minus_x(p), [-2.0, 0.0, 0.5], "{}", front.name());
+            let q = [0.3f32, -0.7, 1.1];
+            let t = front.to_minus_x(q);
+            assert_eq!(t[0] * t[0] + t[1] * t[1], q[0] * q[0] + q[1] * q[1]);
+            assert_eq!(t[2], q[2]);
+        }
     }
 
     #[test]
