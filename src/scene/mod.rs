@@ -57,17 +57,8 @@ impl ObjectGeometry {
     /// with surface are doubled only in part, 8 % of the corpus's area) and its part's share of
     /// the object's points.
     pub fn new(triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
-        let (triangles, triangle_part) = group_by_part(triangles, parts);
-        let mut seen: rustc_hash::FxHashSet<(u16, [[u64; 3]; 3])> = Default::default();
-        let (triangles, triangle_part): (Vec<_>, Vec<_>) = triangles
-            .into_iter()
-            .zip(triangle_part)
-            .filter(|(t, p)| {
-                let mut key = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
-                key.sort_unstable();
-                seen.insert((*p, key))
-            })
-            .unzip();
+        let (mut triangles, mut triangle_part) = group_by_part(triangles, parts);
+        keep_first_copies(&mut triangles, &mut triangle_part);
         let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
         let mut part_area_m2 = vec![0.0; parts];
         let mut part_triangles = vec![0..0; parts];
@@ -126,6 +117,48 @@ impl ObjectGeometry {
         let slice = &self.cumulative_area_m2[range.clone()];
         (range.start + slice.partition_point(|&c| c <= u)).min(range.end - 1)
     }
+}
+
+/// Drops every triangle whose three corners (in either winding, bit for bit) an earlier
+/// triangle of its part already has, keeping the order of the rest. `triangles` are grouped by
+/// part. Each part's table holds only indices (4 bytes a triangle, against the 80 of a key),
+/// so that it stays in cache for the large meshes; a key is rebuilt from its triangle where
+/// two hashes meet.
+fn keep_first_copies(triangles: &mut Vec<[Point3<f64>; 3]>, triangle_part: &mut Vec<u16>) {
+    use std::hash::BuildHasher;
+    fn key(t: &[Point3<f64>; 3]) -> [[u64; 3]; 3] {
+        let mut k = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
+        k.sort_unstable();
+        k
+    }
+    let hash = |k: &[[u64; 3]; 3]| rustc_hash::FxBuildHasher.hash_one(k);
+    let mut table: hashbrown::HashTable<u32> = hashbrown::HashTable::new();
+    let mut kept = 0;
+    let mut start = 0;
+    while start < triangles.len() {
+        let part = triangle_part[start];
+        let end = start + triangle_part[start..].iter().take_while(|&&p| p == part).count();
+        table.clear();
+        table.reserve(end - start, |_| 0);
+        for i in start..end {
+            let k = key(&triangles[i]);
+            let h = hash(&k);
+            // Kept triangles sit at indices below `kept`, where earlier moves put them.
+            let t = &triangles;
+            match table.entry(h, |&j| key(&t[j as usize]) == k, |&j| hash(&key(&t[j as usize]))) {
+                hashbrown::hash_table::Entry::Occupied(_) => {}
+                hashbrown::hash_table::Entry::Vacant(slot) => {
+                    slot.insert(kept as u32);
+                    triangles[kept] = triangles[i];
+                    triangle_part[kept] = part;
+                    kept += 1;
+                }
+            }
+        }
+        start = end;
+    }
+    triangles.truncate(kept);
+    triangle_part.truncate(kept);
 }
 
 /// `triangles` split into corners and parts, grouped by part in the order a stable sort by
@@ -314,7 +347,16 @@ pub fn sample_surface<R: Rng>(
         let t = geometry.alias.draw(rng);
         draws.push((t as u32, rng.random(), rng.random()));
     }
-    for &(t, r1, r2) in &draws {
+    // Fisher-Yates, so that any prefix of the cloud is a uniform subsample: the swaps are
+    // made on the draws' indices, and each point is then written once, in its final place
+    // (the same cloud as swapping the points themselves after the draws).
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    for i in (1..n).rev() {
+        let j = rng.random_range(0..=i);
+        order.swap(i, j);
+    }
+    for &k in &order {
+        let (t, r1, r2) = draws[k as usize];
         let t = t as usize;
         let [a, b, c] = geometry.triangles[t];
         let s = r1.sqrt();
@@ -324,13 +366,6 @@ pub fn sample_surface<R: Rng>(
         cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
         cloud.part.push(part);
         cloud.motion.push(motions[part as usize] as u8);
-    }
-    // Fisher-Yates, so that any prefix of the cloud is a uniform subsample.
-    for i in (1..n).rev() {
-        let j = rng.random_range(0..=i);
-        cloud.points.swap(i, j);
-        cloud.part.swap(i, j);
-        cloud.motion.swap(i, j);
     }
     (cloud, floor)
 }
@@ -703,6 +738,45 @@ mod tests {
 
     // A face given twice (both windings, and once more as it was) is one surface: its part's
     // area counts it once and it gets the points of its area, not three times as many.
+    // Against a plain set of (part, sorted corners): which triangles stay and in what order,
+    // with repeats in every winding, across parts (kept in each), and among many distinct ones.
+    #[test]
+    fn first_copies_are_those_a_set_of_sorted_corners_keeps() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let corners: Vec<Point3<f64>> = (0..40)
+            .map(|_| Point3::new(rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>()))
+            .collect();
+        let mut triangles = Vec::new();
+        let mut part = Vec::new();
+        for p in 0..3u16 {
+            for _ in 0..2000 {
+                let t = [0, 1, 2].map(|_| corners[rng.random_range(0..corners.len())]);
+                let turned = match rng.random_range(0..4) {
+                    0 => [t[1], t[2], t[0]],
+                    1 => [t[0], t[2], t[1]],
+                    _ => t,
+                };
+                triangles.push(turned);
+                part.push(p);
+            }
+        }
+        let mut seen = std::collections::HashSet::new();
+        let expected: Vec<([Point3<f64>; 3], u16)> = triangles
+            .iter()
+            .zip(&part)
+            .filter(|(t, p)| {
+                let mut key = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
+                key.sort_unstable();
+                seen.insert((**p, key))
+            })
+            .map(|(t, p)| (*t, *p))
+            .collect();
+        assert!(expected.len() < triangles.len() && expected.len() > triangles.len() / 2);
+        keep_first_copies(&mut triangles, &mut part);
+        let got: Vec<([Point3<f64>; 3], u16)> = triangles.into_iter().zip(part).collect();
+        assert_eq!(got, expected);
+    }
+
     #[test]
     fn repeated_faces_are_sampled_as_one_surface() {
         let square = |x0: f64| {
