@@ -140,7 +140,8 @@ pub struct ScanArgs {
     /// Rig viewpoints around the object
     #[arg(long, default_value_t = 8, value_name = "V")]
     pub views: usize,
-    /// Fixed rig distance to the object's centre, m [default: drawn in 1.0-2.5]
+    /// Fixed rig distance to the object's centre, m; a camera nearer the object's box than the
+    /// sensor's minimum depth is moved out along its line [default: drawn in 1.0-2.5]
     #[arg(long, value_name = "M")]
     pub distance: Option<f64>,
     /// One camera exactly here (object frame, z up), with --target

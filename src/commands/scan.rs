@@ -61,7 +61,7 @@ pub fn run(args: &ScanArgs) -> anyhow::Result<Outcome> {
                 }
                 opts.distance_m = (d, d);
             }
-            rig(scene.object_centre(), &opts, derive_seed(args.seed, &[0]))
+            rig(scene.object_bounds(), &opts, derive_seed(args.seed, &[0]))
         }
         _ => bail!("--eye and --target go together"),
     };

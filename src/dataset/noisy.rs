@@ -18,7 +18,9 @@ use crate::sensor::{Fusion, Region, SensorModel};
 pub struct ScanOptions {
     /// Viewpoints per sample, on a band around the object. Default: 8.
     pub views: usize,
-    /// Camera distance to the object's centre, m, drawn uniformly. Default: 1.0 to 2.5.
+    /// Camera distance to the object's centre, m, drawn uniformly. Default: 1.0 to 2.5. A
+    /// camera that this puts nearer the object's bounding box than the sensor can measure is
+    /// moved out along its line to the centre until it is not ([`rig`]).
     pub distance_m: (f64, f64),
     /// Camera elevation above the object's centre, degrees, drawn uniformly. Default: 15 to 45.
     pub elevation_deg: (f64, f64),
@@ -52,12 +54,25 @@ pub struct NoisyInfo {
     pub unseen_parts: Vec<u16>,
 }
 
-/// `V` cameras on a band around `center`, seeded: evenly spread azimuths with jitter, random
-/// elevation and distance, each looking at the centre with z up.
-pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
+/// `V` cameras on a band around the centre of the object's bounding box `bounds` (min, max
+/// corners), seeded: evenly spread azimuths with jitter, random elevation and distance, each
+/// looking at the centre with z up.
+///
+/// A camera is kept out of the sensor's near range: where the drawn distance leaves it nearer
+/// the bounding box than `min_depth_m / cos(widest ray)` (so that every point of the box
+/// within its image lies at least `min_depth_m` deep), it is moved out along its line to the
+/// centre to that distance from the box. A large real object seen from the default 1.0 m
+/// otherwise gave a view without a single valid pixel (PartNet-Mobility's 45213, 1.5 m wide:
+/// a camera 0.11 m from its side). The draws are the same either way, so cameras already far
+/// enough stay exactly where they were.
+pub fn rig(bounds: ([f64; 3], [f64; 3]), opts: &ScanOptions, seed: u64) -> Vec<Camera> {
+    use parry3d::na::{Point3, Vector3};
+    let (lo, hi) = (Point3::from(bounds.0), Point3::from(bounds.1));
+    let target = Point3::from((lo.coords + hi.coords) / 2.0);
+    let near_m = opts.sensor.min_depth_m / opts.sensor.intrinsics.widest_ray_cos();
+    let box_distance = |p: Point3<f64>| (lo - p).sup(&(p - hi)).sup(&Vector3::zeros()).norm();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let offset = rng.random_range(0.0..std::f64::consts::TAU);
-    let target = parry3d::na::Point3::from(center);
     (0..opts.views)
         .map(|v| {
             let az = offset + std::f64::consts::TAU * (v as f64 + rng.random_range(-0.25..0.25)) / opts.views as f64;
@@ -65,8 +80,23 @@ pub fn rig(center: [f64; 3], opts: &ScanOptions, seed: u64) -> Vec<Camera> {
                 .random_range(opts.elevation_deg.0..=opts.elevation_deg.1)
                 .to_radians();
             let d = rng.random_range(opts.distance_m.0..=opts.distance_m.1);
-            let eye = target + parry3d::na::Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * d;
-            Camera::look_at(opts.sensor.intrinsics, eye, target, parry3d::na::Vector3::z())
+            let dir = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+            let mut eye = target + dir * d;
+            if box_distance(eye) < near_m {
+                // Along a ray out of the box the distance to it only grows: bisect for the
+                // nearest point at `near_m`, keeping the end that is far enough.
+                let (mut t_in, mut t_out) = (d, d + (hi - lo).norm() + near_m);
+                for _ in 0..64 {
+                    let t = 0.5 * (t_in + t_out);
+                    if box_distance(target + dir * t) < near_m {
+                        t_in = t;
+                    } else {
+                        t_out = t;
+                    }
+                }
+                eye = target + dir * t_out;
+            }
+            Camera::look_at(opts.sensor.intrinsics, eye, target, Vector3::z())
         })
         .collect()
 }
@@ -188,7 +218,7 @@ pub fn scan_pose(
     region: Region,
 ) -> Result<ScannedPose, String> {
     let scene = PosedScene::new(geometry, world_from_part, Some(50.0));
-    let cameras = rig(scene.object_centre(), opts, derive_seed(seed, &[0]));
+    let cameras = rig(scene.object_bounds(), opts, derive_seed(seed, &[0]));
     let frames = render_with_projectors(&scene, &cameras, &opts.sensor, renderer)
         .map_err(|e| format!("rendering failed: {e}"))?;
     let views = simulate_views(&frames, &cameras, &opts.sensor, seed, region);
@@ -240,6 +270,92 @@ mod tests {
     use crate::render::raycast::RaycastRenderer;
     use crate::sensor::SensorKind;
 
+    // A cabinet 1.6 m wide seen from the default rig (1.0-2.5 m from its centre): the cameras the draws put
+    // nearer its box than the Kinect can measure are moved out along their lines (and only
+    // those: the rest are where a point-sized object's rig has them), so that no view sees
+    // any of the object nearer than the sensor's minimum depth (from where they were drawn,
+    // some did: those pixels measure nothing).
+    #[test]
+    fn cameras_stay_out_of_the_sensors_near_range() {
+        let (lo, hi) = ([-0.8, -0.4, 0.0], [0.8, 0.4, 1.4]);
+        let centre = [0.0, 0.0, 0.7];
+        let opts = ScanOptions {
+            views: 16,
+            ..Default::default()
+        };
+        let near_m = opts.sensor.min_depth_m / opts.sensor.intrinsics.widest_ray_cos();
+        assert!(
+            (near_m - 0.5 * (1.0f64 + (320.0f64 / 580.0).powi(2) + (240.0f64 / 580.0).powi(2)).sqrt()).abs() < 1e-12
+        );
+        let box_distance = |e: parry3d::na::Vector3<f64>| {
+            (0..3)
+                .map(|k| (lo[k] - e[k]).max(e[k] - hi[k]).max(0.0).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let drawn = rig((centre, centre), &opts, 7);
+        let kept = rig((lo, hi), &opts, 7);
+        let mut moved = 0;
+        for (d, k) in drawn.iter().zip(&kept) {
+            let (de, ke) = (
+                d.world_from_camera.translation.vector,
+                k.world_from_camera.translation.vector,
+            );
+            assert!(
+                box_distance(ke) >= near_m - 1e-9,
+                "{ke:?} is {} m from the box",
+                box_distance(ke)
+            );
+            if box_distance(de) >= near_m {
+                assert_eq!(d.world_from_camera, k.world_from_camera);
+            } else {
+                moved += 1;
+                let (c, dd, kk) = (
+                    parry3d::na::Vector3::from(centre),
+                    de - parry3d::na::Vector3::from(centre),
+                    ke,
+                );
+                let out = kk - c;
+                assert!(out.norm() > dd.norm() && (out.normalize() - dd.normalize()).norm() < 1e-9);
+                assert!(box_distance(ke) < near_m + 1e-6, "moved no farther than needed");
+            }
+        }
+        assert!(moved > 0 && moved < 16, "{moved} of 16 cameras moved");
+
+        let soup = crate::scene::box_soup([1.6, 0.8, 1.4]);
+        let mut scene = PosedScene::default();
+        for t in &soup.triangles {
+            scene.triangles.push(t.map(|i| {
+                let v = soup.vertices[i as usize];
+                [v[0], v[1], v[2] + 0.7]
+            }));
+            scene.part.push(0);
+        }
+        let (slo, shi) = scene.object_bounds();
+        assert!((0..3).all(|k| (slo[k] - lo[k]).abs() < 1e-6 && (shi[k] - hi[k]).abs() < 1e-6));
+        // Clean depth of the object's pixels: the nearest in each view.
+        let mut renderer = Renderer::Raycast(RaycastRenderer);
+        let mut nearest = |cameras: &[Camera]| -> Vec<f32> {
+            let frames = renderer.render(&scene, cameras).unwrap();
+            frames
+                .iter()
+                .map(|f| {
+                    f.depth_m
+                        .iter()
+                        .zip(&f.part)
+                        .filter(|(&d, &p)| d > 0.0 && p == 0)
+                        .map(|(&d, _)| d)
+                        .fold(f32::MAX, f32::min)
+                })
+                .collect()
+        };
+        let min_depth = opts.sensor.min_depth_m as f32;
+        let now = nearest(&kept);
+        assert!(now.iter().all(|&d| d >= min_depth - 1e-4 && d < f32::MAX), "{now:?}");
+        let then = nearest(&drawn);
+        assert!(then.iter().filter(|&&d| d < min_depth).count() > 0, "{then:?}");
+    }
+
     // Projector views are rendered only for a sensor that reads them (the Kinect's shadows);
     // without them, a sensor that does not use them simulates the same frames.
     #[test]
@@ -250,7 +366,7 @@ mod tests {
             views: 3,
             ..Default::default()
         };
-        let cameras = rig([0.0, 0.0, 0.3], &opts, 1);
+        let cameras = rig(([0.0, 0.0, 0.3], [0.0, 0.0, 0.3]), &opts, 1);
         let mut renderer = Renderer::Raycast(RaycastRenderer);
         let kinect = SensorModel::of_kind(SensorKind::Kinect);
         let none = SensorModel::of_kind(SensorKind::None);

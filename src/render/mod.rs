@@ -53,6 +53,13 @@ impl Intrinsics {
             cy: 240.0,
         }
     }
+    /// Cosine of the widest angle between the optical axis and a ray within the image (the
+    /// ray through the farthest corner).
+    pub fn widest_ray_cos(&self) -> f64 {
+        let u = self.cx.max(self.width as f64 - self.cx) / self.fx;
+        let v = self.cy.max(self.height as f64 - self.cy) / self.fy;
+        1.0 / (1.0 + u * u + v * v).sqrt()
+    }
     pub fn pixels(&self) -> usize {
         (self.width * self.height) as usize
     }
@@ -160,8 +167,8 @@ impl PosedScene {
         scene
     }
 
-    /// Centre of the bounding box of everything but the floor.
-    pub fn object_centre(&self) -> [f64; 3] {
+    /// Bounding box (min, max corners) of everything but the floor.
+    pub fn object_bounds(&self) -> ([f64; 3], [f64; 3]) {
         let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
         for (t, &p) in self.triangles.iter().zip(&self.part) {
             if p == FLOOR {
@@ -174,7 +181,7 @@ impl PosedScene {
                 }
             }
         }
-        [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0)
+        (lo, hi)
     }
 
     /// Two triangles covering [-h, h]^2 at height z, normal +z.
