@@ -310,13 +310,11 @@ mod tests {
                 assert_eq!(d.world_from_camera, k.world_from_camera);
             } else {
                 moved += 1;
-                let (c, dd, kk) = (
-                    parry3d::na::Vector3::from(centre),
-                    de - parry3d::na::Vector3::from(centre),
-                    ke,
+                let c = parry3d::na::Vector3::from(centre);
+                let (drawn_out, kept_out) = (de - c, ke - c);
+                assert!(
+                    kept_out.norm() > drawn_out.norm() && (kept_out.normalize() - drawn_out.normalize()).norm() < 1e-9
                 );
-                let out = kk - c;
-                assert!(out.norm() > dd.norm() && (out.normalize() - dd.normalize()).norm() < 1e-9);
                 assert!(box_distance(ke) < near_m + 1e-6, "moved no farther than needed");
             }
         }

@@ -139,7 +139,7 @@ fn keep_first_copies(triangles: &mut Vec<[Point3<f64>; 3]>, triangle_part: &mut 
         let part = triangle_part[start];
         let end = start + triangle_part[start..].iter().take_while(|&&p| p == part).count();
         table.clear();
-        table.reserve(end - start, |_| 0);
+        table.reserve(end - start, |&j| hash(&key(&triangles[j as usize])));
         for i in start..end {
             let k = key(&triangles[i]);
             let h = hash(&k);
@@ -736,8 +736,6 @@ mod tests {
         assert!((head - ones / n as f64).abs() < 0.03, "{head}");
     }
 
-    // A face given twice (both windings, and once more as it was) is one surface: its part's
-    // area counts it once and it gets the points of its area, not three times as many.
     // Against a plain set of (part, sorted corners): which triangles stay and in what order,
     // with repeats in every winding, across parts (kept in each), and among many distinct ones.
     #[test]
@@ -777,6 +775,8 @@ mod tests {
         assert_eq!(got, expected);
     }
 
+    // A face given twice (both windings, and once more as it was) is one surface: its part's
+    // area counts it once and it gets the points of its area, not three times as many.
     #[test]
     fn repeated_faces_are_sampled_as_one_surface() {
         let square = |x0: f64| {
