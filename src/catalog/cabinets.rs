@@ -146,10 +146,10 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         };
     match rng.random_range(0..20u8) {
         // Doors alone.
-        0..=12 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
+        0..=14 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
         // A column of drawers on one side, a door on the other hinged at its outer edge (a
         // drawer base beside a cupboard).
-        13..=14 if x1 - x0 > 0.6 => {
+        15..=16 if x1 - x0 > 0.6 => {
             let cw = (x1 - x0) * rng.random_range(0.35..0.5);
             let left = rng.random_bool(0.5);
             let xs = if left { x0 + cw } else { x1 - cw };
@@ -163,9 +163,9 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
             let [xa, xb] = door;
             doors.push((Opening { x0: xa, x1: xb, z0, z1 }, hinge));
         }
-        13..=14 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
+        15..=16 => door_row(rng, &mut body, &mut doors, [x0, x1], z0, z1),
         // One or two drawers above doors.
-        15..=17 => {
+        17..=18 => {
             let zs = z1 - rng.random_range(0.14..0.22);
             rail(&mut body, zs);
             if x1 - x0 > 0.7 && rng.random_bool(0.5) {
@@ -193,7 +193,8 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
             }
             door_row(rng, &mut body, &mut doors, [x0, x1], z0, zs - t / 2.0);
         }
-        // Drawers alone, stacked.
+        // Drawers alone, stacked (one unit in twenty: with the trays behind doors, the moving
+        // parts stay about 70 % rotating).
         _ => drawer_stack(rng, &mut body, &mut drawers, [x0, x1], z0, z1),
     }
     // A shelf or two behind the doors (part of the body), never through a drawer's tray.
@@ -269,29 +270,46 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         }
         doors = stacked;
     }
-    // Pull-out trays behind a door (corpus 46120): in two of five units whose doors open past
-    // a right angle, behind one side-hinged door at least 30 cm high, below the lowest shelf.
-    // A tray is blocked by its door until the door opens past about 95 degrees; the pose
-    // sampler redraws those poses (about half the draws of such a unit), so behind one door
-    // only: a pose then needs few draws.
+    // Pull-out trays behind doors (corpus 46120): in one unit in four with a side-hinged door
+    // at least 30 cm high below the lowest shelf, behind one such door (two trays stacked
+    // where there is room, one time in two) or, one time in two where there are several,
+    // one tray behind each of two, at the same height, as 46120 has behind its pair of doors.
+    // A tray is blocked by its door until the door opens past about 95 degrees and the pose
+    // sampler redraws those poses, so a tray unit's doors open 125 to 180 degrees. The first
+    // tray stands 5 to 30 % of the way up its door's room (46120's at 27 %).
     let mut trays = Vec::new();
-    if upper >= 2.2 && rng.random_bool(0.4) {
-        let tall: Vec<Opening> = doors
-            .iter()
-            .filter(|(opening, hinge)| *hinge != Hinge::Bottom && opening.z1.min(lowest_shelf) - opening.z0 > 0.3)
-            .map(|(opening, _)| *opening)
-            .collect();
-        if !tall.is_empty() {
-            let opening = tall[rng.random_range(0..tall.len())];
+    let tall: Vec<Opening> = doors
+        .iter()
+        .filter(|(opening, hinge)| *hinge != Hinge::Bottom && opening.z1.min(lowest_shelf) - opening.z0 > 0.3)
+        .map(|(opening, _)| *opening)
+        .collect();
+    let mut upper = upper;
+    if !tall.is_empty() && rng.random_bool(0.25) {
+        if upper < 2.2 {
+            upper = rng.random_range(2.2..3.1);
+        }
+        let first = rng.random_range(0..tall.len());
+        let behind: Vec<Opening> = if tall.len() > 1 && rng.random_bool(0.5) {
+            let second = (first + rng.random_range(1..tall.len())) % tall.len();
+            vec![tall[first], tall[second]]
+        } else {
+            vec![tall[first]]
+        };
+        let budget = 5 - parts(&doors).min(5);
+        let setback = rng.random_range(0.025..0.045);
+        let tray_d = (d / 2.0 - t - GAP - (front + setback)) * rng.random_range(0.8..1.0);
+        let wall_h = rng.random_range(0.04..0.09);
+        let height = rng.random_range(0.05..0.3);
+        for opening in &behind {
             let room = opening.z1.min(lowest_shelf) - opening.z0;
-            let n = if room > 0.55 && rng.random_bool(0.5) { 2 } else { 1 }.min(5 - parts(&doors).min(5));
-            let setback = rng.random_range(0.025..0.045);
-            let tray_d = (d / 2.0 - t - GAP - (front + setback)) * rng.random_range(0.8..1.0);
-            let wall_h = rng.random_range(0.04..0.09);
-            for k in 0..n {
-                let z = opening.z0 + GAP + room * (0.08 + 0.45 * k as f64) * rng.random_range(0.8..1.2);
+            let stacked = behind.len() == 1 && room > 0.55 && rng.random_bool(0.5);
+            for k in 0..if stacked { 2 } else { 1 } {
+                if trays.len() >= budget {
+                    break;
+                }
+                let z = opening.z0 + GAP + room * (height + 0.45 * k as f64);
                 let travel = tray_d * rng.random_range(0.5..0.85);
-                trays.push((opening, front + setback, tray_d, z, wall_h, travel));
+                trays.push((*opening, front + setback, tray_d, z, wall_h, travel));
             }
         }
     }
@@ -373,11 +391,12 @@ mod tests {
 
     // The layouts the corpus's failures call for are built, and no two fronts overlap on the
     // front plane: doors of unequal width side by side, a column of drawers beside a door,
-    // doors stacked on one hinge line (46456), and pull-out trays inside behind a door
-    // (46120), each within its door's opening and clear of the other trays.
+    // doors stacked on one hinge line (46456), and pull-out trays inside behind a door, or
+    // side by side behind two (46120), each within its door's opening and clear of the
+    // other trays.
     #[test]
     fn kitchen_units_include_the_layouts_the_corpus_fails_on() {
-        let (mut unequal, mut beside, mut stacked, mut trays) = (0, 0, 0, 0);
+        let (mut unequal, mut beside, mut stacked, mut trays, mut paired) = (0, 0, 0, 0, 0);
         for i in 0..200u64 {
             let o = kitchen_cabinet(&mut ChaCha8Rng::seed_from_u64(i));
             let parts = fronts(&o);
@@ -413,15 +432,19 @@ mod tests {
                 );
                 for other in &inside[k + 1..] {
                     assert!(
-                        other[2] > tray[3] || tray[2] > other[3],
+                        other[2] > tray[3] || tray[2] > other[3] || other[0] > tray[1] || tray[0] > other[1],
                         "unit {i}: trays {tray:?} and {other:?} meet"
                     );
+                    if other[2] < tray[3] && tray[2] < other[3] {
+                        paired += 1;
+                    }
                 }
             }
         }
         assert!(unequal >= 5, "{unequal} unequal door pairs in 200 units");
         assert!(beside >= 5, "{beside} drawers beside a door in 200 units");
         assert!(stacked >= 5, "{stacked} doors stacked on one hinge line in 200 units");
-        assert!(trays >= 10, "{trays} pull-out trays in 200 units");
+        assert!(trays >= 20, "{trays} pull-out trays in 200 units");
+        assert!(paired >= 5, "{paired} pairs of trays side by side in 200 units");
     }
 }
