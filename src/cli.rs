@@ -342,6 +342,10 @@ pub struct EvalArgs {
     /// the segmentation network's motion branch, or both (the larger summed probability)
     #[arg(long, value_enum, default_value = "both")]
     pub motion: crate::learn::motion::MotionChoice,
+    /// Keep every predicted moving part whole, even where its points lie on two planes at an
+    /// angle (by default such a part is split in two: `learn::seg::planes`)
+    #[arg(long)]
+    pub no_plane_split: bool,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,
@@ -407,6 +411,10 @@ pub struct InferArgs {
     /// network's motion branch, or both (the larger summed probability)
     #[arg(long, value_enum, default_value = "both")]
     pub motion: crate::learn::motion::MotionChoice,
+    /// Keep every predicted moving part whole, even where its points lie on two planes at an
+    /// angle (by default such a part is split in two: `learn::seg::planes`)
+    #[arg(long)]
+    pub no_plane_split: bool,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

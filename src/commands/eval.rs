@@ -628,6 +628,19 @@ fn end_to_end(
             .collect()
     };
 
+    // Moving parts that lie on two planes at an angle split in two (`--no-plane-split`
+    // keeps them whole).
+    let predicted: Vec<Vec<crate::learn::seg::PredictedPart>> = if args.no_plane_split {
+        predicted
+    } else {
+        subs.iter()
+            .zip(predicted)
+            .map(|((sample, _, _), parts)| {
+                crate::learn::seg::split_by_planes(parts, &sample.cloud.points, seg_seed(args.seed, &sample.record))
+            })
+            .collect()
+    };
+
     let mut truth_graphs = Vec::new();
     let mut pred_graphs = Vec::new();
     let mut matchings = Vec::new();

@@ -78,7 +78,10 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
                     &models,
                     &points,
                     args.seed,
-                    args.consensus as usize,
+                    crate::infer::SegmentOptions {
+                        draws: args.consensus as usize,
+                        plane_split: !args.no_plane_split,
+                    },
                     joints,
                     args.motion,
                     &device,

@@ -190,21 +190,30 @@ pub fn bbox_diagonal(points: &[[f32; 3]]) -> f64 {
     (0..3).map(|k| ((hi[k] - lo[k]) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
-/// The whole method and the joints on one cloud (object frame, z up, metres). The
-/// segmentation network sees `draws` seeded draws of the cloud's points, merged by consensus
-/// over points (`learn::seg::consensus`; 1: the one draw); each part's motion type comes from
-/// the networks `motion` names.
+/// How `infer_cloud` segments a cloud.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SegmentOptions {
+    /// Seeded draws of the cloud's points the segmentation network sees, merged by consensus
+    /// over points (`learn::seg::consensus`; 1: the one draw).
+    pub draws: usize,
+    /// Whether moving parts that lie on two planes at an angle are split
+    /// (`learn::seg::split_by_planes`).
+    pub plane_split: bool,
+}
+
+/// The whole method and the joints on one cloud (object frame, z up, metres), segmented as
+/// `segment` says; each part's motion type comes from the networks `motion` names.
 pub fn infer_cloud(
     models: &Models,
     points: &[[f32; 3]],
     seed: u64,
-    draws: usize,
+    segment: SegmentOptions,
     joints: JointEstimator,
     motion: crate::learn::motion::MotionChoice,
     device: &Device,
 ) -> anyhow::Result<Prediction> {
     let n = points.len();
-    let indices: Vec<Vec<usize>> = (0..draws.max(1))
+    let indices: Vec<Vec<usize>> = (0..segment.draws.max(1))
         .map(|k| {
             let seed = if k == 0 {
                 seed
@@ -246,6 +255,12 @@ pub fn infer_cloud(
         merged
     };
     let idx = &indices[0];
+    let seg_parts = if segment.plane_split {
+        let drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
+        crate::learn::seg::split_by_planes(seg_parts, &drawn, seed)
+    } else {
+        seg_parts
+    };
     anyhow::ensure!(
         !seg_parts.is_empty(),
         "the segmentation network found no part in the cloud"

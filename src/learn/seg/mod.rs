@@ -1,7 +1,8 @@
 //! The part segmentation network, one idea a file: `net` (the network and its `Config`),
 //! `features` (host-side neighbourhoods), `data` (samples, draws, the `Dataset`), `loss`,
-//! `train` (options and the loop), `infer` (masks to parts) and `consensus` (parts of several
-//! draws of one cloud merged by agreement over points).
+//! `train` (options and the loop), `infer` (masks to parts), `consensus` (parts of several
+//! draws of one cloud merged by agreement over points) and `planes` (moving parts split where
+//! their points lie on two planes at an angle).
 //!
 //! The part segmentation network (PartNet-style instance segmentation on a PointNet++
 //! backbone, sized for CPU training):
@@ -47,6 +48,7 @@ mod features;
 mod infer;
 mod loss;
 mod net;
+mod planes;
 mod train;
 
 // Each file's items, for its siblings (`use super::*`) and, where public, for the crate.
@@ -56,4 +58,5 @@ use features::*;
 pub use infer::*;
 pub use loss::*;
 pub use net::*;
+pub use planes::*;
 pub use train::*;
