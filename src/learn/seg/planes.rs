@@ -2,18 +2,23 @@
 //! lid or a drawer front is a panel; when the segmentation network gives two of them one mask
 //! (a short door stacked under a tall one on the same hinge, each open its own way; a tray
 //! pulled out behind its open door), the mask's points lie on two planes that meet at the
-//! angle between the parts, and no rigid part does that while being one panel. Each moving
-//! part (motion type not static) whose points a first plane explains only in part (30 to 85 %)
-//! and whose other points a second plane explains (60 %), at least 15 degrees from the first,
-//! each half a flat panel at least about 17 cm wide, becomes two parts: a point on one plane goes to it, a point on neither (a handle) or both
-//! (by the line where they meet) to the side of its nearest point on one only. The body
-//! (static) is never split: it is many planes by nature. Both halves keep the part's
-//! confidence, maskness, score and motion.
+//! angle between the parts, and no rigid panel does that. Each moving part (motion type not
+//! static) whose points a first plane explains only in part (30 to 85 %) and whose other
+//! points a second plane explains (60 %), at least 15 degrees from the first, each half a flat
+//! panel at least about 17 cm wide, becomes two parts: a point on one plane goes to it, a
+//! point on neither (a handle) or both (by the line where they meet) to the side of its
+//! nearest point on one only. The body (static) is never split: it is many planes by nature.
+//! Both halves keep the part's confidence, maskness, score and motion.
+//!
+//! The prior this adds: a moving part is one panel. It holds for doors, lids and trays, not
+//! for a rigid L (a swivel seat with its back), which one snapshot cannot tell from two hinged
+//! panels; `eval` and `infer` take `--no-plane-split` for such objects.
 //!
 //! Planes are fitted by RANSAC over seeded triples of the part's points, so a split is the
 //! same run to run. The tolerance is in metres: a panel's two faces (1.5 to 2.5 cm apart)
 //! count as one plane, and the Kinect's noise at 1 to 2.5 m (a few millimetres) stays inside
-//! it. Measured gain: README, "Real objects: the corpus" (planes split).
+//! it. Measured gains and costs: README, "Real objects: the corpus" ("Trays in more kitchen
+//! units ... split by planes").
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
