@@ -209,7 +209,7 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
     }
     let grip = Grip::random(rng);
     let ft = rng.random_range(0.016..0.022);
-    let upper = if rng.random_bool(0.25) {
+    let mut upper = if rng.random_bool(0.25) {
         rng.random_range(2.2..3.1)
     } else {
         rng.random_range(1.55..1.75)
@@ -283,7 +283,6 @@ pub(super) fn kitchen_cabinet<R: Rng>(rng: &mut R) -> Object {
         .filter(|(opening, hinge)| *hinge != Hinge::Bottom && opening.z1.min(lowest_shelf) - opening.z0 > 0.3)
         .map(|(opening, _)| *opening)
         .collect();
-    let mut upper = upper;
     if !tall.is_empty() && rng.random_bool(0.25) {
         if upper < 2.2 {
             upper = rng.random_range(2.2..3.1);
