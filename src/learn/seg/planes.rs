@@ -262,16 +262,27 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn two_doors_at_an_angle_in_one_mask_become_two_parts() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        // A short door under a tall one on the same hinge line, open 20 and 75 degrees.
-        let mut points = panel(0.5, 0.4, 20f32.to_radians(), 90, &mut rng);
+    /// A short door (0.4 m high, `short` points) under a tall one (1.2 m, `tall` points) on the
+    /// same hinge line, open by the two angles (degrees): the short door's points first.
+    fn stacked_doors(angles_deg: [f32; 2], [short, tall]: [usize; 2], rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+        let mut points = panel(0.5, 0.4, angles_deg[0].to_radians(), short, rng);
         points.extend(
-            panel(0.5, 1.2, 75f32.to_radians(), 210, &mut rng)
+            panel(0.5, 1.2, angles_deg[1].to_radians(), tall, rng)
                 .into_iter()
                 .map(|p| [p[0], p[1], p[2] + 0.42]),
         );
+        points
+    }
+
+    /// One moving part holding every point.
+    fn whole(points: &[[f32; 3]]) -> Vec<PredictedPart> {
+        vec![part((0..points.len() as u32).collect(), 1)]
+    }
+
+    #[test]
+    fn two_doors_at_an_angle_in_one_mask_become_two_parts() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let points = stacked_doors([20.0, 75.0], [90, 210], &mut rng);
         // A static body's points, which are never split, and a second mask of the short door alone.
         let parts = vec![
             part((0..300).collect(), 1),
@@ -308,37 +319,28 @@ mod tests {
         assert_eq!(split[3].points, (0..90).collect::<Vec<_>>(), "one panel is one part");
         // The same seed, the same split.
         assert_eq!(
-            split_by_planes(split_by_planes_input(&points), &points, 0),
-            split_by_planes(split_by_planes_input(&points), &points, 0)
+            split_by_planes(whole(&points), &points, 0),
+            split_by_planes(whole(&points), &points, 0)
         );
-    }
-
-    fn split_by_planes_input(points: &[[f32; 3]]) -> Vec<PredictedPart> {
-        vec![part((0..points.len() as u32).collect(), 1)]
     }
 
     #[test]
     fn doors_that_open_alike_and_parts_off_any_plane_stay_whole() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         // Two doors open within 10 degrees of each other: one plane for the test's purposes.
-        let mut points = panel(0.5, 0.4, 40f32.to_radians(), 100, &mut rng);
-        points.extend(
-            panel(0.5, 1.2, 48f32.to_radians(), 200, &mut rng)
-                .into_iter()
-                .map(|p| [p[0], p[1], p[2] + 0.42]),
-        );
-        assert_eq!(split_by_planes(split_by_planes_input(&points), &points, 0).len(), 1);
+        let points = stacked_doors([40.0, 48.0], [100, 200], &mut rng);
+        assert_eq!(split_by_planes(whole(&points), &points, 0).len(), 1);
         // A blob (a knob, a handle): no plane holds 30 % of it.
         let blob: Vec<[f32; 3]> = (0..200)
             .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.2f32..0.2)))
             .collect();
-        assert_eq!(split_by_planes(split_by_planes_input(&blob), &blob, 0).len(), 1);
+        assert_eq!(split_by_planes(whole(&blob), &blob, 0).len(), 1);
         // What a half must be: a door is a panel; a lever 4 cm wide and the blob are not.
         assert!(is_panel(&panel(0.4, 0.6, 0.3, 200, &mut rng)));
         assert!(!is_panel(&panel(0.3, 0.04, 0.3, 200, &mut rng)));
         assert!(!is_panel(&blob));
         // Too few points to split.
         let few = panel(0.5, 0.5, 0.0, 20, &mut rng);
-        assert_eq!(split_by_planes(split_by_planes_input(&few), &few, 0).len(), 1);
+        assert_eq!(split_by_planes(whole(&few), &few, 0).len(), 1);
     }
 }
