@@ -7,8 +7,12 @@
 //! points a second plane explains (60 %), at least 15 degrees from the first, each half a flat
 //! panel at least about 17 cm wide, becomes two parts: a point on one plane goes to it, a
 //! point on neither (a handle) or both (by the line where they meet) to the side of its
-//! nearest point on one only. The body (static) is never split: it is many planes by nature.
-//! Both halves keep the part's confidence, maskness, score and motion.
+//! nearest point on one only. Below 45 degrees the halves must also meet at an edge, each on
+//! one side of the line where the planes cross (a hinge, a fold): a door whose faces lie
+//! about twice the tolerance apart is otherwise held mostly by a plane through its middle
+//! and the rest by one a shallow angle off it, each half reaching across the door. The body
+//! (static) is never split: it is many planes by nature. Both halves keep the part's
+//! confidence, maskness, score and motion.
 //!
 //! The prior this adds: a moving part is one panel. It holds for doors, lids and trays, not
 //! for a rigid L (a swivel seat with its back), which one snapshot cannot tell from two hinged
@@ -34,6 +38,14 @@ pub const MIN_PLANE_ANGLE_DEG: f32 = 15.0;
 /// corpus's faucets, buckets and carts it kept the split from losing parts it had found
 /// (README).
 pub const MIN_PANEL_SPREAD_M: f32 = 0.05;
+/// Below this angle between the planes (degrees), a split must also cut where the halves meet
+/// at an edge (`crossing_share`): a panel whose two faces lie about twice the tolerance apart
+/// (a microwave's or a safe's 3.5 to 4 cm door) is otherwise held mostly by one plane through
+/// its middle, and the rest by another a shallow angle off it. On the 13-category catalog
+/// that cut found doors and seats in two (README).
+pub const SHALLOW_ANGLE_DEG: f32 = 45.0;
+/// The most `crossing_share` a split at a shallow angle may have.
+const MAX_CROSSING_SHARE: f32 = 0.25;
 /// The share of a part's points its first plane must leave out (at least) and hold (at
 /// least) for the part to be tried: a plain panel is left alone, and so is a part that no
 /// plane explains (a handle, a knob, a box).
@@ -162,7 +174,41 @@ fn two_planes(points: &[[f32; 3]], rng: &mut ChaCha8Rng) -> Option<Vec<bool>> {
             .map(|(&p, _)| p)
             .collect()
     };
+    if cos > SHALLOW_ANGLE_DEG.to_radians().cos() && crossing_share(&first, &second, points, &side) > MAX_CROSSING_SHARE
+    {
+        return None;
+    }
     (is_panel(&half(false)) && is_panel(&half(true))).then_some(side)
+}
+
+/// The larger share, over the two halves (`side`: on `second`), of a half's points that lie on
+/// the smaller side of the line where the planes cross, measured in the half's own plane. Two
+/// panels a hinge or a fold joins meet at an edge, each on one side of the line (0); a panel
+/// cut across, each half reaching both sides of the line, gives up to 0.5.
+fn crossing_share(first: &Plane, second: &Plane, points: &[[f32; 3]], side: &[bool]) -> f32 {
+    use parry3d::na::{Matrix3, Vector3};
+    let v = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
+    let (n1, n2) = (v(first.normal), v(second.normal));
+    let along = n1.cross(&n2).normalize();
+    // A point on both planes (the one nearest the origin along the line).
+    let rows = Matrix3::from_rows(&[n1.transpose(), n2.transpose(), along.transpose()]);
+    let Some(on_line) = rows
+        .lu()
+        .solve(&Vector3::new(n1.dot(&v(first.origin)), n2.dot(&v(second.origin)), 0.0))
+    else {
+        return 0.0;
+    };
+    let share = |b: bool, normal: Vector3<f64>| {
+        let across = normal.cross(&along);
+        let (mut above, mut below) = (0usize, 0usize);
+        for (p, _) in points.iter().zip(side).filter(|&(_, &s)| s == b) {
+            let t = (v(*p) - on_line).dot(&across);
+            above += usize::from(t > 0.0);
+            below += usize::from(t < 0.0);
+        }
+        above.min(below) as f32 / (above + below).max(1) as f32
+    };
+    share(false, n1).max(share(true, n2))
 }
 
 /// Whether `points` are a panel: spread (standard deviation) across their second principal
@@ -317,6 +363,9 @@ mod tests {
         assert_eq!((split[0].score, split[1].score, split[1].motion), (0.72, 0.72, 1));
         assert_eq!(split[2].points.len(), 300, "a static part is never split");
         assert_eq!(split[3].points, (0..90).collect::<Vec<_>>(), "one panel is one part");
+        // At a shallow angle (25 degrees) hinged doors still come apart: they meet at an edge.
+        let shallow = stacked_doors([30.0, 55.0], [90, 210], &mut rng);
+        assert_eq!(split_by_planes(whole(&shallow), &shallow, 0).len(), 2);
         // The same seed, the same split.
         assert_eq!(
             split_by_planes(whole(&points), &points, 0),
@@ -342,5 +391,38 @@ mod tests {
         // Too few points to split.
         let few = panel(0.5, 0.5, 0.0, 20, &mut rng);
         assert_eq!(split_by_planes(whole(&few), &few, 0).len(), 1);
+    }
+
+    /// A closed door `w` x `h` x `t` (metres): points on its two faces and four edges, seeded.
+    fn slab(w: f32, h: f32, t: f32, n: usize, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|k| {
+                let (u, z, d) = (
+                    rng.random_range(0.0..w),
+                    rng.random_range(0.0..h),
+                    rng.random_range(0.0..t),
+                );
+                match k % 20 {
+                    1 => [0.0, z, d],
+                    11 => [w, z, d],
+                    3 => [u, 0.0, d],
+                    13 => [u, h, d],
+                    k if k % 2 == 0 => [u, z, 0.0],
+                    _ => [u, z, t],
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_thick_door_cut_across_its_diagonals_stays_whole() {
+        let split = (0..40)
+            .filter(|&seed| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let door = slab(0.3, 0.3, 0.037, 120, &mut rng);
+                split_by_planes(whole(&door), &door, seed).len() > 1
+            })
+            .collect::<Vec<_>>();
+        assert!(split.is_empty(), "split with seeds {split:?}");
     }
 }
