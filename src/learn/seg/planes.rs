@@ -40,7 +40,7 @@ pub const MIN_PLANE_ANGLE_DEG: f32 = 15.0;
 pub const MIN_PANEL_SPREAD_M: f32 = 0.05;
 /// Below this angle between the planes (degrees), a split must also cut where the halves meet
 /// at an edge (`crossing_share`): a panel whose two faces lie about twice the tolerance apart
-/// (a microwave's or a safe's 3.5 to 4 cm door) is otherwise held mostly by one plane through
+/// (a microwave's or a safe's 3.3 to 4 cm door) is otherwise held mostly by one plane through
 /// its middle, and the rest by another a shallow angle off it. On the 13-category catalog
 /// that cut found doors and seats in two (README).
 pub const SHALLOW_ANGLE_DEG: f32 = 45.0;
