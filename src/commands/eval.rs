@@ -482,6 +482,7 @@ fn dump_line(
             "motion": p.motion,
             "gnn_motion_p": p.motion_p,
             "root": p.root,
+            "root_p": p.root_p,
             "parent": p.tree.parent,
             "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),
         },
@@ -727,13 +728,15 @@ fn end_to_end(
         device,
     );
     let mut predictions = predict(net, &pred_examples, gnn.latent, 32, device);
-    // Each predicted graph's motion types from the networks `--motion` names.
-    for (p, (parts, node_parts)) in predictions
+    // Each predicted graph's motion types, and its root from them, from the networks
+    // `--motion` names.
+    for ((p, e), (parts, node_parts)) in predictions
         .iter_mut()
+        .zip(&pred_examples)
         .zip(predicted.iter().zip(&node_parts).filter(|(parts, _)| !parts.is_empty()))
     {
         let seg_p: Vec<[f32; 4]> = parts.iter().map(|part| part.motion_p).collect();
-        crate::learn::motion::fuse_nodes(args.motion, &mut p.motion, &p.motion_p, &seg_p, node_parts);
+        crate::learn::motion::fuse_prediction(args.motion, p, &e.edges, &seg_p, node_parts);
     }
     let mut next = 0;
     for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples
@@ -804,6 +807,7 @@ fn end_to_end(
                     "motion": p.motion,
                     "gnn_motion_p": p.motion_p,
                     "root": p.root,
+                    "root_p": p.root_p,
                     "parent": p.tree.parent,
                     "edges": e.edges.iter().zip(p.p_exist.iter().zip(&p.p_a_parent)).map(|(&(a, b), (&pe, &pd))| serde_json::json!({ "a": a, "b": b, "p_exist": pe, "p_a_parent": pd })).collect::<Vec<_>>(),
                 },

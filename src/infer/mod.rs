@@ -297,8 +297,8 @@ pub fn infer_cloud(
     let mut p = crate::learn::gnn_train::predict(&models.net, &examples, models.gnn.latent, 1, device).remove(0);
     let seg_p: Vec<[f32; 4]> = seg_parts.iter().map(|part| part.motion_p).collect();
     let part_of_node: Vec<usize> = summaries.iter().map(|s| s.0).collect();
-    crate::learn::motion::fuse_nodes(motion, &mut p.motion, &p.motion_p, &seg_p, &part_of_node);
     let e = &examples[0];
+    crate::learn::motion::fuse_prediction(motion, &mut p, &e.edges, &seg_p, &part_of_node);
     let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
     for (q, &l) in points.iter().zip(&labels) {
         members[l as usize].push(*q);

@@ -424,7 +424,8 @@ pub fn predict(
             let logits = |i: usize| &motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES];
             let motion_n: Vec<u8> = (0..n).map(|i| argmax(logits(i)) as u8).collect();
             let motion_p: Vec<[f32; 4]> = (0..n).map(|i| crate::learn::motion::softmax4(logits(i))).collect();
-            let root_n = argmax(&p_root[node0..node0 + n]);
+            let root_p = p_root[node0..node0 + n].to_vec();
+            let root_n = root_node(&root_p, &motion_p);
             let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
             let p_a_parent: Vec<f64> = dir[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
             let weighted: Vec<(usize, usize, f64)> =
@@ -434,6 +435,7 @@ pub fn predict(
                 motion: motion_n,
                 motion_p,
                 root: root_n,
+                root_p,
                 p_exist,
                 p_a_parent,
                 tree,
@@ -443,6 +445,21 @@ pub fn predict(
         }
     }
     out
+}
+
+/// The root of a predicted graph: the node with the largest product of the root head's
+/// probability and the motion head's probability that the part is static.
+///
+/// The root is the one part that does not move: parts are links grouped over fixed joints,
+/// so every other part hangs from a moving joint (in the catalog and in PartNet-Mobility
+/// alike, every graph has exactly one static part and it is the root). The two heads are
+/// trained apart, and the root head alone took a swivel chair's seat for its root where the
+/// motion head called the base static and the seat moving (README, "Training and
+/// evaluation"). Ties go to the first node; probabilities are floored at 1e-30 so that
+/// two tiny ones still order.
+pub fn root_node(root_p: &[f32], motion_p: &[[f32; 4]]) -> usize {
+    let score = |i: usize| (root_p[i].max(1e-30) as f64).ln() + (motion_p[i][0].max(1e-30) as f64).ln();
+    (0..root_p.len()).fold(0, |best, i| if score(i) > score(best) { i } else { best })
 }
 
 /// Index of the largest value (the first of equals).
@@ -504,7 +521,10 @@ mod tests {
             edges,
             edge_in_tree,
             edge_first_is_parent,
-            motion: (0..nodes).map(|_| rng.random_range(0..4u8)).collect(),
+            // As in every object: the root is the one static part.
+            motion: (0..nodes)
+                .map(|n| if n == root { 0 } else { rng.random_range(1..4u8) })
+                .collect(),
             tree,
         }
     }
@@ -630,6 +650,23 @@ mod tests {
             );
             assert_eq!(p.motion, e.motion);
         }
+    }
+
+    // The root head's favourite loses to a node that it rates lower when the motion head
+    // calls that node static and the favourite moving; ties and underflow keep an order.
+    #[test]
+    fn the_root_is_the_likeliest_static_node() {
+        let moving = [0.01, 0.9, 0.05, 0.04];
+        let fixed = [0.95, 0.02, 0.02, 0.01];
+        assert_eq!(root_node(&[0.7, 0.3], &[moving, fixed]), 1);
+        assert_eq!(root_node(&[0.7, 0.3], &[fixed, fixed]), 0);
+        // Both heads agree: nothing changes.
+        assert_eq!(root_node(&[0.2, 0.8], &[moving, fixed]), 1);
+        // A root head that is all but certain still wins over a weak static call.
+        assert_eq!(root_node(&[0.999, 0.001], &[[0.4, 0.6, 0.0, 0.0], fixed]), 0);
+        // Probabilities that underflow f32 are floored, not NaN: the first node wins ties.
+        assert_eq!(root_node(&[0.0, 0.0, 1.0], &[[0.0; 4], [0.0; 4], [0.0; 4]]), 2);
+        assert_eq!(root_node(&[0.0, 0.0], &[[0.0; 4], [0.0; 4]]), 0);
     }
 
     // Same data and seed, same training: the initialisation is seeded and batches are drawn

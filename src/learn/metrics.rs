@@ -135,9 +135,12 @@ pub struct GraphTruth {
 pub struct GraphPrediction {
     pub motion: Vec<u8>,
     /// Per node: the motion head's class probabilities (softmax); `motion` is their argmax
-    /// unless `learn::motion::fuse_nodes` has weighed the segmentation branch in.
+    /// unless `learn::motion::fuse_prediction` has weighed the segmentation branch in.
     pub motion_p: Vec<[f32; 4]>,
     pub root: usize,
+    /// Per node: the root head's probability (softmax over the graph's nodes); `root` weighs
+    /// it with `motion_p`'s static class (`gnn_train::root_node`).
+    pub root_p: Vec<f32>,
     /// Per candidate edge: probability that it is a tree edge, and that `a` is the parent.
     pub p_exist: Vec<f64>,
     pub p_a_parent: Vec<f64>,
@@ -341,7 +344,8 @@ mod tests {
         let pred = GraphPrediction {
             motion: vec![0, 1, 1], // node 2 wrong: 1 of 3
             motion_p: Vec::new(),
-            root: 0,                         // right
+            root: 0, // right
+            root_p: Vec::new(),
             p_exist: vec![0.9, 0.4, 0.6],    // (1,2) missed, (0,2) invented: 2 of 3
             p_a_parent: vec![0.8, 0.3, 0.5], // (0,1): 0 parent, right; (1,2): 2 parent, wrong
             tree: tree(0, &[None, Some(0), Some(0)]),
@@ -371,6 +375,7 @@ mod tests {
             motion: vec![1, 3, 0], // x -> truth 1 (motion 1): right; y -> truth 0 (0): wrong
             motion_p: Vec::new(),
             root: 1, // y, matched to the truth root
+            root_p: Vec::new(),
             p_exist: vec![0.7, 0.9],
             p_a_parent: vec![0.8, 0.5], // (x, y): says x is the parent; truth: y
             tree: tree(1, &[Some(1), None, Some(0)]),

@@ -16,6 +16,10 @@
 /// README's motion sources table.
 pub const SEG_WEIGHT: f32 = 0.7;
 
+use super::gnn_train::root_node;
+use super::hierarchy::mst_hierarchy;
+use super::metrics::GraphPrediction;
+
 /// Which network gives a predicted part its motion type (`eval`, `infer`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum MotionChoice {
@@ -47,31 +51,52 @@ pub fn softmax4(logits: &[f32]) -> [f32; 4] {
     e.map(|x| x / sum)
 }
 
+/// The class probabilities `choice` decides from, for a part whose graph-network
+/// probabilities are `gnn` and segmentation-branch probabilities `seg`.
+pub fn weighed(choice: MotionChoice, gnn: &[f32; 4], seg: &[f32; 4]) -> [f32; 4] {
+    match choice {
+        MotionChoice::Gnn => *gnn,
+        MotionChoice::Seg => *seg,
+        MotionChoice::Both => [0, 1, 2, 3].map(|c| (1.0 - SEG_WEIGHT) * gnn[c] + SEG_WEIGHT * seg[c]),
+    }
+}
+
 /// The motion type (0 static, 1 rotating, 2 translating, 3 both) of a part whose graph-network
 /// probabilities are `gnn` and segmentation-branch probabilities `seg`; ties go to the lower
 /// class.
 pub fn fuse(choice: MotionChoice, gnn: &[f32; 4], seg: &[f32; 4]) -> u8 {
-    let score: [f32; 4] = match choice {
-        MotionChoice::Gnn => *gnn,
-        MotionChoice::Seg => *seg,
-        MotionChoice::Both => [0, 1, 2, 3].map(|c| (1.0 - SEG_WEIGHT) * gnn[c] + SEG_WEIGHT * seg[c]),
-    };
+    let score = weighed(choice, gnn, seg);
     (0..4)
         .max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
         .unwrap_or(0) as u8
 }
 
-/// Sets `motion[k]` of every node from the graph network's `gnn_p[k]` and the
-/// segmentation branch's probabilities of the node's part, `seg_p[part_of_node[k]]`.
-pub fn fuse_nodes(
+/// Weighs the segmentation branch into a graph-network prediction over predicted parts: every
+/// node's motion type from its own `p.motion_p` and its part's `seg_p[part_of_node[k]]`, and
+/// the root picked again from the same weighed probabilities (the likeliest static part,
+/// `gnn_train::root_node`), the tree hung from it over the same edge probabilities.
+/// `edges` are the candidate edges `p.p_exist` belongs to.
+pub fn fuse_prediction(
     choice: MotionChoice,
-    motion: &mut [u8],
-    gnn_p: &[[f32; 4]],
+    p: &mut GraphPrediction,
+    edges: &[(usize, usize)],
     seg_p: &[[f32; 4]],
     part_of_node: &[usize],
 ) {
-    for (k, m) in motion.iter_mut().enumerate() {
-        *m = fuse(choice, &gnn_p[k], &seg_p[part_of_node[k]]);
+    let weighed: Vec<[f32; 4]> = p
+        .motion_p
+        .iter()
+        .zip(part_of_node)
+        .map(|(gnn, &part)| weighed(choice, gnn, &seg_p[part]))
+        .collect();
+    for (k, m) in p.motion.iter_mut().enumerate() {
+        *m = fuse(choice, &p.motion_p[k], &seg_p[part_of_node[k]]);
+    }
+    let root = root_node(&p.root_p, &weighed);
+    if root != p.root {
+        let weighted: Vec<(usize, usize, f64)> = edges.iter().zip(&p.p_exist).map(|(&(a, b), &q)| (a, b, q)).collect();
+        p.tree = mst_hierarchy(p.motion.len(), root, &weighted);
+        p.root = root;
     }
 }
 
@@ -115,14 +140,79 @@ mod tests {
             fuse(MotionChoice::Both, &[0.5, 0.5, 0.0, 0.0], &[0.5, 0.5, 0.0, 0.0]),
             0
         );
-        let mut motion = vec![9, 9];
-        fuse_nodes(
+    }
+
+    fn prediction(
+        motion_p: Vec<[f32; 4]>,
+        root_p: Vec<f32>,
+        p_exist: Vec<f64>,
+        edges: &[(usize, usize)],
+    ) -> GraphPrediction {
+        let n = motion_p.len();
+        let root = root_node(&root_p, &motion_p);
+        let weighted: Vec<(usize, usize, f64)> = edges.iter().zip(&p_exist).map(|(&(a, b), &q)| (a, b, q)).collect();
+        GraphPrediction {
+            motion: vec![9; n],
+            motion_p,
+            root,
+            root_p,
+            p_a_parent: vec![0.5; p_exist.len()],
+            p_exist,
+            tree: mst_hierarchy(n, root, &weighted),
+        }
+    }
+
+    #[test]
+    fn each_node_reads_its_own_part_and_the_root_follows_the_weighed_types() {
+        let edges = [(0, 1)];
+        let mut p = prediction(
+            vec![[0.0, 0.6, 0.4, 0.0], [1.0, 0.0, 0.0, 0.0]],
+            vec![0.5, 0.5],
+            vec![0.9],
+            &edges,
+        );
+        assert_eq!((p.root, p.tree.parent.clone()), (1, vec![Some(1), None]));
+        fuse_prediction(
             MotionChoice::Both,
-            &mut motion,
-            &[gnn, [1.0, 0.0, 0.0, 0.0]],
-            &[[0.0; 4], seg, [0.0; 4]],
+            &mut p,
+            &edges,
+            &[[0.0; 4], [0.0, 0.1, 0.9, 0.0], [0.0; 4]],
             &[1, 2],
         );
-        assert_eq!(motion, vec![2, 0], "node k reads its own part's branch");
+        assert_eq!(p.motion, vec![2, 0], "node k reads its own part's branch");
+        assert_eq!(p.root, 1, "still the static one");
+        // The branch says node 1 moves and node 0 is static: the root and the tree turn.
+        let mut p = prediction(
+            vec![[0.4, 0.6, 0.0, 0.0], [0.6, 0.4, 0.0, 0.0]],
+            vec![0.5, 0.5],
+            vec![0.9],
+            &edges,
+        );
+        assert_eq!(p.root, 1);
+        fuse_prediction(
+            MotionChoice::Seg,
+            &mut p,
+            &edges,
+            &[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]],
+            &[0, 1],
+        );
+        assert_eq!((p.motion.clone(), p.root), (vec![0, 1], 0));
+        assert_eq!(p.tree.parent, vec![None, Some(0)]);
+        assert!(p.tree.is_valid());
+        // The graph network alone: the root it picked stays.
+        let mut p = prediction(
+            vec![[0.4, 0.6, 0.0, 0.0], [0.6, 0.4, 0.0, 0.0]],
+            vec![0.5, 0.5],
+            vec![0.9],
+            &edges,
+        );
+        fuse_prediction(
+            MotionChoice::Gnn,
+            &mut p,
+            &edges,
+            &[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]],
+            &[0, 1],
+        );
+        assert_eq!((p.motion.clone(), p.root), (vec![1, 0], 1));
     }
 }
