@@ -394,7 +394,7 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
 }
 
 /// Predictions for `examples` (any device; `net` without autodiff for speed), `batch` graphs
-/// at a time: argmax motion, argmax root, sigmoid edge probabilities, MST tree from the root.
+/// at a time: argmax motion, the root (`root_node`), sigmoid edge probabilities, MST tree from the root.
 pub fn predict(
     net: &KinematicGnn,
     examples: &[GnnExample],
