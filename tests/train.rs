@@ -233,6 +233,16 @@ fn train_all_stages_then_eval_prints_the_tables() {
             .collect();
         assert!(left.is_empty(), "{stage}: {left:?} left behind");
     }
+    // The graph network is an ensemble of three, each member from its own seed, recorded.
+    for member in ["member-1", "member-2"] {
+        assert!(run.join("gnn").join(member).join("model.bpk").is_file(), "gnn {member}");
+        assert!(
+            stderr(&out).contains(&format!("gnn/{member} epoch 0:")),
+            "{}",
+            stderr(&out)
+        );
+    }
+    assert_eq!(read_json(&run.join("config.json"))["gnn"]["train"]["members"], 3);
     let eval = |extra: &[&str]| {
         let mut args = vec!["eval", "--run", run.to_str().unwrap(), "--data", data.to_str().unwrap()];
         args.extend_from_slice(extra);

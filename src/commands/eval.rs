@@ -519,7 +519,7 @@ pub fn format_segmentation(rows: &BTreeMap<String, SegmentationRow>, data_type: 
 struct GraphNet<'a> {
     encoder: &'a crate::learn::ae::PointNetEncoder,
     ae: &'a crate::learn::ae::AeConfig,
-    net: &'a crate::learn::gnn::KinematicGnn,
+    net: &'a [crate::learn::gnn::KinematicGnn],
     gnn: &'a crate::learn::gnn::GnnConfig,
     joints: crate::infer::learned_joint::JointEstimator<'a>,
 }

@@ -28,7 +28,7 @@ use crate::learn::ae::PointNetEncoder;
 use crate::learn::ae::{load_encoder, train_ae, AeConfig};
 use crate::learn::data::{DiskDataset, DiskWriter};
 use crate::learn::gnn_train::GnnExample;
-use crate::learn::gnn_train::{encode, train_gnn};
+use crate::learn::gnn_train::{encode, member_stage, train_gnn};
 use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
 use crate::learn::sources::Sources;
 use crate::learn::train_config::TrainConfig;
@@ -334,10 +334,34 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         ..resolved.gnn.model.clone()
     };
     let opts = &resolved.gnn.train;
-    if already_trained(args, "gnn", &config, opts.epochs)? {
+    anyhow::ensure!(
+        opts.members >= 1,
+        "`gnn.train.members` is 0: an ensemble needs one network or more"
+    );
+    let stages: Vec<String> = (0..opts.members).map(member_stage).collect();
+    let mut done = true;
+    for stage in &stages {
+        done &= crate::learn::checkpoint::Checkpoint::completed(&args.out, stage, &config, opts.epochs)?;
+    }
+    if done && already_trained(args, "gnn", &config, opts.epochs)? {
         return Ok(());
     }
-    start_from(args, "gnn", &config)?;
+    if let Some(from) = &args.init_from {
+        for stage in &stages {
+            // A member the other run lacks (a one-network run) starts from its first network.
+            let from_stage = if from.join(stage).join("state.json").exists() {
+                stage
+            } else {
+                "gnn"
+            };
+            if crate::learn::checkpoint::Checkpoint::start_from_stage(&args.out, stage, from, from_stage, &config)? {
+                eprintln!(
+                    "khfarm: {stage} starts from the trained weights of {}",
+                    from.join(from_stage).display()
+                );
+            }
+        }
+    }
     let clock = std::time::Instant::now();
     let (examples, nodes, largest_diagonal_m) = graph_dataset(
         args,
@@ -379,20 +403,31 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
             (true, _) => ", augmented (layout only)".into(),
         }
     );
-    let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
-    train_gnn(
-        &examples,
-        &config,
-        opts,
-        &args.out,
-        &device,
-        |e, s, l| bar.step(e, s, l),
-        |log| {
-            let [m, r, e, d] = log.parts;
-            bar.line(format!("khfarm: gnn epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.epoch, log.loss, log.graphs_per_s))
-        },
-    )?;
-    bar.finish();
+    for member in 0..opts.members {
+        if opts.members > 1 {
+            eprintln!(
+                "khfarm: ensemble member {} of {} (seed {})",
+                member + 1,
+                opts.members,
+                opts.seed + member as u64
+            );
+        }
+        let bar = StageBar::new("gnn", examples.len(), opts.batch, opts.epochs);
+        train_gnn(
+            &examples,
+            &config,
+            opts,
+            member,
+            &args.out,
+            &device,
+            |e, s, l| bar.step(e, s, l),
+            |log| {
+                let [m, r, e, d] = log.parts;
+                bar.line(format!("khfarm: {} epoch {}: loss {:.4} (motion {m:.4}, root {r:.4}, exist {e:.4}, direction {d:.4}; {:.0} graphs/s)", log.stage, log.epoch, log.loss, log.graphs_per_s))
+            },
+        )?;
+        bar.finish();
+    }
     Ok(())
 }
 

@@ -41,7 +41,8 @@ pub const GRAPH_THRESHOLD_REL: f64 = 0.05;
 pub struct Models {
     pub encoder: crate::learn::ae::PointNetEncoder,
     pub ae: crate::learn::ae::AeConfig,
-    pub net: crate::learn::gnn::KinematicGnn,
+    /// The graph network's ensemble members (`gnn_train::load_gnn`).
+    pub net: Vec<crate::learn::gnn::KinematicGnn>,
     pub gnn: crate::learn::gnn::GnnConfig,
     pub seg: crate::learn::seg::SegNet,
     pub seg_config: crate::learn::seg::SegConfig,

@@ -78,10 +78,24 @@ impl Checkpoint {
         from_run: &Path,
         config: &C,
     ) -> Result<bool, StartFromError> {
+        Self::start_from_stage(run_dir, stage, from_run, stage, config)
+    }
+
+    /// `start_from` with the weights of another stage folder of `from_run` (`from_stage`):
+    /// a graph-network ensemble member that the other run does not have starts from its
+    /// first network.
+    pub fn start_from_stage<C: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(
+        run_dir: &Path,
+        stage: &str,
+        from_run: &Path,
+        from_stage: &str,
+        config: &C,
+    ) -> Result<bool, StartFromError> {
         let dir = run_dir.join(stage);
         if dir.join("state.json").exists() {
             return Ok(false);
         }
+        let stage = from_stage;
         let from = from_run.join(stage);
         let mismatch = |reason: String| StartFromError {
             from: from.display().to_string(),

@@ -305,6 +305,23 @@ pub struct GnnTrainOptions {
     /// Seed of batches and augmentation. Default: 0.
     #[config(default = 0)]
     pub seed: u64,
+    /// Networks trained (member k from seed + k: its own initialisation, batches and
+    /// augmentation, over the same encoded graphs) whose probabilities `predict` averages.
+    /// Default: 3 (README, "Training and evaluation": one seed of the three-category catalog
+    /// took five test chairs' seats for their roots, Tree F1 91.55 against 99.43-99.50 for the
+    /// other two; the three together gain on every head).
+    #[config(default = 3)]
+    pub members: usize,
+}
+
+/// The run folder's stage of ensemble member `k`: `gnn` for the first (as a one-network run
+/// has it), `gnn/member-K` for the others.
+pub fn member_stage(k: usize) -> String {
+    if k == 0 {
+        "gnn".to_string()
+    } else {
+        format!("gnn/member-{k}")
+    }
 }
 
 impl Default for GnnTrainOptions {
@@ -324,13 +341,16 @@ pub struct GnnEpochLog {
     pub graphs_per_s: f64,
 }
 
-/// Trains (or resumes) the graph network in `run_dir/gnn/` on `examples` (any burn
-/// `Dataset`, e.g. a `DiskDataset` streamed from disk); one `GnnEpochLog` per epoch to
+/// Trains (or resumes) ensemble member `member` of the graph network in
+/// `run_dir/<member_stage(member)>/` on `examples` (any burn `Dataset`, e.g. a `DiskDataset`
+/// streamed from disk), from seed `opts.seed + member`; one `GnnEpochLog` per epoch to
 /// `run_dir/metrics.jsonl`.
+#[allow(clippy::too_many_arguments)]
 pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
     examples: &impl Dataset<GnnExample, E>,
     config: &GnnConfig,
     opts: &GnnTrainOptions,
+    member: usize,
     run_dir: &std::path::Path,
     device: &Device,
     mut on_step: impl FnMut(usize, usize, f64),
@@ -341,7 +361,12 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
         !examples.is_empty(),
         "no training graphs: the dataset's train split has no sample with parts"
     );
-    let checkpoint = Checkpoint::create(run_dir, "gnn")?;
+    let stage = member_stage(member);
+    let checkpoint = Checkpoint::create(run_dir, &stage)?;
+    let opts = &GnnTrainOptions {
+        seed: opts.seed + member as u64,
+        ..opts.clone()
+    };
     let device = device.clone().autodiff();
     let net = seeded(&device, derive_seed(opts.seed, &[0x676e6e]), || {
         KinematicGnn::new(config, &device)
@@ -378,7 +403,7 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
         let secs = clock.elapsed().as_secs_f64();
         let n = steps.max(1) as f64;
         let log = GnnEpochLog {
-            stage: "gnn".into(),
+            stage: stage.clone(),
             epoch,
             loss: sum / n,
             parts: part_sums.map(|s| s / n),
@@ -393,37 +418,66 @@ pub fn train_gnn<E: std::error::Error + Send + Sync + 'static>(
     Ok(logs)
 }
 
-/// Predictions for `examples` (any device; `net` without autodiff for speed), `batch` graphs
-/// at a time: argmax motion, the root (`root_node`), sigmoid edge probabilities, MST tree from the root.
+/// Predictions for `examples` (any device; `nets` without autodiff for speed) from an
+/// ensemble (one network or more, `load_gnn`), `batch` graphs at a time: every head's
+/// probabilities averaged over the members (motion softmax, root softmax over each graph's
+/// nodes, sigmoid edge probabilities), then argmax motion, the root (`root_node`) and the MST
+/// tree from it. One member gives that network's own predictions.
 pub fn predict(
-    net: &KinematicGnn,
+    nets: &[KinematicGnn],
     examples: &[GnnExample],
     latent: usize,
     batch: usize,
     device: &Device,
 ) -> Vec<GraphPrediction> {
+    assert!(!nets.is_empty(), "an ensemble of no graph network");
     let mut out = Vec::with_capacity(examples.len());
     for chunk in examples.chunks(batch.max(1)) {
         let picked: Vec<&GnnExample> = chunk.iter().collect();
         let b = make_batch(&picked, latent, device);
-        let o = net.forward(b.latents.clone(), b.geometry.clone(), &b.graph);
-        let motion: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
-        let root: Vec<f32> = o.root.into_data().try_to_vec().expect("f32");
-        let (exist, dir): (Vec<f32>, Vec<f32>) = if b.graph.edges.is_empty() {
-            (Vec::new(), Vec::new())
-        } else {
-            (
-                sigmoid(o.exist).into_data().try_to_vec().expect("f32"),
-                sigmoid(o.direction).into_data().try_to_vec().expect("f32"),
-            )
-        };
-        let p_root = root_probabilities(&root, &b.graph);
+        let (mut motion_p, mut p_root, mut exist, mut dir) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for net in nets {
+            let o = net.forward(b.latents.clone(), b.geometry.clone(), &b.graph);
+            let logits: Vec<f32> = o.motion.into_data().try_to_vec().expect("f32");
+            let root: Vec<f32> = o.root.into_data().try_to_vec().expect("f32");
+            let m: Vec<[f32; 4]> = logits
+                .chunks(MOTION_CLASSES)
+                .map(crate::learn::motion::softmax4)
+                .collect();
+            let r = root_probabilities(&root, &b.graph);
+            let (x, d): (Vec<f32>, Vec<f32>) = if b.graph.edges.is_empty() {
+                (Vec::new(), Vec::new())
+            } else {
+                (
+                    sigmoid(o.exist).into_data().try_to_vec().expect("f32"),
+                    sigmoid(o.direction).into_data().try_to_vec().expect("f32"),
+                )
+            };
+            if motion_p.is_empty() {
+                (motion_p, p_root, exist, dir) = (m, r, x, d);
+            } else {
+                for (sum, q) in motion_p.iter_mut().zip(&m) {
+                    for c in 0..MOTION_CLASSES {
+                        sum[c] += q[c];
+                    }
+                }
+                for (sum, q) in [(&mut p_root, &r), (&mut exist, &x), (&mut dir, &d)] {
+                    sum.iter_mut().zip(q).for_each(|(a, b)| *a += b);
+                }
+            }
+        }
+        let members = nets.len() as f32;
+        motion_p
+            .iter_mut()
+            .for_each(|p| p.iter_mut().for_each(|q| *q /= members));
+        for v in [&mut p_root, &mut exist, &mut dir] {
+            v.iter_mut().for_each(|q| *q /= members);
+        }
         let (mut node0, mut edge0) = (0, 0);
         for e in chunk {
             let n = e.nodes();
-            let logits = |i: usize| &motion[(node0 + i) * MOTION_CLASSES..(node0 + i + 1) * MOTION_CLASSES];
-            let motion_n: Vec<u8> = (0..n).map(|i| argmax(logits(i)) as u8).collect();
-            let motion_p: Vec<[f32; 4]> = (0..n).map(|i| crate::learn::motion::softmax4(logits(i))).collect();
+            let motion_p: Vec<[f32; 4]> = motion_p[node0..node0 + n].to_vec();
+            let motion_n: Vec<u8> = motion_p.iter().map(|p| argmax(p) as u8).collect();
             let root_p = p_root[node0..node0 + n].to_vec();
             let root_n = root_node(&root_p, &motion_p);
             let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
@@ -474,10 +528,35 @@ pub fn argmax(values: &[f32]) -> usize {
         .0
 }
 
-/// Loads the trained graph network of `run_dir` on the plain CPU device.
-pub fn load_gnn(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(KinematicGnn, GnnConfig)> {
-    let (net, config, _) = Checkpoint::load_trained(run_dir, "gnn", |c: &GnnConfig| KinematicGnn::new(c, device))?;
-    Ok((net, config))
+/// How many ensemble members `run_dir/config.json` says its gnn stage trained
+/// (`gnn.train.members`; 1 for a run written before ensembles, or without a config.json).
+pub fn recorded_members(run_dir: &std::path::Path) -> usize {
+    std::fs::read_to_string(run_dir.join("config.json"))
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .and_then(|v| v["gnn"]["train"]["members"].as_u64())
+        .map_or(1, |m| m.max(1) as usize)
+}
+
+/// Loads the trained graph network of `run_dir`: the `recorded_members` ensemble members
+/// (`gnn/`, `gnn/member-1/`, ...), each trained as far as the first; a member that is missing
+/// or not (an interrupted `train`) is an error naming it.
+pub fn load_gnn(run_dir: &std::path::Path, device: &Device) -> anyhow::Result<(Vec<KinematicGnn>, GnnConfig)> {
+    let build = |c: &GnnConfig| KinematicGnn::new(c, device);
+    let (net, config, epochs) = Checkpoint::load_trained(run_dir, "gnn", build)?;
+    let mut nets = vec![net];
+    for k in 1..recorded_members(run_dir) {
+        let stage = member_stage(k);
+        let (net, member_config, member_epochs) = Checkpoint::load_trained(run_dir, &stage, build)?;
+        anyhow::ensure!(
+            member_config == config && member_epochs == epochs,
+            "{}: ensemble member {k} has {member_epochs} epochs of {member_config:?}, the first {epochs} of {config:?}; \
+             finish it with `khfarm train --stage gnn`",
+            run_dir.join(&stage).display(),
+        );
+        nets.push(net);
+    }
+    Ok((nets, config))
 }
 
 #[cfg(test)]
@@ -624,11 +703,13 @@ mod tests {
             augment: false,
             rotations: 1,
             seed: 1,
+            members: 1,
         };
         let logs = train_gnn(
             &InMemDataset::new(examples.clone()),
             &config,
             &opts,
+            0,
             tmp.path(),
             &Device::flex(),
             |_, _, _| {},
@@ -689,12 +770,14 @@ mod tests {
             augment: true,
             rotations: 1,
             seed: 9,
+            members: 1,
         };
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let la = train_gnn(
             &InMemDataset::new(examples.clone()),
             &config,
             &opts,
+            0,
             a.path(),
             &Device::flex(),
             |_, _, _| {},
@@ -705,6 +788,7 @@ mod tests {
             &InMemDataset::new(examples.clone()),
             &config,
             &opts,
+            0,
             b.path(),
             &Device::flex(),
             |_, _, _| {},
@@ -731,5 +815,86 @@ mod tests {
                 .all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree),
             "predictions differ"
         );
+    }
+
+    // Member k of an ensemble is the network seed + k trains alone (same losses); the run's
+    // config.json says how many members load; the ensemble's probabilities are the mean of
+    // its members'; a member missing is an error naming it.
+    #[test]
+    fn an_ensemble_averages_members_trained_from_successive_seeds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let config = GnnConfig {
+            latent: 8,
+            hidden: 16,
+            levels: 2,
+        };
+        let examples: Vec<GnnExample> = (0..4)
+            .map(|k| random_example(&mut rng, 3 + k % 2, config.latent))
+            .collect();
+        let opts = GnnTrainOptions {
+            epochs: 2,
+            batch: 2,
+            lr: 1e-3,
+            augment: true,
+            rotations: 1,
+            seed: 4,
+            members: 2,
+        };
+        let data = InMemDataset::new(examples.clone());
+        let train = |opts: &GnnTrainOptions, member: usize, dir: &std::path::Path| {
+            train_gnn(&data, &config, opts, member, dir, &Device::flex(), |_, _, _| {}, |_| {})
+                .unwrap()
+                .iter()
+                .map(|l| (l.stage.clone(), l.loss))
+                .collect::<Vec<_>>()
+        };
+        let (run, alone) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        train(&opts, 0, run.path());
+        let second = train(&opts, 1, run.path());
+        assert!(run.path().join("gnn/member-1/model.bpk").exists());
+        let seed5 = train(
+            &GnnTrainOptions {
+                seed: 5,
+                ..opts.clone()
+            },
+            0,
+            alone.path(),
+        );
+        assert_eq!(
+            second.iter().map(|l| l.1).collect::<Vec<_>>(),
+            seed5.iter().map(|l| l.1).collect::<Vec<_>>()
+        );
+        assert_eq!(second[0].0, "gnn/member-1");
+        let device = Device::flex();
+        // No config.json: one network, as runs before ensembles.
+        assert_eq!(load_gnn(run.path(), &device).unwrap().0.len(), 1);
+        std::fs::write(run.path().join("config.json"), r#"{"gnn": {"train": {"members": 2}}}"#).unwrap();
+        let (both, _) = load_gnn(run.path(), &device).unwrap();
+        assert_eq!(both.len(), 2);
+        let mean = predict(&both, &examples, config.latent, 3, &device);
+        let one: Vec<Vec<GraphPrediction>> = both
+            .iter()
+            .map(|net| predict(std::slice::from_ref(net), &examples, config.latent, 3, &device))
+            .collect();
+        for (g, m) in mean.iter().enumerate() {
+            let (a, b) = (&one[0][g], &one[1][g]);
+            for k in 0..m.p_exist.len() {
+                assert!((m.p_exist[k] - 0.5 * (a.p_exist[k] + b.p_exist[k])).abs() < 1e-6);
+                assert!((m.p_a_parent[k] - 0.5 * (a.p_a_parent[k] + b.p_a_parent[k])).abs() < 1e-6);
+            }
+            for i in 0..m.root_p.len() {
+                assert!((m.root_p[i] - 0.5 * (a.root_p[i] + b.root_p[i])).abs() < 1e-6);
+                for c in 0..4 {
+                    assert!((m.motion_p[i][c] - 0.5 * (a.motion_p[i][c] + b.motion_p[i][c])).abs() < 1e-6);
+                }
+            }
+            assert!(m.tree.is_valid());
+        }
+        std::fs::write(run.path().join("config.json"), r#"{"gnn": {"train": {"members": 3}}}"#).unwrap();
+        let Err(err) = load_gnn(run.path(), &device) else {
+            panic!("a third member is missing")
+        };
+        let err = err.to_string();
+        assert!(err.contains("gnn/member-2"), "{err}");
     }
 }

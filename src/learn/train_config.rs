@@ -222,7 +222,7 @@ mod tests {
         assert_eq!((c.ae.train.epochs, c.gnn.train.epochs, c.seg.train.epochs), (8, 30, 40));
         assert_eq!(c.seg.train.lr, 1e-3);
         assert!(c.seg.train.cosine && c.seg.train.redraw && c.gnn.train.augment && !c.seg.train.augment);
-        assert!(c.ae.train.rotate && c.gnn.train.rotations == 8);
+        assert!(c.ae.train.rotate && c.gnn.train.rotations == 8 && c.gnn.train.members == 3);
         assert_eq!(
             (c.seg.model.shape_neighbours, c.seg.model.pooled_confidence),
             (16, true)
