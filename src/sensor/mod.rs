@@ -666,6 +666,10 @@ pub struct Fusion {
     // in the same brick, so the table is a few dozen times smaller than a set of cells and its
     // lookups mostly hit the cache (the set is the fusion's cost). Any other cell as itself.
     seen_bricks: rustc_hash::FxHashMap<u64, u64>,
+    // The brick the last packed cell fell in and its bits, ahead of the table (written back
+    // when another brick comes): consecutive pixels mostly stay in one brick, and then touch
+    // no table at all.
+    current_brick: Option<(u64, u64)>,
     far_voxels: rustc_hash::FxHashSet<(i64, i64, i64)>,
 }
 
@@ -691,6 +695,7 @@ impl Fusion {
             voxel_m,
             points: Vec::new(),
             seen_bricks: Default::default(),
+            current_brick: None,
             far_voxels: Default::default(),
         }
     }
@@ -700,7 +705,16 @@ impl Fusion {
         match packed_cell(cell.0, cell.1, cell.2) {
             Some(key) => {
                 let (brick, bit) = brick_of(key);
-                let cells = self.seen_bricks.entry(brick).or_insert(0);
+                let cells = match &mut self.current_brick {
+                    Some((b, cells)) if *b == brick => cells,
+                    current => {
+                        if let Some((b, cells)) = *current {
+                            self.seen_bricks.insert(b, cells);
+                        }
+                        let cells = self.seen_bricks.get(&brick).copied().unwrap_or(0);
+                        &mut current.insert((brick, cells)).1
+                    }
+                };
                 let first = *cells & 1 << bit == 0;
                 *cells |= 1 << bit;
                 first
@@ -864,6 +878,20 @@ mod fusion_tests {
                 rng.random_range(-scale..scale),
             );
             assert_eq!(fusion.first_sight(cell), set.insert(cell), "{cell:?}");
+        }
+        // And over raster walks, as pixels come (runs of cells in one brick, rows that come
+        // back to bricks seen a row before, a far cell between them), twice over.
+        for pass in 0..2 {
+            for z in [-3i64, 5] {
+                for y in -9..9 {
+                    for x in -17..17 {
+                        let cell = (x / 2, y, z + (x + pass) % 3);
+                        assert_eq!(fusion.first_sight(cell), set.insert(cell), "{cell:?}");
+                    }
+                    let far = (1 << 22, y, z);
+                    assert_eq!(fusion.first_sight(far), set.insert(far), "{far:?}");
+                }
+            }
         }
         let mut fusion = Fusion::new(0.002);
         assert!(fusion.first_sight((0, 0, 0)));
