@@ -23,7 +23,7 @@ use super::gnn::{
     MOTION_CLASSES,
 };
 use super::graph_data::{rotated_about_z, GraphExample, NodeInput};
-use super::hierarchy::{mst_hierarchy, Tree};
+use super::hierarchy::{mst_over_candidates, Tree};
 use super::metrics::GraphPrediction;
 use crate::kinematics::pose::derive_seed;
 
@@ -482,9 +482,7 @@ pub fn predict(
             let root_n = root_node(&root_p, &motion_p);
             let p_exist: Vec<f64> = exist[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
             let p_a_parent: Vec<f64> = dir[edge0..edge0 + e.edges.len()].iter().map(|&p| p as f64).collect();
-            let weighted: Vec<(usize, usize, f64)> =
-                e.edges.iter().zip(&p_exist).map(|(&(a, b), &p)| (a, b, p)).collect();
-            let tree = mst_hierarchy(n, root_n, &weighted);
+            let tree = mst_over_candidates(n, root_n, &e.edges, &p_exist);
             out.push(GraphPrediction {
                 motion: motion_n,
                 motion_p,

@@ -53,6 +53,13 @@ impl Tree {
 /// they are used only when the candidate graph leaves a part unreachable.
 pub const P_MIN: f64 = 1e-6;
 
+/// [`mst_hierarchy`] over candidate `edges` whose existence probabilities are `p_exist` (one
+/// per edge, in order), as the graph network gives them.
+pub fn mst_over_candidates(n: usize, root: usize, edges: &[(usize, usize)], p_exist: &[f64]) -> Tree {
+    let weighted: Vec<(usize, usize, f64)> = edges.iter().zip(p_exist).map(|(&(a, b), &p)| (a, b, p)).collect();
+    mst_hierarchy(n, root, &weighted)
+}
+
 /// Prim's algorithm from `root` over `n` nodes. `edges` are undirected candidates
 /// `(a, b, p_exist)`; a pair given twice keeps its larger probability. Ties are broken by the
 /// smaller (parent, child) index pair, so the result is deterministic.

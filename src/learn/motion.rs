@@ -17,7 +17,7 @@
 pub const SEG_WEIGHT: f32 = 0.7;
 
 use super::gnn_train::root_node;
-use super::hierarchy::mst_hierarchy;
+use super::hierarchy::mst_over_candidates;
 use super::metrics::GraphPrediction;
 
 /// Which network gives a predicted part its motion type (`eval`, `infer`).
@@ -65,7 +65,11 @@ pub fn weighed(choice: MotionChoice, gnn: &[f32; 4], seg: &[f32; 4]) -> [f32; 4]
 /// probabilities are `gnn` and segmentation-branch probabilities `seg`; ties go to the lower
 /// class.
 pub fn fuse(choice: MotionChoice, gnn: &[f32; 4], seg: &[f32; 4]) -> u8 {
-    let score = weighed(choice, gnn, seg);
+    likeliest(&weighed(choice, gnn, seg))
+}
+
+/// The class with the largest score; ties go to the lower class.
+fn likeliest(score: &[f32; 4]) -> u8 {
     (0..4)
         .max_by(|&a, &b| score[a].total_cmp(&score[b]).then(b.cmp(&a)))
         .unwrap_or(0) as u8
@@ -89,13 +93,10 @@ pub fn fuse_prediction(
         .zip(part_of_node)
         .map(|(gnn, &part)| weighed(choice, gnn, &seg_p[part]))
         .collect();
-    for (k, m) in p.motion.iter_mut().enumerate() {
-        *m = fuse(choice, &p.motion_p[k], &seg_p[part_of_node[k]]);
-    }
+    p.motion = weighed.iter().map(likeliest).collect();
     let root = root_node(&p.root_p, &weighed);
     if root != p.root {
-        let weighted: Vec<(usize, usize, f64)> = edges.iter().zip(&p.p_exist).map(|(&(a, b), &q)| (a, b, q)).collect();
-        p.tree = mst_hierarchy(p.motion.len(), root, &weighted);
+        p.tree = mst_over_candidates(p.motion.len(), root, edges, &p.p_exist);
         p.root = root;
     }
 }
@@ -150,7 +151,7 @@ mod tests {
     ) -> GraphPrediction {
         let n = motion_p.len();
         let root = root_node(&root_p, &motion_p);
-        let weighted: Vec<(usize, usize, f64)> = edges.iter().zip(&p_exist).map(|(&(a, b), &q)| (a, b, q)).collect();
+        let tree = mst_over_candidates(n, root, edges, &p_exist);
         GraphPrediction {
             motion: vec![9; n],
             motion_p,
@@ -158,7 +159,7 @@ mod tests {
             root_p,
             p_a_parent: vec![0.5; p_exist.len()],
             p_exist,
-            tree: mst_hierarchy(n, root, &weighted),
+            tree,
         }
     }
 
