@@ -224,13 +224,23 @@ fn start_from<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + st
     stage: &str,
     config: &C,
 ) -> anyhow::Result<()> {
+    start_from_stage(args, stage, stage, config)
+}
+
+/// `start_from` with OTHER's `from_stage` (a graph-network member OTHER lacks: its first).
+fn start_from_stage<C: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(
+    args: &TrainArgs,
+    stage: &str,
+    from_stage: &str,
+    config: &C,
+) -> anyhow::Result<()> {
     let Some(from) = &args.init_from else {
         return Ok(());
     };
-    if crate::learn::checkpoint::Checkpoint::start_from(&args.out, stage, from, config)? {
+    if crate::learn::checkpoint::Checkpoint::start_from_stage(&args.out, stage, from, from_stage, config)? {
         eprintln!(
             "khfarm: {stage} starts from the trained weights of {}",
-            from.join(stage).display()
+            from.join(from_stage).display()
         );
     }
     Ok(())
@@ -339,28 +349,18 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         "`gnn.train.members` is 0: an ensemble needs one network or more"
     );
     let stages: Vec<String> = (0..opts.members).map(member_stage).collect();
-    let mut done = true;
-    for stage in &stages {
-        done &= crate::learn::checkpoint::Checkpoint::completed(&args.out, stage, &config, opts.epochs)?;
+    // Members after the first, then the first (whose check says so when all are done).
+    let mut others_done = true;
+    for stage in &stages[1..] {
+        others_done &= crate::learn::checkpoint::Checkpoint::completed(&args.out, stage, &config, opts.epochs)?;
     }
-    if done && already_trained(args, "gnn", &config, opts.epochs)? {
+    if others_done && already_trained(args, "gnn", &config, opts.epochs)? {
         return Ok(());
     }
-    if let Some(from) = &args.init_from {
-        for stage in &stages {
-            // A member the other run lacks (a one-network run) starts from its first network.
-            let from_stage = if from.join(stage).join("state.json").exists() {
-                stage
-            } else {
-                "gnn"
-            };
-            if crate::learn::checkpoint::Checkpoint::start_from_stage(&args.out, stage, from, from_stage, &config)? {
-                eprintln!(
-                    "khfarm: {stage} starts from the trained weights of {}",
-                    from.join(from_stage).display()
-                );
-            }
-        }
+    for stage in &stages {
+        // A member the other run lacks (a one-network run) starts from its first network.
+        let lacks = (args.init_from.as_ref()).is_some_and(|from| !from.join(stage).join("state.json").exists());
+        start_from_stage(args, stage, if lacks { "gnn" } else { stage }, &config)?;
     }
     let clock = std::time::Instant::now();
     let (examples, nodes, largest_diagonal_m) = graph_dataset(

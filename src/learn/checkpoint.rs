@@ -95,14 +95,13 @@ impl Checkpoint {
         if dir.join("state.json").exists() {
             return Ok(false);
         }
-        let stage = from_stage;
-        let from = from_run.join(stage);
+        let from = from_run.join(from_stage);
         let mismatch = |reason: String| StartFromError {
             from: from.display().to_string(),
             reason,
         };
         let text = std::fs::read_to_string(from.join("state.json"))
-            .map_err(|_| mismatch(format!("no trained `{stage}` stage there (no state.json)")))?;
+            .map_err(|_| mismatch(format!("no trained `{from_stage}` stage there (no state.json)")))?;
         let state: State<C> = serde_json::from_str(&text)
             .map_err(|e| mismatch(one_line(&format!("its state.json does not parse: {e}"))))?;
         if state.config != *config {
