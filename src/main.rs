@@ -9,7 +9,7 @@ fn main() -> ExitCode {
     match khfarm::commands::run(cli) {
         Ok(outcome) => ExitCode::from(outcome.exit_code()),
         Err(err) => {
-            eprintln!("khfarm: error: {err:#}");
+            eprintln!("khfarm: error: {}", khfarm::commands::error_line(&err));
             ExitCode::from(if khfarm::commands::is_usage(&err) { 2 } else { 1 })
         }
     }

@@ -54,6 +54,24 @@ fn quiet_headless_vulkan() {
     }
 }
 
+/// The one line `main` prints for `err`: its message, then each cause that the message so far
+/// does not already hold. Library errors name their source in their own message (`cannot read
+/// PATH: REASON`) and also return it as their `source()`, so `{:#}` alone would say the reason
+/// twice.
+pub fn error_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
 /// Whether `err` is the user's to fix (exit 2): a bad flag or config file, a cloud that cannot
 /// be read as one, a run folder this khfarm cannot load. Anything else is a failure (exit 1).
 pub fn is_usage(err: &anyhow::Error) -> bool {
@@ -95,5 +113,36 @@ pub fn store_error(err: crate::store::StoreError) -> anyhow::Error {
 impl From<crate::learn::train_config::ConfigFileError> for UsageError {
     fn from(err: crate::learn::train_config::ConfigFileError) -> Self {
         Self(err.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // A library error that names its source in its message and returns it as `source()`
+    // (`CloudError::Io`) says the reason once; context above it and a cause it does not name
+    // are kept, in order.
+    #[test]
+    fn an_error_line_says_each_cause_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        let err = anyhow::Error::new(crate::infer::cloud::CloudError::Io {
+            path: "scan/fused.ply".into(),
+            source: io(),
+        });
+        assert_eq!(
+            error_line(&err),
+            "cannot read scan/fused.ply: No such file or directory (os error 2)"
+        );
+        let err = anyhow::Error::new(io()).context("cannot open the run folder r");
+        assert_eq!(
+            error_line(&err),
+            "cannot open the run folder r: No such file or directory (os error 2)"
+        );
+        let err = err.context("eval");
+        assert_eq!(
+            error_line(&err),
+            "eval: cannot open the run folder r: No such file or directory (os error 2)"
+        );
     }
 }
