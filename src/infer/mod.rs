@@ -4,9 +4,10 @@
 //!
 //! ```text
 //! cloud (object frame, z up, m) ──► seg points drawn (seeded) ──► SegNet ──► parts
-//!   ──► labels of every point (nearest segmented point) ──► part graph (proximity, connected)
+//!   ──► part graph over the segmented points (proximity, connected), as `eval` builds it
 //!   ──► encoder + KinematicGnn ──► motion types, root, p_exist ──► MST tree
-//!   ──► per tree edge: a joint from the two parts' points and the motion type
+//!   ──► per tree edge: a joint from the two parts' segmented points and the motion type
+//!   (every input point labelled by its nearest segmented point, for the output and meshes)
 //!       (joint: the rules; learned_joint: candidates the learned head chooses among)
 //!   ──► Prediction ──► object.urdf + meshes/ (urdf_out) ──► rapier check (simulate)
 //! ```
@@ -159,6 +160,38 @@ pub fn part_graph(
     (nodes, node_of, edges)
 }
 
+/// Every point of `points` labelled with the part (index into `parts`) of its nearest
+/// segmented point: `drawn[i]` is the index in `points` of the segmentation network's point i,
+/// `parts[k].points` indexes `drawn`. Points the network left in no part take their nearest
+/// part's label like the rest; ties go to the first drawn point. At least one part must have
+/// a point.
+pub fn label_every_point(points: &[[f32; 3]], drawn: &[usize], parts: &[crate::learn::seg::PredictedPart]) -> Vec<u16> {
+    let mut drawn_label = vec![u16::MAX; drawn.len()];
+    for (k, p) in parts.iter().enumerate() {
+        for &i in &p.points {
+            drawn_label[i as usize] = k as u16;
+        }
+    }
+    // The labelled drawn points as columns, so that the search below runs over flat arrays.
+    let labelled: Vec<usize> = (0..drawn.len()).filter(|&i| drawn_label[i] != u16::MAX).collect();
+    assert!(!labelled.is_empty(), "at least one part with a point");
+    let column = |k: usize| -> Vec<f32> { labelled.iter().map(|&i| points[drawn[i]][k]).collect() };
+    let (xs, ys, zs) = (column(0), column(1), column(2));
+    points
+        .iter()
+        .map(|p| {
+            let (mut best, mut best_d2) = (0, f32::INFINITY);
+            for m in 0..xs.len() {
+                let d2 = (xs[m] - p[0]).powi(2) + (ys[m] - p[1]).powi(2) + (zs[m] - p[2]).powi(2);
+                if d2 < best_d2 {
+                    (best, best_d2) = (m, d2);
+                }
+            }
+            drawn_label[labelled[best]]
+        })
+        .collect()
+}
+
 /// A graph over predicted parts, for the graph network (its labels are unknown and unused).
 pub fn unlabelled_graph(category: &str, nodes: Vec<NodeInput>, edges: Vec<(usize, usize)>) -> GraphExample {
     let n = nodes.len();
@@ -256,8 +289,8 @@ pub fn infer_cloud(
         merged
     };
     let idx = &indices[0];
+    let drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
     let seg_parts = if segment.plane_split {
-        let drawn: Vec<[f32; 3]> = idx.iter().map(|&i| points[i]).collect();
         crate::learn::seg::split_by_planes(seg_parts, &drawn, seed)
     } else {
         seg_parts
@@ -266,28 +299,21 @@ pub fn infer_cloud(
         !seg_parts.is_empty(),
         "the segmentation network found no part in the cloud"
     );
-    // Every input point takes the part of its nearest segmented (drawn) point.
-    let mut drawn_label = vec![u16::MAX; idx.len()];
-    for (k, p) in seg_parts.iter().enumerate() {
-        for &i in &p.points {
-            drawn_label[i as usize] = k as u16;
+    // The part graph and the joints come from the segmented points themselves, as `eval`
+    // measures them (README, "From a scan to a URDF": estimated from every input point labelled
+    // by its nearest segmented point, joint types were 1.1-1.8 points worse); every input point
+    // is labelled for the output and the meshes.
+    let labels = label_every_point(points, idx, &seg_parts);
+    let mut drawn_labels = vec![u16::MAX; drawn.len()];
+    for (k, part) in seg_parts.iter().enumerate() {
+        for &i in &part.points {
+            drawn_labels[i as usize] = k as u16;
         }
     }
-    let labelled: Vec<usize> = (0..idx.len()).filter(|&i| drawn_label[i] != u16::MAX).collect();
-    let labels: Vec<u16> = points
-        .iter()
-        .map(|p| {
-            let nearest = labelled
-                .iter()
-                .min_by(|&&a, &&b| dist2(p, &points[idx[a]]).total_cmp(&dist2(p, &points[idx[b]])))
-                .expect("at least one part");
-            drawn_label[*nearest]
-        })
-        .collect();
     let parts = seg_parts.len();
     let threshold_m = GRAPH_THRESHOLD_REL * bbox_diagonal(points);
-    let (nodes, node_of, edges) = part_graph(points, &labels, parts, models.ae.points, seed, threshold_m);
-    // Every part has points (labels come from parts), so nodes and parts coincide.
+    let (nodes, node_of, edges) = part_graph(&drawn, &drawn_labels, parts, models.ae.points, seed, threshold_m);
+    // Every part has segmented points, so nodes and parts coincide.
     debug_assert!(node_of.iter().enumerate().all(|(k, n)| *n == Some(k)));
     let summaries: Vec<(usize, [f32; 3], [f32; 3])> = nodes
         .iter()
@@ -301,8 +327,14 @@ pub fn infer_cloud(
     let e = &examples[0];
     crate::learn::motion::fuse_prediction(motion, &mut p, &e.edges, &seg_p, &part_of_node);
     let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
-    for (q, &l) in points.iter().zip(&labels) {
-        members[l as usize].push(*q);
+    for (q, &l) in drawn.iter().zip(&drawn_labels) {
+        if let Some(m) = members.get_mut(l as usize) {
+            m.push(*q);
+        }
+    }
+    let mut counts = vec![0usize; parts];
+    for &l in &labels {
+        counts[l as usize] += 1;
     }
     let edge_of = |a: usize, b: usize| e.edges.iter().position(|&(x, y)| (x, y) == (a, b) || (x, y) == (b, a));
     let joints = p
@@ -338,7 +370,7 @@ pub fn infer_cloud(
             .iter()
             .map(|&(k, centroid_m, extent_m)| PartSummary {
                 id: k,
-                points: members[k].len(),
+                points: counts[k],
                 score: seg_parts[k].score,
                 motion: p.motion[k],
                 motion_name: motion_name(p.motion[k]),
@@ -430,6 +462,41 @@ pub fn prediction_from_truth(
     }
 }
 
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::seg::PredictedPart;
+
+    fn part(points: &[u32]) -> PredictedPart {
+        PredictedPart {
+            points: points.to_vec(),
+            confidence: 1.0,
+            maskness: 1.0,
+            score: 1.0,
+            motion: 0,
+            motion_p: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    // Each point takes the part of its nearest segmented point; drawn points left in no part
+    // are passed over (a point beside one goes to the nearest labelled point instead); an
+    // equidistant point goes to the first drawn point.
+    #[test]
+    fn every_point_takes_its_nearest_segmented_points_part() {
+        let points = [
+            [0.0, 0.0, 0.0], // drawn 0, part 0
+            [1.0, 0.0, 0.0], // drawn 1, part 1
+            [2.0, 0.0, 0.0], // drawn 2, in no part
+            [0.2, 0.0, 0.0],
+            [0.9, 0.1, 0.0],
+            [2.1, 0.0, 0.0], // nearest drawn point unlabelled: part 1's point is next
+            [0.5, 0.0, 0.0], // halfway: the first drawn point
+        ];
+        let drawn = [0, 1, 2];
+        let labels = label_every_point(&points, &drawn, &[part(&[0]), part(&[1])]);
+        assert_eq!(labels, vec![0, 1, 1, 0, 1, 1, 0]);
+        // Drawn indices point into the cloud in any order.
+        let labels = label_every_point(&points, &[1, 0], &[part(&[0]), part(&[1])]);
+        assert_eq!(labels, vec![1, 0, 0, 1, 0, 0, 0]);
+    }
 }
