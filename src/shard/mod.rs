@@ -370,13 +370,20 @@ impl SplitWriter {
 
 fn encode_cloud(sample: &Sample, stamp: Timestamp, frame: &str) -> Vec<u8> {
     let cloud = &sample.cloud;
-    let mut data = Vec::with_capacity(cloud.points.len() * POINT_STRIDE as usize);
-    for ((p, &part), &motion) in cloud.points.iter().zip(&cloud.part).zip(&cloud.motion) {
-        for c in p {
-            data.extend_from_slice(&c.to_le_bytes());
-        }
-        data.extend_from_slice(&part.to_le_bytes());
-        data.push(motion);
+    debug_assert!(cloud.part.len() == cloud.points.len() && cloud.motion.len() == cloud.points.len());
+    // Sized once and filled point by point (no capacity check a field).
+    let mut data = vec![0u8; cloud.points.len() * POINT_STRIDE as usize];
+    for (((out, p), &part), &motion) in data
+        .chunks_exact_mut(POINT_STRIDE as usize)
+        .zip(&cloud.points)
+        .zip(&cloud.part)
+        .zip(&cloud.motion)
+    {
+        out[0..4].copy_from_slice(&p[0].to_le_bytes());
+        out[4..8].copy_from_slice(&p[1].to_le_bytes());
+        out[8..12].copy_from_slice(&p[2].to_le_bytes());
+        out[12..14].copy_from_slice(&part.to_le_bytes());
+        out[14] = motion;
     }
     let msg = PointCloud {
         timestamp: Some(stamp),
