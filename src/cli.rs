@@ -360,6 +360,10 @@ pub enum JointChoice {
     Rules,
     /// The learned joint head choosing among the candidates of `infer::learned_joint`.
     Learned,
+    /// The learned head's axis and pivot, with the rules' continuous-or-revolute call for a
+    /// rotating child (on real cabinets from predicted parts the head's call is the weaker:
+    /// README, "From a scan to a URDF").
+    LearnedAxes,
 }
 
 #[derive(Debug, Args)]

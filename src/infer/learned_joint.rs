@@ -201,6 +201,9 @@ pub enum JointEstimator<'a> {
     Learned {
         head: &'a crate::learn::joint_head::JointHead,
         device: &'a crate::learn::backend::Device,
+        /// A rotating child's continuous-or-revolute call from the rules instead of the head
+        /// (`--joints learned-axes`).
+        rules_kind: bool,
     },
 }
 
@@ -210,7 +213,11 @@ impl JointEstimator<'_> {
     pub fn estimate(&self, parent: &[[f32; 3]], child: &[[f32; 3]], motion: u8) -> Option<JointEstimate> {
         match self {
             JointEstimator::Rules => super::joint::estimate_joint(parent, child, motion),
-            JointEstimator::Learned { head, device } => {
+            JointEstimator::Learned {
+                head,
+                device,
+                rules_kind,
+            } => {
                 let set = Candidates::new(parent, child, motion)?;
                 let scores = head.scores(&set, device);
                 let p = &scores.candidate;
@@ -220,7 +227,7 @@ impl JointEstimator<'_> {
                 Some(set.joint(
                     best,
                     p.get(best).copied().unwrap_or(0.0),
-                    scores.continuous.get(best).copied(),
+                    scores.continuous.get(best).copied().filter(|_| !rules_kind),
                 ))
             }
         }
@@ -229,7 +236,8 @@ impl JointEstimator<'_> {
     pub fn name(&self) -> &'static str {
         match self {
             JointEstimator::Rules => "rules",
-            JointEstimator::Learned { .. } => "learned head",
+            JointEstimator::Learned { rules_kind: false, .. } => "learned head",
+            JointEstimator::Learned { rules_kind: true, .. } => "learned head's axes and pivots, the rules' types",
         }
     }
 }
@@ -244,10 +252,19 @@ pub fn choose<'a>(
     use crate::cli::JointChoice;
     Ok(match (choice, head) {
         (JointChoice::Rules, _) | (JointChoice::Auto, None) => JointEstimator::Rules,
-        (_, Some(head)) => JointEstimator::Learned { head, device },
-        (JointChoice::Learned, None) => anyhow::bail!(
-            "{}: no trained `joint` stage for --joints learned (train it with `khfarm train --stage joint`)",
-            run.display()
+        (_, Some(head)) => JointEstimator::Learned {
+            head,
+            device,
+            rules_kind: choice == JointChoice::LearnedAxes,
+        },
+        (JointChoice::Learned | JointChoice::LearnedAxes, None) => anyhow::bail!(
+            "{}: no trained `joint` stage for --joints {} (train it with `khfarm train --stage joint`)",
+            run.display(),
+            if choice == JointChoice::Learned {
+                "learned"
+            } else {
+                "learned-axes"
+            }
         ),
     })
 }
@@ -540,6 +557,38 @@ mod tests {
             choose(JointChoice::Rules, Some(&head), &device, run).unwrap().name(),
             "rules"
         );
+        let e = choose(JointChoice::LearnedAxes, None, &device, run)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("--joints learned-axes"), "{e}");
+        // learned-axes: the head's line, the rules' type, for a door and for a knob (which the
+        // rules call continuous), whatever an untrained head would call them.
+        let body = box_surface([-0.25, -0.3, 0.0], [0.25, 0.3, 0.8], 0.02);
+        let door = box_surface([0.25, -0.3, 0.0], [0.27, 0.3, 0.8], 0.02);
+        let knob = box_surface([0.25, 0.1, 0.6], [0.29, 0.14, 0.64], 0.004);
+        let learned = choose(JointChoice::Learned, Some(&head), &device, run).unwrap();
+        let axes = choose(JointChoice::LearnedAxes, Some(&head), &device, run).unwrap();
+        assert_eq!(axes.name(), "learned head's axes and pivots, the rules' types");
+        let kind = |child: &[[f32; 3]]| {
+            super::super::joint::estimate_joint(&body, child, ROTATING)
+                .unwrap()
+                .kind
+        };
+        assert_ne!(kind(&door), kind(&knob), "a revolute door and a continuous knob");
+        for child in [&door, &knob] {
+            let rule = super::super::joint::estimate_joint(&body, child, ROTATING).unwrap();
+            let (l, a) = (
+                learned.estimate(&body, child, ROTATING).unwrap(),
+                axes.estimate(&body, child, ROTATING).unwrap(),
+            );
+            assert_eq!(a.kind, rule.kind);
+            assert!(
+                axis_angle_deg(a.axis, l.axis) < 1e-9 && a.pivot_m == l.pivot_m,
+                "{a:?} {l:?}"
+            );
+            assert_eq!(a.kind_confidence, None);
+        }
     }
 
     #[test]
