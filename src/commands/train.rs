@@ -490,6 +490,20 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
         for example in &examples {
             writer.push(example)?;
         }
+        for k in 0..opts.seg_like {
+            let copy = crate::learn::joint_head::seg_like_copy(
+                &sample,
+                opts.seg_like_points,
+                opts.seg_like_radius,
+                opts.seed,
+                k,
+            );
+            let (examples, missed) = sample_examples(&copy, opts.max_cost);
+            left_out += missed;
+            for example in &examples {
+                writer.push(example)?;
+            }
+        }
         Ok(())
     })?;
     let examples = writer.finish()?;

@@ -190,7 +190,7 @@ pub fn example_seed(seed: u64, record: &crate::dataset::KinematicsRecord) -> u64
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::dataset::graph::GraphEdge;
     use crate::dataset::{KinematicsRecord, PartRecord, Split};
@@ -238,7 +238,8 @@ mod tests {
     }
 
     /// Parts 0 -> 1 -> 2 and 0 -> 3; part 1 has no points.
-    fn sample() -> StoredSample {
+    /// Parts 0 -> 1 -> 2 and 0 -> 3; part 1 has no points (10 points each for 0, 2 and 3).
+    pub(crate) fn sample() -> StoredSample {
         let mut cloud = LabelledCloud::default();
         for (p, centre) in [(0u16, [0.0, 0.0, 0.0]), (2, [1.0, 0.0, 0.0]), (3, [0.0, 2.0, 0.0])] {
             for k in 0..10 {

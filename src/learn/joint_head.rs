@@ -58,6 +58,61 @@ pub struct JointTrainOptions {
     /// Default: 0.
     #[config(default = 0)]
     pub seed: u64,
+    /// Further copies of every training sample, each reduced to `seg_like_points` of its
+    /// points (drawn at random, seeded) with its parts' borders traded within a radius uniform
+    /// in [0, `seg_like_radius`] of the cloud's diagonal (`learn::boundary_swap`), so that the
+    /// head also learns from parts cut as predicted segmentation cuts them. Default: 2 (README,
+    /// "From a scan to a URDF": 0, 2 and 4 measured on the catalog and on real objects; 2 the
+    /// better on the real ones, every joint column gaining over 0 on both).
+    #[config(default = 2)]
+    pub seg_like: usize,
+    /// Default: 1024 (the seg stage's points).
+    #[config(default = 1024)]
+    pub seg_like_points: usize,
+    /// Default: 0.04.
+    #[config(default = 0.04)]
+    pub seg_like_radius: f32,
+}
+
+/// The `k`-th seg-like copy of `sample` (`JointTrainOptions::seg_like`): `points` of its
+/// points drawn without replacement, their labels with borders traded within a radius uniform
+/// in [0, `radius_frac`] of the cloud's diagonal; seeded from `seed`, the sample and `k`.
+pub fn seg_like_copy(
+    sample: &crate::shard::reader::StoredSample,
+    points: usize,
+    radius_frac: f32,
+    seed: u64,
+    k: usize,
+) -> crate::shard::reader::StoredSample {
+    use crate::kinematics::pose::derive_seed;
+    use rand::{Rng, SeedableRng};
+    let seed = derive_seed(
+        crate::learn::graph_data::example_seed(seed, &sample.record),
+        &[0x7365676c, k as u64],
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let n = sample.cloud.points.len();
+    let mut idx = rand::seq::index::sample(&mut rng, n, points.min(n)).into_vec();
+    idx.sort_unstable();
+    let cloud = crate::scene::LabelledCloud {
+        points: idx.iter().map(|&i| sample.cloud.points[i]).collect(),
+        part: idx.iter().map(|&i| sample.cloud.part[i]).collect(),
+        motion: idx.iter().map(|&i| sample.cloud.motion[i]).collect(),
+    };
+    let radius = rng.random_range(0.0..=radius_frac) * crate::infer::bbox_diagonal(&cloud.points) as f32;
+    let part = crate::learn::boundary_swap::swap_boundaries(
+        &cloud.points,
+        &cloud.part,
+        sample.record.parts.len(),
+        radius,
+        rng.random(),
+    );
+    crate::shard::reader::StoredSample {
+        log_time: sample.log_time,
+        record: sample.record.clone(),
+        cloud: crate::scene::LabelledCloud { part, ..cloud },
+        frames: Vec::new(),
+    }
 }
 
 impl Default for JointTrainOptions {
@@ -382,6 +437,34 @@ pub fn load_joint_head(run_dir: &std::path::Path, device: &Device) -> anyhow::Re
 mod tests {
     use super::*;
     use burn::data::dataset::InMemDataset;
+
+    // A seg-like copy is a seeded subset of the sample's own points, in their order, with the
+    // record untouched and labels only of the sample's parts; copies k differ.
+    #[test]
+    fn seg_like_copies_are_seeded_subsets_of_the_sample() {
+        let sample = crate::learn::graph_data::tests::sample();
+        let a = seg_like_copy(&sample, 20, 0.2, 3, 0);
+        assert_eq!(a.cloud.points.len(), 20);
+        assert_eq!(a.record, sample.record);
+        let mut at = 0;
+        for p in &a.cloud.points {
+            let i = (at..sample.cloud.points.len())
+                .find(|&i| sample.cloud.points[i] == *p)
+                .expect("a point of the sample, in order");
+            at = i + 1;
+        }
+        assert!(a.cloud.part.iter().all(|l| [0, 2, 3].contains(l)));
+        assert_eq!(a.cloud.part.len(), 20);
+        let again = seg_like_copy(&sample, 20, 0.2, 3, 0);
+        assert_eq!(
+            (&again.cloud.points, &again.cloud.part),
+            (&a.cloud.points, &a.cloud.part)
+        );
+        let b = seg_like_copy(&sample, 20, 0.2, 3, 1);
+        assert_ne!(b.cloud.points, a.cloud.points);
+        // More points asked for than there are: every point, once.
+        assert_eq!(seg_like_copy(&sample, 100, 0.0, 3, 0).cloud.points, sample.cloud.points);
+    }
 
     /// Edges whose right candidate is the one whose first feature is largest, among 3 to 8.
     fn examples(n: usize) -> Vec<JointExample> {

@@ -5,6 +5,7 @@
 
 pub mod ae;
 pub mod backend;
+pub mod boundary_swap;
 pub mod checkpoint;
 pub mod data;
 pub mod gnn;

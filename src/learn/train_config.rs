@@ -223,6 +223,7 @@ mod tests {
         assert_eq!(c.seg.train.lr, 1e-3);
         assert!(c.seg.train.cosine && c.seg.train.redraw && c.gnn.train.augment && !c.seg.train.augment);
         assert!(c.ae.train.rotate && c.gnn.train.rotations == 8 && c.gnn.train.members == 3);
+        assert_eq!(c.joint.train.seg_like, 2);
         assert_eq!(
             (c.seg.model.shape_neighbours, c.seg.model.pooled_confidence),
             (16, true)
