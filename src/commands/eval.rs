@@ -690,7 +690,8 @@ fn end_to_end(
             parts.len(),
             ae.points,
             ex_seed,
-            sample.record.graph_threshold_m,
+            // As `infer` draws it, from the cloud alone (not the sample's own threshold).
+            crate::infer::GRAPH_THRESHOLD_REL * crate::infer::bbox_diagonal(&sample.cloud.points),
         );
         let matching = {
             let weights: Vec<Vec<f64>> = nodes

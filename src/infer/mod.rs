@@ -35,8 +35,11 @@ use learned_joint::JointEstimator;
 pub const MIN_PART_POINTS: usize = 8;
 pub const MIN_CONFIDENCE: f32 = 0.1;
 /// The part graph's proximity threshold as a fraction of the cloud's bounding-box diagonal
-/// (`generate`'s default `graph_threshold`).
-pub const GRAPH_THRESHOLD_REL: f64 = 0.05;
+/// (`infer`, and `eval` from predicted parts). `generate`'s default is 0.05 of the object's
+/// diagonal at rest, which a posed or scanned cloud does not know: at 0.05 of the cloud's own
+/// diagonal end-to-end Tree F1 on the catalog's noisy train split was 84.38 against 85.46 with
+/// the samples' thresholds, at 0.06 85.36, at 0.07 85.79 (README, "From a scan to a URDF").
+pub const GRAPH_THRESHOLD_REL: f64 = 0.07;
 
 /// A run folder's trained stages, loaded once.
 pub struct Models {
