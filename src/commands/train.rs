@@ -484,25 +484,24 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
     let clock = std::time::Instant::now();
     let mut writer = DiskWriter::create(&stage_file(args, "joint", "joints.tmp")?)?;
     let mut left_out = 0;
-    sources.for_each_sample(Split::Train, |sample| {
-        let (examples, missed) = sample_examples(&sample, opts.max_cost);
+    let mut push = |view: &crate::shard::reader::StoredSample| -> anyhow::Result<()> {
+        let (examples, missed) = sample_examples(view, opts.max_cost);
         left_out += missed;
         for example in &examples {
             writer.push(example)?;
         }
+        Ok(())
+    };
+    sources.for_each_sample(Split::Train, |sample| {
+        push(&sample)?;
         for k in 0..opts.seg_like {
-            let copy = crate::learn::joint_head::seg_like_copy(
+            push(&crate::learn::joint_head::seg_like_copy(
                 &sample,
                 opts.seg_like_points,
                 opts.seg_like_radius,
                 opts.seed,
                 k,
-            );
-            let (examples, missed) = sample_examples(&copy, opts.max_cost);
-            left_out += missed;
-            for example in &examples {
-                writer.push(example)?;
-            }
+            ))?;
         }
         Ok(())
     })?;
