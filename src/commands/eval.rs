@@ -678,12 +678,7 @@ fn end_to_end(
             totals.ap.entry(key.to_string()).or_default().add(&seg_sample, 0.5);
         }
         // The predicted parts' graph.
-        let mut labels = vec![u16::MAX; n];
-        for (k, p) in parts.iter().enumerate() {
-            for &i in &p.points {
-                labels[i as usize] = k as u16;
-            }
-        }
+        let labels = crate::infer::segmented_labels(n, parts);
         let (nodes, _, edges) = crate::infer::part_graph(
             &sample.cloud.points,
             &labels,
@@ -691,7 +686,7 @@ fn end_to_end(
             ae.points,
             ex_seed,
             // As `infer` draws it, from the cloud alone (not the sample's own threshold).
-            crate::infer::GRAPH_THRESHOLD_REL * crate::infer::bbox_diagonal(&sample.cloud.points),
+            crate::infer::graph_threshold_m(&sample.cloud.points),
         );
         let matching = {
             let weights: Vec<Vec<f64>> = nodes

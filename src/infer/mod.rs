@@ -163,18 +163,29 @@ pub fn part_graph(
     (nodes, node_of, edges)
 }
 
-/// Every point of `points` labelled with the part (index into `parts`) of its nearest
-/// segmented point: `drawn[i]` is the index in `points` of the segmentation network's point i,
-/// `parts[k].points` indexes `drawn`. Points the network left in no part take their nearest
-/// part's label like the rest; ties go to the first drawn point. At least one part must have
-/// a point.
-pub fn label_every_point(points: &[[f32; 3]], drawn: &[usize], parts: &[crate::learn::seg::PredictedPart]) -> Vec<u16> {
-    let mut drawn_label = vec![u16::MAX; drawn.len()];
+/// Each of the segmentation network's points labelled with its part (index into `parts`,
+/// whose `points` index the network's points), `u16::MAX` where it is in none.
+pub fn segmented_labels(drawn: usize, parts: &[crate::learn::seg::PredictedPart]) -> Vec<u16> {
+    let mut labels = vec![u16::MAX; drawn];
     for (k, p) in parts.iter().enumerate() {
         for &i in &p.points {
-            drawn_label[i as usize] = k as u16;
+            labels[i as usize] = k as u16;
         }
     }
+    labels
+}
+
+/// The part graph's proximity threshold for a cloud, m: [`GRAPH_THRESHOLD_REL`] of its
+/// bounding-box diagonal (`infer`, and `eval` from predicted parts).
+pub fn graph_threshold_m(points: &[[f32; 3]]) -> f64 {
+    GRAPH_THRESHOLD_REL * bbox_diagonal(points)
+}
+
+/// Every point of `points` labelled as its nearest labelled segmented point is: `drawn[i]` is
+/// the index in `points` of the segmentation network's point i, `drawn_label[i]` its label
+/// (`segmented_labels`). Points the network left in no part take their nearest part's label
+/// like the rest; ties go to the first drawn point. At least one drawn point must be labelled.
+pub fn label_every_point(points: &[[f32; 3]], drawn: &[usize], drawn_label: &[u16]) -> Vec<u16> {
     // The labelled drawn points as columns, so that the search below runs over flat arrays.
     let labelled: Vec<usize> = (0..drawn.len()).filter(|&i| drawn_label[i] != u16::MAX).collect();
     assert!(!labelled.is_empty(), "at least one part with a point");
@@ -306,15 +317,10 @@ pub fn infer_cloud(
     // measures them (README, "From a scan to a URDF": estimated from every input point labelled
     // by its nearest segmented point, joint types were 1.1-1.8 points worse); every input point
     // is labelled for the output and the meshes.
-    let labels = label_every_point(points, idx, &seg_parts);
-    let mut drawn_labels = vec![u16::MAX; drawn.len()];
-    for (k, part) in seg_parts.iter().enumerate() {
-        for &i in &part.points {
-            drawn_labels[i as usize] = k as u16;
-        }
-    }
+    let drawn_labels = segmented_labels(drawn.len(), &seg_parts);
+    let labels = label_every_point(points, idx, &drawn_labels);
     let parts = seg_parts.len();
-    let threshold_m = GRAPH_THRESHOLD_REL * bbox_diagonal(points);
+    let threshold_m = graph_threshold_m(points);
     let (nodes, node_of, edges) = part_graph(&drawn, &drawn_labels, parts, models.ae.points, seed, threshold_m);
     // Every part has segmented points, so nodes and parts coincide.
     debug_assert!(node_of.iter().enumerate().all(|(k, n)| *n == Some(k)));
@@ -496,10 +502,11 @@ mod tests {
             [0.5, 0.0, 0.0], // halfway: the first drawn point
         ];
         let drawn = [0, 1, 2];
-        let labels = label_every_point(&points, &drawn, &[part(&[0]), part(&[1])]);
+        let parts = [part(&[0]), part(&[1])];
+        let labels = label_every_point(&points, &drawn, &segmented_labels(drawn.len(), &parts));
         assert_eq!(labels, vec![0, 1, 1, 0, 1, 1, 0]);
         // Drawn indices point into the cloud in any order.
-        let labels = label_every_point(&points, &[1, 0], &[part(&[0]), part(&[1])]);
+        let labels = label_every_point(&points, &[1, 0], &segmented_labels(2, &parts));
         assert_eq!(labels, vec![1, 0, 0, 1, 0, 0, 0]);
     }
 }
