@@ -159,7 +159,7 @@ impl Checkpoint {
             std::fs::rename(&tmp, self.dir.join(name)).with_context(|| format!("cannot rename {}", tmp.display()))
         };
         renamed("model.bpk", &|p| Ok(model.clone().save_file(p)?))?;
-        renamed("optim.bin", &|p| Ok(optim.save(p)?))?;
+        renamed("optim.bin", &|p| write_optimizer(optim, p))?;
         crate::shard::write_atomic(
             &self.dir.join("state.json"),
             serde_json::to_string(&State { epochs_done, config })?.as_bytes(),
@@ -258,6 +258,27 @@ fn build_lock() -> std::sync::MutexGuard<'static, ()> {
     BUILD.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Writes the optimizer's state as `ModuleOptimizer::save` does, with the state tensors in name
+/// order: burn lists them in the order of a hash map whose seed changes from process to process,
+/// so the same state was written in another layout every run. `ModuleOptimizer::load` reads
+/// either.
+fn write_optimizer(optim: &ModuleOptimizer, path: &Path) -> anyhow::Result<()> {
+    let reader = burn_pack::Reader::from_bytes(optim.to_record().into_bytes()?)?;
+    let scalars = reader.scalars().clone();
+    let metadata = reader.metadata().clone();
+    let mut tensors = reader.into_tensors()?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (key, value) in &scalars {
+        writer = writer.with_scalar(key, *value);
+    }
+    for (key, value) in &metadata {
+        writer = writer.with_metadata(key, value);
+    }
+    std::fs::write(path, &*writer.into_bytes()?)?;
+    Ok(())
+}
+
 /// Touches every parameter of a module, which initialises the lazy ones.
 struct Initialise;
 
@@ -275,13 +296,62 @@ impl burn::module::ModuleVisitor for Initialise {
     }
 }
 
-/// Builds a model with burn's parameter initialisation seeded by `seed`.
+/// Gives every parameter of a module, in visiting order, an id drawn from the build's seed.
+/// burn draws a parameter's id (`ParamId::new`) from a generator no seed reaches, and the id is
+/// written into `model.bpk` and keys the optimizer's state in `optim.bin`: without this, two
+/// runs of the same stage with the same seed wrote the same weights under other ids.
+struct NumberParams {
+    seed: u64,
+    next: u64,
+}
+
+impl NumberParams {
+    fn id(&mut self) -> burn::module::ParamId {
+        self.next += 1;
+        burn::module::ParamId::from(crate::kinematics::pose::derive_seed(
+            self.seed,
+            &[PARAM_ID_KEY, self.next],
+        ))
+    }
+}
+
+/// "paramid": keeps the ids' draws apart from the weights' and the data's.
+const PARAM_ID_KEY: u64 = 0x0070_6172_616d_6964;
+
+impl burn::module::ModuleMapper for NumberParams {
+    fn map_float<const D: usize>(
+        &mut self,
+        mut param: burn::module::Param<burn::tensor::Tensor<D>>,
+    ) -> burn::module::Param<burn::tensor::Tensor<D>> {
+        param.id = self.id();
+        param
+    }
+
+    fn map_int<const D: usize>(
+        &mut self,
+        mut param: burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Int>>,
+    ) -> burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Int>> {
+        param.id = self.id();
+        param
+    }
+
+    fn map_bool<const D: usize>(
+        &mut self,
+        mut param: burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Bool>>,
+    ) -> burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Bool>> {
+        param.id = self.id();
+        param
+    }
+}
+
+/// Builds a model with burn's parameter initialisation seeded by `seed`, and its parameters'
+/// ids drawn from it too, so that the saved model and optimizer state repeat byte for byte.
 pub fn seeded<M: Module>(device: &burn::tensor::Device, seed: u64, build: impl FnOnce() -> M) -> M {
     let _guard = build_lock();
     device.seed(seed);
     let model = build();
     model.visit(&mut Initialise);
-    model
+    model.map(&mut NumberParams { seed, next: 0 })
 }
 
 /// Builds a model whose initial weights do not matter (loaded over, or any will do): it still

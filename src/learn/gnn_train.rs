@@ -797,7 +797,27 @@ mod tests {
             la.iter().map(|l| l.loss).collect::<Vec<_>>(),
             lb.iter().map(|l| l.loss).collect::<Vec<_>>()
         );
-        // The burnpack files carry random parameter ids; the weights themselves agree.
+        // Every file of the two runs but the log (metrics.jsonl: it times each epoch), the model
+        // and the optimizer state included, is byte-identical (burn's own parameter ids and
+        // state order are not seeded: `checkpoint::seeded` and `checkpoint::write_optimizer`).
+        let files = |dir: &std::path::Path| {
+            let mut names: Vec<_> = walk(dir)
+                .into_iter()
+                .map(|p| p.strip_prefix(dir).unwrap().to_owned())
+                .filter(|p| !p.ends_with("metrics.jsonl"))
+                .collect();
+            names.sort();
+            names
+        };
+        assert!(files(a.path()).iter().any(|f| f.ends_with("optim.bin")));
+        assert_eq!(files(a.path()), files(b.path()));
+        for name in files(a.path()) {
+            assert!(
+                std::fs::read(a.path().join(&name)).unwrap() == std::fs::read(b.path().join(&name)).unwrap(),
+                "{} differs",
+                name.display()
+            );
+        }
         let device = Device::flex();
         let (na, nb) = (
             load_gnn(a.path(), &device).unwrap().0,
@@ -813,6 +833,19 @@ mod tests {
                 .all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree),
             "predictions differ"
         );
+    }
+
+    fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                out.extend(walk(&path));
+            } else {
+                out.push(path);
+            }
+        }
+        out
     }
 
     // Member k of an ensemble is the network seed + k trains alone (same losses); the run's
