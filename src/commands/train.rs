@@ -534,11 +534,12 @@ fn train_joint_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig
         |e, s, l| bar.step(e, s, l),
         |log| {
             bar.line(format!(
-                "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} %, continuous or revolute right for {:.1} % of rotating joints ({:.0} joints/s)",
+                "khfarm: joint epoch {}: loss {:.4}, nearest candidate picked for {:.1} %, continuous or revolute right for {:.1} % of rotating joints, pivot {:.3} of the child's size off their lines ({:.0} joints/s)",
                 log.epoch,
                 log.loss,
                 100.0 * log.accuracy,
                 100.0 * log.kind_accuracy,
+                log.offset_error,
                 log.edges_per_s
             ))
         },

@@ -89,6 +89,9 @@ pub struct Candidate {
     pub pivot_m: Vector3<f64>,
     pub pivot: PivotKind,
     pub features: [f32; FEATURES],
+    /// The frame the head's pivot offset is read in, both across the axis: towards the child's
+    /// centre, and towards the parent's side of it (heading- and sign-free, as the features).
+    pub offset_frame: [Vector3<f64>; 2],
 }
 
 /// One tree edge's candidates.
@@ -144,14 +147,28 @@ impl Candidates {
 
     /// The joint of candidate `k`, with `confidence` (the head's probability of it); for a
     /// rotating child, `continuous` (the head's probability that the joint is continuous)
-    /// makes the type, else the rules' size test does.
-    pub fn joint(&self, k: usize, confidence: f64, continuous: Option<f64>) -> JointEstimate {
+    /// makes the type, else the rules' size test does, and `offset` (the head's pivot offset,
+    /// in the candidate's `offset_frame`, over the child's size) moves the pivot.
+    pub fn joint(&self, k: usize, confidence: f64, continuous: Option<f64>, offset: Option<[f64; 2]>) -> JointEstimate {
         let continuous = continuous.filter(|_| self.motion == ROTATING);
         let kind = match continuous {
             Some(p) if p > 0.5 => JointKind::Continuous,
             Some(_) => JointKind::Revolute,
             None => self.rule.kind,
         };
+        if let Some(offset) = offset.filter(|_| self.motion == ROTATING) {
+            let c = &self.list[k];
+            let axis = if k == self.rule_index {
+                Vector3::from(self.rule.axis)
+            } else {
+                c.axis
+            };
+            let pivot =
+                self.pivot_of(k) + (c.offset_frame[0] * offset[0] + c.offset_frame[1] * offset[1]) * self.size();
+            let mut joint = self.geometry.joint_of(kind, axis, pivot, confidence);
+            joint.kind_confidence = continuous.map(|p| p.max(1.0 - p));
+            return joint;
+        }
         let mut joint = if k == self.rule_index && kind == self.rule.kind {
             JointEstimate {
                 axis_confidence: confidence,
@@ -167,6 +184,33 @@ impl Candidates {
         };
         joint.kind_confidence = continuous.map(|p| p.max(1.0 - p));
         joint
+    }
+
+    /// The child's size the costs and the pivot offsets are measured in: its box's diagonal.
+    fn size(&self) -> f64 {
+        (self.geometry.cbox.hi - self.geometry.cbox.lo).norm().max(1e-6)
+    }
+
+    /// Candidate `k`'s pivot (the rules' own for the rule's candidate, which the joint takes).
+    fn pivot_of(&self, k: usize) -> Vector3<f64> {
+        if k == self.rule_index {
+            Vector3::from(self.rule.pivot_m)
+        } else {
+            self.list[k].pivot_m
+        }
+    }
+
+    /// Where the true rotating joint's line (axis and a point on it, object frame) is from
+    /// candidate `k`'s pivot, across the candidate's axis, in its `offset_frame`, over the
+    /// child's size: the head's pivot offset target.
+    pub fn offset_target(&self, k: usize, axis: [f64; 3], origin: [f64; 3]) -> [f64; 2] {
+        let c = &self.list[k];
+        let d = Vector3::from(axis).normalize();
+        let (o, p) = (Vector3::from(origin), self.pivot_of(k));
+        let nearest = o + d * (p - o).dot(&d);
+        let w = nearest - p;
+        let w = w - c.axis * w.dot(&c.axis);
+        [0, 1].map(|i| w.dot(&c.offset_frame[i]) / self.size())
     }
 
     /// How far each candidate is from the true joint (`truth_motion` its motion class; axis and
@@ -228,6 +272,7 @@ impl JointEstimator<'_> {
                     best,
                     p.get(best).copied().unwrap_or(0.0),
                     scores.continuous.get(best).copied().filter(|_| !rules_kind),
+                    scores.offset.as_ref().and_then(|o| o.get(best).copied()),
                 ))
             }
         }
@@ -524,7 +569,43 @@ fn candidate(
         pivot_m: pivot,
         pivot: kind,
         features,
+        offset_frame: offset_frame(&axis, &pivot, &g.child_centre, &g.parent_centre),
     }
+}
+
+/// Two unit directions across `axis`: towards `child_centre` from the line through `pivot`,
+/// and the one across both, signed towards `parent_centre`. A line through the child's centre
+/// (a knob's) takes the direction towards the parent's centre first instead, and the other
+/// across it and the axis signed from the parent's centre towards the child's (or up), so that
+/// the frame follows the parts, not the object's heading or the axis's sign.
+fn offset_frame(
+    axis: &Vector3<f64>,
+    pivot: &Vector3<f64>,
+    child_centre: &Vector3<f64>,
+    parent_centre: &Vector3<f64>,
+) -> [Vector3<f64>; 2] {
+    let across = |v: Vector3<f64>| v - axis * v.dot(axis);
+    let (to_child, to_parent) = (across(child_centre - pivot), across(parent_centre - pivot));
+    let tiny = 1e-3 * (child_centre - parent_centre).norm().max(1e-9);
+    let u = if to_child.norm() > tiny {
+        to_child.normalize()
+    } else if to_parent.norm() > tiny {
+        // The axis signed from the parent's centre towards the child's along it, else up.
+        let along = (child_centre - parent_centre).dot(axis);
+        let signed = if along.abs() > tiny {
+            axis * along.signum()
+        } else if axis.z < 0.0 {
+            -axis
+        } else {
+            *axis
+        };
+        return [to_parent.normalize(), signed.cross(&to_parent).normalize()];
+    } else {
+        across_of(axis)[0]
+    };
+    let v = axis.cross(&u);
+    let v = if to_parent.dot(&v) < 0.0 { -v } else { v };
+    [u, v]
 }
 
 #[cfg(test)]
@@ -627,17 +708,78 @@ mod tests {
             .filter(|&i| set.list[i].features[FEATURE_RULE_MATCH] > 0.5)
             .collect();
         assert!(flagged.contains(&set.rule_index), "{flagged:?}");
-        assert_eq!(set.joint(set.rule_index, set.rule.axis_confidence, None), set.rule);
+        assert_eq!(
+            set.joint(set.rule_index, set.rule.axis_confidence, None, None),
+            set.rule
+        );
         // Any candidate's joint is a revolute joint on that candidate's line, opening outward.
-        let j = set.joint(best, 0.9, Some(0.2));
+        let j = set.joint(best, 0.9, Some(0.2), None);
         assert_eq!(j.kind, super::super::joint::JointKind::Revolute);
         assert!(axis_angle_deg(j.axis, [0.0, 0.0, 1.0]) < 1e-6);
         assert!(j.limits.unwrap()[0].abs() < 1e-6 && (j.axis_confidence - 0.9).abs() < 1e-12);
         assert_eq!(j.kind_confidence, Some(0.8));
         // The head's continuous call makes the type: no limits then, the same line.
-        let c = set.joint(best, 0.9, Some(0.7));
+        let c = set.joint(best, 0.9, Some(0.7), None);
         assert_eq!(c.kind, super::super::joint::JointKind::Continuous);
         assert!(c.limits.is_none() && c.pivot_m == j.pivot_m && c.kind_confidence == Some(0.7));
+    }
+
+    // A door hinged 3 cm behind its own edge (a barrel inside the body): no candidate is on the
+    // line, the offset target of each is where the line is from it, and that offset moves the
+    // candidate's pivot onto the line; the target is the same at another heading and scale (in
+    // child sizes).
+    #[test]
+    fn the_pivot_offset_puts_a_candidate_on_the_true_line_whatever_the_heading() {
+        let body = box_surface([-0.25, -0.3, 0.0], [0.25, 0.3, 0.8], 0.02);
+        let door = box_surface([0.25, -0.3, 0.0], [0.27, 0.3, 0.8], 0.02);
+        let (axis, origin) = ([0.0, 0.0, 1.0], [0.22, -0.3, 0.4]);
+        let set = Candidates::new(&body, &door, ROTATING).unwrap();
+        let centroid = {
+            let n = door.len() as f64;
+            [0, 1, 2].map(|k| door.iter().map(|p| p[k] as f64).sum::<f64>() / n)
+        };
+        let angle = 0.9f32;
+        let turned = |p: &[[f32; 3]]| {
+            rotated_about_z(p, angle)
+                .iter()
+                .map(|q| q.map(|v| 1.5 * v))
+                .collect::<Vec<_>>()
+        };
+        let other = Candidates::new(&turned(&body), &turned(&door), ROTATING).unwrap();
+        let (c, s) = ((angle as f64).cos(), (angle as f64).sin());
+        let turn = |v: [f64; 3], k: f64| [k * (c * v[0] - s * v[1]), k * (s * v[0] + c * v[1]), k * v[2]];
+        let mut moved = 0;
+        for k in 0..set.list.len() {
+            if axis_angle_deg([set.list[k].axis.x, set.list[k].axis.y, set.list[k].axis.z], axis) > 1e-6 {
+                continue;
+            }
+            let offset = set.offset_target(k, axis, origin);
+            let before = pivot_distance_m(set.list[k].pivot_m.into(), axis, origin, axis, centroid);
+            let j = set.joint(k, 0.9, Some(0.2), Some(offset));
+            let after = pivot_distance_m(j.pivot_m, j.axis, origin, axis, centroid);
+            assert!(after < 1e-9, "candidate {k}: {before} -> {after}");
+            moved += (before > 0.01) as usize;
+            // The turned set lists its axes and box edges in another order: the same candidate
+            // is one of the same kind with the same offset.
+            let same = (0..other.list.len()).any(|i| {
+                let o = other.offset_target(i, turn(axis, 1.0), turn(origin, 1.5));
+                other.list[i].pivot == set.list[k].pivot
+                    && (o[0] - offset[0]).abs() < 2e-3
+                    && (o[1] - offset[1]).abs() < 2e-3
+            });
+            assert!(
+                same,
+                "candidate {k} {:?} ({offset:?}) has no like at the other heading",
+                set.list[k].pivot
+            );
+        }
+        assert!(moved >= 6, "{moved}");
+        // A sliding child ignores the offset.
+        let slide = Candidates::new(&body, &door, TRANSLATING).unwrap();
+        assert_eq!(
+            slide.joint(0, 0.9, None, Some([0.5, 0.5])),
+            slide.joint(0, 0.9, None, None)
+        );
     }
 
     #[test]

@@ -31,6 +31,13 @@ pub struct JointHeadConfig {
     /// Width of the two hidden layers. Default: 64.
     #[config(default = 64)]
     pub hidden: usize,
+    /// A third output per candidate: where a rotating joint's line is from the candidate's
+    /// pivot, across its axis (two numbers over the child's size, in the candidate's
+    /// `offset_frame`), trained by a Huber loss on the candidate nearest the true joint and
+    /// added to the chosen pivot. Default: true (README, "From a scan to a URDF": the pivot
+    /// offset; false trains and runs the head without it, as before 2026-12-24).
+    #[config(default = true)]
+    pub pivot_offset: bool,
 }
 
 impl Default for JointHeadConfig {
@@ -127,15 +134,22 @@ pub struct JointHead {
     second: Linear,
     score: Linear,
     continuous: Linear,
+    offset: Option<Linear>,
 }
 
 /// The head's reading of one edge: per candidate, the softmax probability that it is the
-/// joint, and the probability that a rotating joint on its line is continuous.
+/// joint, the probability that a rotating joint on its line is continuous, and (a head with
+/// `pivot_offset`) the pivot offset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EdgeScores {
     pub candidate: Vec<f64>,
     pub continuous: Vec<f64>,
+    pub offset: Option<Vec<[f64; 2]>>,
 }
+
+/// The Huber loss's threshold on a pivot offset (a fraction of the child's size): quadratic
+/// within it, linear beyond, so that a few far-off true lines do not pull every estimate.
+const OFFSET_HUBER: f64 = 0.05;
 
 impl JointHead {
     pub fn new(config: &JointHeadConfig, device: &Device) -> Self {
@@ -144,21 +158,34 @@ impl JointHead {
             second: LinearConfig::new(config.hidden, config.hidden).init(device),
             score: LinearConfig::new(config.hidden, 1).init(device),
             continuous: LinearConfig::new(config.hidden, 1).init(device),
+            // Built last, so that the other layers draw the weights they drew without it.
+            offset: config
+                .pivot_offset
+                .then(|| LinearConfig::new(config.hidden, 2).init(device)),
         }
     }
 
-    /// Scores [rows, 1] and continuous-joint logits [rows, 1] of candidate features [rows,
-    /// features].
-    pub fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    /// Scores [rows, 1], continuous-joint logits [rows, 1] and pivot offsets [rows, 2] (a head
+    /// with `pivot_offset`) of candidate features [rows, features].
+    pub fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>, Option<Tensor<2>>) {
         let hidden = relu(self.second.forward(relu(self.first.forward(x))));
-        (self.score.forward(hidden.clone()), self.continuous.forward(hidden))
+        let offset = self.offset.as_ref().map(|l| l.forward(hidden.clone()));
+        (
+            self.score.forward(hidden.clone()),
+            self.continuous.forward(hidden),
+            offset,
+        )
     }
 
     /// The softmax over one edge's candidates, and each one's continuous-joint probability.
     pub fn scores(&self, candidates: &Candidates, device: &Device) -> EdgeScores {
         let rows = candidates.list.len();
         let x = Tensor::<2>::from_data(TensorData::new(candidates.feature_rows(), [rows, FEATURES]), device);
-        let (scores, logits) = self.forward(x);
+        let (scores, logits, offset) = self.forward(x);
+        let offset = offset.map(|o| {
+            let v: Vec<f32> = o.into_data().try_to_vec().expect("f32");
+            v.chunks(2).map(|c| [c[0] as f64, c[1] as f64]).collect()
+        });
         let scores: Vec<f32> = scores.into_data().try_to_vec().expect("f32");
         let logits: Vec<f32> = logits.into_data().try_to_vec().expect("f32");
         let top = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -167,6 +194,7 @@ impl JointHead {
         EdgeScores {
             candidate: e.iter().map(|v| v / sum).collect(),
             continuous: logits.iter().map(|&l| 1.0 / (1.0 + (-(l as f64)).exp())).collect(),
+            offset,
         }
     }
 }
@@ -179,6 +207,9 @@ pub struct JointExample {
     pub features: Vec<f32>,
     pub target: usize,
     pub continuous: Option<bool>,
+    /// For a rotating joint: the true line's offset from the target candidate's pivot
+    /// (`Candidates::offset_target`).
+    pub offset: Option<[f32; 2]>,
 }
 
 impl JointExample {
@@ -213,6 +244,7 @@ pub fn joint_example(
             "revolute" if truth_motion == ROTATING => Some(false),
             _ => None,
         },
+        offset: (truth_motion == ROTATING).then(|| candidates.offset_target(target, axis, origin).map(|v| v as f32)),
     })
 }
 
@@ -256,6 +288,11 @@ struct Batch {
     /// counts (the target of a rotating joint), 0 elsewhere: [edges, most candidates].
     continuous: Tensor<2>,
     continuous_mask: Tensor<2>,
+    /// Per candidate row: the pivot offset target [edges * width, 2], and 1 where it counts
+    /// (the target of a rotating joint) [edges * width, 1].
+    offset: Tensor<2>,
+    offset_mask: Tensor<2>,
+    offsets: usize,
     edges: usize,
     width: usize,
     targets: Vec<usize>,
@@ -270,6 +307,8 @@ fn batch(items: &[JointExample], device: &Device) -> Batch {
     let mut target = vec![0f32; edges * width];
     let mut continuous = vec![0f32; edges * width];
     let mut continuous_mask = vec![0f32; edges * width];
+    let mut offset = vec![0f32; edges * width * 2];
+    let mut offset_mask = vec![0f32; edges * width];
     for (i, item) in items.iter().enumerate() {
         let k = item.candidates();
         x[i * width * FEATURES..(i * width + k) * FEATURES].copy_from_slice(&item.features);
@@ -279,6 +318,11 @@ fn batch(items: &[JointExample], device: &Device) -> Batch {
             continuous[i * width + item.target] = c as u8 as f32;
             continuous_mask[i * width + item.target] = 1.0;
         }
+        if let Some(o) = item.offset {
+            let row = i * width + item.target;
+            offset[2 * row..2 * row + 2].copy_from_slice(&o);
+            offset_mask[row] = 1.0;
+        }
     }
     let grid = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [edges, width]), device);
     Batch {
@@ -287,6 +331,9 @@ fn batch(items: &[JointExample], device: &Device) -> Batch {
         target: grid(target),
         continuous: grid(continuous),
         continuous_mask: grid(continuous_mask),
+        offsets: items.iter().filter(|i| i.offset.is_some()).count(),
+        offset: Tensor::<2>::from_data(TensorData::new(offset, [edges * width, 2]), device),
+        offset_mask: Tensor::<2>::from_data(TensorData::new(offset_mask, [edges * width, 1]), device),
         edges,
         width,
         targets: items.iter().map(|i| i.target).collect(),
@@ -302,12 +349,15 @@ struct BatchOutcome {
     /// Rotating edges, and those whose target's continuous-or-revolute call is right.
     rotating: usize,
     kind_right: usize,
+    /// Summed distance (over the child's size) of the target's offset from the true line's.
+    offset_error: f64,
 }
 
 /// Cross-entropy over each edge's candidates (padding masked out) plus, for rotating joints,
-/// binary cross-entropy of the target candidate's continuous logit.
+/// binary cross-entropy of the target candidate's continuous logit and (a head with
+/// `pivot_offset`) the Huber loss of its pivot offset, summed over the two directions.
 fn batch_loss(head: &JointHead, b: &Batch) -> BatchOutcome {
-    let (scores, logits) = head.forward(b.x.clone());
+    let (scores, logits, offset) = head.forward(b.x.clone());
     let masked = scores.reshape([b.edges, b.width]) + (b.mask.clone() - 1.0).mul_scalar(1e9);
     let picked: Vec<f32> = masked.clone().into_data().try_to_vec().expect("f32");
     let right = (0..b.edges)
@@ -326,11 +376,23 @@ fn batch_loss(head: &JointHead, b: &Batch) -> BatchOutcome {
     let bce =
         logits.clone().clamp_min(0.0) - logits.clone() * b.continuous.clone() + (logits.abs().neg().exp() + 1.0).log();
     let kind_loss = (bce * b.continuous_mask.clone()).sum() / (rotating.max(1) as f64);
+    let mut loss = cross_entropy(masked, b.target.clone()) + kind_loss;
+    let mut offset_error = 0.0;
+    if let Some(offset) = offset {
+        let error = (offset - b.offset.clone()) * b.offset_mask.clone();
+        let e: Vec<f32> = error.clone().into_data().try_to_vec().expect("f32");
+        offset_error = e.chunks(2).map(|c| (c[0] as f64).hypot(c[1] as f64)).sum();
+        let a = error.abs();
+        let inner = a.clone().clamp_max(OFFSET_HUBER);
+        let huber = inner.clone().powf_scalar(2.0).mul_scalar(0.5) + (a - inner).mul_scalar(OFFSET_HUBER);
+        loss = loss + huber.sum().div_scalar(b.offsets.max(1) as f64 * OFFSET_HUBER);
+    }
     BatchOutcome {
-        loss: cross_entropy(masked, b.target.clone()) + kind_loss,
+        loss,
         right,
         rotating,
         kind_right,
+        offset_error,
     }
 }
 
@@ -344,6 +406,11 @@ pub struct JointEpochLog {
     /// Share of rotating training edges whose nearest candidate gets the right continuous or
     /// revolute call.
     pub kind_accuracy: f64,
+    /// Mean distance, over the child's size, of the nearest candidate's pivot moved by the
+    /// head's offset from the true line, over rotating training edges (0 without
+    /// `pivot_offset`).
+    #[serde(default)]
+    pub offset_error: f64,
     pub steps: usize,
     pub edges_per_s: f64,
 }
@@ -380,7 +447,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
     for epoch in start..opts.epochs {
         let clock = std::time::Instant::now();
         let (mut sum, mut right, mut steps) = (0.0, 0usize, 0usize);
-        let (mut rotating, mut kind_right) = (0usize, 0usize);
+        let (mut rotating, mut kind_right, mut offset_error) = (0usize, 0usize, 0.0);
         for chunk in epoch_order(examples.len(), opts.seed, &[KEY], epoch).chunks(opts.batch.max(1)) {
             let items = chunk.iter().map(|&i| examples.get(i)).collect::<Result<Vec<_>, E>>()?;
             let b = batch(&items, &device);
@@ -392,6 +459,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
             right += outcome.right;
             rotating += outcome.rotating;
             kind_right += outcome.kind_right;
+            offset_error += outcome.offset_error;
             steps += 1;
             on_step(epoch, steps, value);
         }
@@ -401,6 +469,7 @@ pub fn train_joint_head<E: std::error::Error + Send + Sync + 'static>(
             loss: sum / steps.max(1) as f64,
             accuracy: right as f64 / examples.len().max(1) as f64,
             kind_accuracy: kind_right as f64 / rotating.max(1) as f64,
+            offset_error: offset_error / rotating.max(1) as f64,
             steps,
             edges_per_s: examples.len() as f64 / clock.elapsed().as_secs_f64().max(1e-9),
         };
@@ -480,14 +549,50 @@ mod tests {
                 // Rotating joints (two in three) are continuous where the target's second
                 // feature is positive.
                 let continuous = (rng.random_range(0..3) > 0).then(|| features[target * FEATURES + 1] > 0.0);
+                // Their pivot offsets are a tenth of the target's third and fourth features.
+                let at = target * FEATURES;
+                let offset = continuous.map(|_| [0.1 * features[at + 2], -0.1 * features[at + 3]]);
                 JointExample {
                     category: "Test".into(),
                     features,
                     target,
                     continuous,
+                    offset,
                 }
             })
             .collect()
+    }
+
+    // The offset layer is built after the others, so a head without it starts from the
+    // weights the head had before it existed, and scores without offsets.
+    #[test]
+    fn a_head_without_the_pivot_offset_is_the_head_of_before() {
+        let device = crate::learn::backend::Backend::Flex.device().unwrap();
+        let build = |pivot_offset| {
+            seeded(&device, 5, || {
+                JointHead::new(
+                    &JointHeadConfig {
+                        pivot_offset,
+                        ..JointHeadConfig::default()
+                    },
+                    &device,
+                )
+            })
+        };
+        let (with, without) = (build(true), build(false));
+        let weights = |l: &Linear| -> Vec<f32> { l.weight.val().into_data().try_to_vec().unwrap() };
+        for (a, b) in [
+            (&with.first, &without.first),
+            (&with.second, &without.second),
+            (&with.score, &without.score),
+            (&with.continuous, &without.continuous),
+        ] {
+            assert_eq!(weights(a), weights(b));
+        }
+        assert!(with.offset.is_some() && without.offset.is_none());
+        let x = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 3 * FEATURES], [3, FEATURES]), &device);
+        assert_eq!(with.forward(x.clone()).2.unwrap().dims(), [3, 2]);
+        assert!(without.forward(x).2.is_none());
     }
 
     #[test]
@@ -518,6 +623,13 @@ mod tests {
         assert!(logs[39].accuracy > 0.9, "{:?}", logs.last());
         assert!(logs[39].kind_accuracy > 0.9, "{:?}", logs.last());
         assert!(logs[39].loss < 0.5 * logs[0].loss, "{:?} {:?}", logs[0], logs[39]);
+        // Offsets spread over [-0.1, 0.1]: learned to within a fifth of that.
+        assert!(
+            logs[39].offset_error < 0.02 && logs[39].offset_error < 0.5 * logs[0].offset_error,
+            "{:?} {:?}",
+            logs[0],
+            logs[39]
+        );
         // Finished: nothing more to train; the loaded head gives the same picks.
         let again = train();
         assert!(again.is_empty());
