@@ -724,6 +724,14 @@ mod tests {
         assert!(c.limits.is_none() && c.pivot_m == j.pivot_m && c.kind_confidence == Some(0.7));
     }
 
+    /// `points` turned by `angle` (rad) about z, then scaled by `scale`.
+    fn turned_and_scaled(points: &[[f32; 3]], angle: f32, scale: f32) -> Vec<[f32; 3]> {
+        rotated_about_z(points, angle)
+            .iter()
+            .map(|q| q.map(|v| scale * v))
+            .collect()
+    }
+
     // A door hinged 3 cm behind its own edge (a barrel inside the body): no candidate is on the
     // line, the offset target of each is where the line is from it, and that offset moves the
     // candidate's pivot onto the line; the target is the same at another heading and scale (in
@@ -739,12 +747,7 @@ mod tests {
             [0, 1, 2].map(|k| door.iter().map(|p| p[k] as f64).sum::<f64>() / n)
         };
         let angle = 0.9f32;
-        let turned = |p: &[[f32; 3]]| {
-            rotated_about_z(p, angle)
-                .iter()
-                .map(|q| q.map(|v| 1.5 * v))
-                .collect::<Vec<_>>()
-        };
+        let turned = |p: &[[f32; 3]]| turned_and_scaled(p, angle, 1.5);
         let other = Candidates::new(&turned(&body), &turned(&door), ROTATING).unwrap();
         let (c, s) = ((angle as f64).cos(), (angle as f64).sin());
         let turn = |v: [f64; 3], k: f64| [k * (c * v[0] - s * v[1]), k * (s * v[0] + c * v[1]), k * v[2]];
@@ -787,13 +790,7 @@ mod tests {
         let body = box_surface([-0.25, -0.3, 0.0], [0.25, 0.3, 0.8], 0.02);
         let drawer = box_surface([-0.16, -0.25, 0.5], [0.29, 0.25, 0.7], 0.02);
         let base = Candidates::new(&body, &drawer, TRANSLATING).unwrap();
-        let angle = 0.7;
-        let scaled = |p: &[[f32; 3]]| {
-            rotated_about_z(p, angle)
-                .iter()
-                .map(|q| q.map(|v| 2.0 * v))
-                .collect::<Vec<_>>()
-        };
+        let scaled = |p: &[[f32; 3]]| turned_and_scaled(p, 0.7, 2.0);
         let other = Candidates::new(&scaled(&body), &scaled(&drawer), TRANSLATING).unwrap();
         assert_eq!(base.list.len(), other.list.len());
         for (a, b) in base.list.iter().zip(&other.list) {
