@@ -318,8 +318,8 @@ pub struct EvalArgs {
     /// Write the metrics as JSON here
     #[arg(long, value_name = "OUT")]
     pub json: Option<PathBuf>,
-    /// Write per-sample predictions (parts, types, edges with probabilities, tree, root, and
-    /// the ground truth) as JSON lines here
+    /// Write per-sample predictions (parts, types, the parts the sleeve rule made translating,
+    /// edges with probabilities, tree, root, and the ground truth) as JSON lines here
     #[arg(long, value_name = "FILE")]
     pub dump_predictions: Option<PathBuf>,
     /// Seed of the per-part point draws given to the node encoder
@@ -346,6 +346,10 @@ pub struct EvalArgs {
     /// angle (by default such a part is split in two: `learn::seg::planes`)
     #[arg(long)]
     pub no_plane_split: bool,
+    /// Keep the networks' motion type for a rotating part that continues its parent's line,
+    /// thinner, out past its end (by default it is taken to slide: `infer::sleeve`)
+    #[arg(long)]
+    pub no_sleeve_rule: bool,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,
@@ -419,6 +423,10 @@ pub struct InferArgs {
     /// angle (by default such a part is split in two: `learn::seg::planes`)
     #[arg(long)]
     pub no_plane_split: bool,
+    /// Keep the networks' motion type for a rotating part that continues its parent's line,
+    /// thinner, out past its end (by default it is taken to slide: `infer::sleeve`)
+    #[arg(long)]
+    pub no_sleeve_rule: bool,
     /// burn backend (GPU ones only when built with their cargo feature)
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: crate::learn::backend::Backend,

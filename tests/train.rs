@@ -308,6 +308,7 @@ fn train_all_stages_then_eval_prints_the_tables() {
     // argmax alone (the method). Recomputed here from the dumped probabilities; the
     // ground-truth rows do not move.
     assert_eq!(report["motion_source"], "both");
+    assert_eq!(report["sleeve_rule"], true);
     let w = report["motion_seg_weight"].as_f64().unwrap();
     assert!((w - 0.7).abs() < 1e-6, "{w}");
     let predicted_lines = |lines: &[serde_json::Value]| -> Vec<serde_json::Value> {
@@ -331,7 +332,18 @@ fn train_all_stages_then_eval_prints_the_tables() {
         for l in predicted_lines(lines) {
             let p = &l["predicted"];
             let parts = p["parts"].as_array().unwrap();
+            let sleeves: Vec<u64> = p["sleeves"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|k| k.as_u64().unwrap())
+                .collect();
             for (k, motion) in p["motion"].as_array().unwrap().iter().enumerate() {
+                if sleeves.contains(&(k as u64)) {
+                    // The sleeve rule's (infer::sleeve): translating, over a rotating call.
+                    assert_eq!(motion.as_u64(), Some(2), "{l}");
+                    continue;
+                }
                 let g = probs(&p["gnn_motion_p"][k]);
                 let s = probs(&parts[k]["motion_p"]);
                 assert!((s.iter().sum::<f64>() - 1.0).abs() < 1e-4, "{s:?}");

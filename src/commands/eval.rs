@@ -56,6 +56,9 @@ pub struct EvalReport {
     /// "seg" or "both", and the segmentation branch's weight in "both".
     pub motion_source: &'static str,
     pub motion_seg_weight: f32,
+    /// End to end, whether rotating parts that continue their parent's line out of its end were
+    /// taken to slide (`infer::sleeve`; off with `--no-sleeve-rule`).
+    pub sleeve_rule: bool,
     /// Joints (`infer`'s estimates) over matched tree edges, with ground-truth and with
     /// predicted segmentation.
     pub joints_gt_segmentation: BTreeMap<String, JointRow>,
@@ -211,6 +214,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         joint_estimator: joints.name(),
         motion_source: args.motion.name(),
         motion_seg_weight: crate::learn::motion::SEG_WEIGHT,
+        sleeve_rule: !args.no_sleeve_rule,
         joints_gt_segmentation: gt_joints.rows(),
         joints_predicted_segmentation: None,
     };
@@ -249,6 +253,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             })
             .collect();
         let structure_rows = e2e.structure.rows(&data_type, false);
+        if e2e.sleeves > 0 {
+            eprintln!(
+                "khfarm: {} rotating parts taken as sleeves sliding out of their parent (--no-sleeve-rule keeps them)",
+                e2e.sleeves
+            );
+        }
         println!();
         if args.consensus > 1 {
             println!(
@@ -267,7 +277,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
                     "both networks, {} on the segmentation branch",
                     crate::learn::motion::SEG_WEIGHT
                 ),
-            }
+            } + if args.no_sleeve_rule { "" } else { ", sleeves sliding" }
         );
         print!("{}", format_structure(&structure_rows, &data_type, &title));
         let joint_rows = e2e.joints.rows();
@@ -531,6 +541,8 @@ struct EndToEndTotals {
     ap: BTreeMap<String, crate::learn::metrics::SegmentationAp>,
     structure: StructureTable,
     joints: JointTable,
+    /// Rotating parts taken as sleeves sliding out of their parent (`infer::sleeve`).
+    sleeves: usize,
 }
 
 /// The whole method on each test sample: segment the cloud (the seg stage's point count,
@@ -725,14 +737,33 @@ fn end_to_end(
     );
     let mut predictions = predict(net, &pred_examples, gnn.latent, 32, device);
     // Each predicted graph's motion types, and its root from them, from the networks
-    // `--motion` names.
-    for ((p, e), (parts, node_parts)) in predictions
-        .iter_mut()
-        .zip(&pred_examples)
-        .zip(predicted.iter().zip(&node_parts).filter(|(parts, _)| !parts.is_empty()))
-    {
+    // `--motion` names; then the sleeves slide (`infer::sleeve`, unless `--no-sleeve-rule`).
+    let mut sleeves: Vec<Vec<usize>> = Vec::with_capacity(predictions.len());
+    for ((p, e), ((sample, _, _), (parts, node_parts))) in predictions.iter_mut().zip(&pred_examples).zip(
+        subs.iter()
+            .zip(predicted.iter().zip(&node_parts))
+            .filter(|(_, (parts, _))| !parts.is_empty()),
+    ) {
         let seg_p: Vec<[f32; 4]> = parts.iter().map(|part| part.motion_p).collect();
         crate::learn::motion::fuse_prediction(args.motion, p, &e.edges, &seg_p, node_parts);
+        let slid = if args.no_sleeve_rule {
+            Vec::new()
+        } else {
+            let members: Vec<Vec<[f32; 3]>> = node_parts
+                .iter()
+                .map(|&k| {
+                    parts[k]
+                        .points
+                        .iter()
+                        .map(|&i| sample.cloud.points[i as usize])
+                        .collect()
+                })
+                .collect();
+            let members: Vec<&[[f32; 3]]> = members.iter().map(Vec::as_slice).collect();
+            crate::infer::sleeve::slide_sleeves(&mut p.motion, &p.tree.parent, &members)
+        };
+        totals.sleeves += slid.len();
+        sleeves.push(slid);
     }
     let mut next = 0;
     for ((((truth, (sample, _, cloud_index)), parts), matching), truth_part_ids) in truth_examples
@@ -757,7 +788,7 @@ fn end_to_end(
             });
             continue;
         }
-        let (e, p) = (&pred_examples[next], &predictions[next]);
+        let (e, p, slid) = (&pred_examples[next], &predictions[next], &sleeves[next]);
         next += 1;
         totals.structure.each(&truth.category, |errors| {
             errors.add_matched(&truth_graph, p, &e.edges, matching)
@@ -801,6 +832,7 @@ fn end_to_end(
                     "parts": parts,
                     "matched_truth_node": matching,
                     "motion": p.motion,
+                    "sleeves": slid,
                     "gnn_motion_p": p.motion_p,
                     "root": p.root,
                     "root_p": p.root_p,

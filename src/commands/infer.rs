@@ -83,7 +83,10 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
                         plane_split: !args.no_plane_split,
                     },
                     joints,
-                    args.motion,
+                    crate::infer::MotionOptions {
+                        choice: args.motion,
+                        sleeve_rule: !args.no_sleeve_rule,
+                    },
                     &device,
                 )?,
                 joints.name(),

@@ -6,6 +6,7 @@
 //! cloud (object frame, z up, m) ──► seg points drawn (seeded) ──► SegNet ──► parts
 //!   ──► part graph over the segmented points (proximity, connected), as `eval` builds it
 //!   ──► encoder + KinematicGnn ──► motion types, root, p_exist ──► MST tree
+//!   ──► sleeves sliding out of their parent's end called translating (sleeve)
 //!   ──► per tree edge: a joint from the two parts' segmented points and the motion type
 //!   (every input point labelled by its nearest segmented point, for the output and meshes)
 //!       (joint: the rules; learned_joint: candidates the learned head chooses among)
@@ -17,6 +18,7 @@ pub mod joint;
 pub mod learned_joint;
 pub mod metrics;
 pub mod simulate;
+pub mod sleeve;
 pub mod urdf_out;
 
 use std::path::Path;
@@ -95,6 +97,9 @@ pub struct PartSummary {
     pub motion: u8,
     pub motion_name: &'static str,
     pub seg_motion: u8,
+    /// Whether `motion` is translating because the part is a sleeve sliding out of its
+    /// parent's end, over the networks' rotating (`sleeve`).
+    pub sleeve: bool,
     pub centroid_m: [f32; 3],
     pub extent_m: [f32; 3],
 }
@@ -249,15 +254,25 @@ pub struct SegmentOptions {
     pub plane_split: bool,
 }
 
+/// How `infer_cloud` gives a part its motion type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MotionOptions {
+    /// Which network decides (`learn::motion`).
+    pub choice: crate::learn::motion::MotionChoice,
+    /// Whether a rotating sleeve sliding out of its parent's end is called translating
+    /// (`sleeve`).
+    pub sleeve_rule: bool,
+}
+
 /// The whole method and the joints on one cloud (object frame, z up, metres), segmented as
-/// `segment` says; each part's motion type comes from the networks `motion` names.
+/// `segment` says; each part's motion type as `motion` says.
 pub fn infer_cloud(
     models: &Models,
     points: &[[f32; 3]],
     seed: u64,
     segment: SegmentOptions,
     joints: JointEstimator,
-    motion: crate::learn::motion::MotionChoice,
+    motion: MotionOptions,
     device: &Device,
 ) -> anyhow::Result<Prediction> {
     let n = points.len();
@@ -334,13 +349,19 @@ pub fn infer_cloud(
     let seg_p: Vec<[f32; 4]> = seg_parts.iter().map(|part| part.motion_p).collect();
     let part_of_node: Vec<usize> = summaries.iter().map(|s| s.0).collect();
     let e = &examples[0];
-    crate::learn::motion::fuse_prediction(motion, &mut p, &e.edges, &seg_p, &part_of_node);
+    crate::learn::motion::fuse_prediction(motion.choice, &mut p, &e.edges, &seg_p, &part_of_node);
     let mut members: Vec<Vec<[f32; 3]>> = vec![Vec::new(); parts];
     for (q, &l) in drawn.iter().zip(&drawn_labels) {
         if let Some(m) = members.get_mut(l as usize) {
             m.push(*q);
         }
     }
+    let sleeves = if motion.sleeve_rule {
+        let points: Vec<&[[f32; 3]]> = members.iter().map(Vec::as_slice).collect();
+        sleeve::slide_sleeves(&mut p.motion, &p.tree.parent, &points)
+    } else {
+        Vec::new()
+    };
     let mut counts = vec![0usize; parts];
     for &l in &labels {
         counts[l as usize] += 1;
@@ -384,6 +405,7 @@ pub fn infer_cloud(
                 motion: p.motion[k],
                 motion_name: motion_name(p.motion[k]),
                 seg_motion: seg_parts[k].motion,
+                sleeve: sleeves.contains(&k),
                 centroid_m,
                 extent_m,
             })
@@ -440,6 +462,7 @@ pub fn prediction_from_truth(
             motion,
             motion_name: motion_name(motion),
             seg_motion: motion,
+            sleeve: false,
             centroid_m: sum.map(|s| (s / n) as f32),
             extent_m: if pts.is_empty() {
                 [0.0; 3]

@@ -310,6 +310,7 @@ mod tests {
             motion: 0,
             motion_name: "static",
             seg_motion: 0,
+            sleeve: false,
             centroid_m: [0.0; 3],
             extent_m: [0.1; 3],
         }
