@@ -688,20 +688,36 @@ pub(super) fn rotate_about(p: &Vector3<f64>, pivot: &Vector3<f64>, axis: &Vector
     pivot + r * (p - pivot)
 }
 
-/// Principal axes of the points, by decreasing spread.
-pub(super) fn principal_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+/// The points' centroid, principal axes by decreasing spread, and the spreads (standard
+/// deviations, m) along them.
+pub(super) struct PrincipalFrame {
+    pub centre: Vector3<f64>,
+    pub axes: [Vector3<f64>; 3],
+    pub spread: [f64; 3],
+}
+
+pub(super) fn principal_frame(points: &[Vector3<f64>]) -> PrincipalFrame {
     let n = points.len().max(1) as f64;
-    let mean = points.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
+    let centre = points.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
     let mut cov = Matrix3::zeros();
     for p in points {
-        let d = p - mean;
+        let d = p - centre;
         cov += d * d.transpose();
     }
     let eig = SymmetricEigen::new(cov / n);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let col = |k: usize| eig.eigenvectors.column(order[k]).into_owned();
-    (col(0), col(1), col(2))
+    PrincipalFrame {
+        centre,
+        axes: order.map(|k| eig.eigenvectors.column(k).into_owned()),
+        spread: order.map(|k| eig.eigenvalues[k].max(0.0).sqrt()),
+    }
+}
+
+/// Principal axes of the points, by decreasing spread.
+pub(super) fn principal_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    let [a, b, c] = principal_frame(points).axes;
+    (a, b, c)
 }
 
 /// Of the principal axes, the one across which the other two spreads are the most alike (a

@@ -20,9 +20,9 @@
 //! - `thinner`: the child's spread along its second axis over the parent's;
 //! - `child_slender`, `parent_slender`: each part's second spread over its first.
 
-use parry3d::na::{Matrix3, SymmetricEigen, Vector3};
+use parry3d::na::Vector3;
 
-use super::joint::{ROTATING, TRANSLATING};
+use super::joint::{principal_frame, to_v, ROTATING, TRANSLATING};
 
 /// At least this |cos| between the long axes (about 16 degrees).
 pub const MIN_COAXIAL: f64 = 0.96;
@@ -49,50 +49,22 @@ pub struct SleeveMeasures {
     pub parent_slender: f64,
 }
 
-/// A part's centroid, principal axes by decreasing spread, and the spreads (standard
-/// deviations, m) along them.
-struct Principal {
-    centre: Vector3<f64>,
-    axes: [Vector3<f64>; 3],
-    spread: [f64; 3],
-}
-
-fn principal(points: &[[f32; 3]]) -> Principal {
-    let v: Vec<Vector3<f64>> = points
-        .iter()
-        .map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-        .collect();
-    let n = v.len().max(1) as f64;
-    let centre = v.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
-    let mut cov = Matrix3::zeros();
-    for p in &v {
-        let d = p - centre;
-        cov += d * d.transpose();
-    }
-    let eig = SymmetricEigen::new(cov / n);
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    Principal {
-        centre,
-        axes: order.map(|k| eig.eigenvectors.column(k).into_owned()),
-        spread: order.map(|k| eig.eigenvalues[k].max(0.0).sqrt()),
-    }
-}
-
 /// The measures of a child's points against its parent's (object frame, m); `None` when either
 /// part has too few points or no extent.
 pub fn measures(parent: &[[f32; 3]], child: &[[f32; 3]]) -> Option<SleeveMeasures> {
     if parent.len() < MIN_POINTS || child.len() < MIN_POINTS {
         return None;
     }
-    let (p, c) = (principal(parent), principal(child));
+    let (parent, child): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
+        (parent.iter().map(to_v).collect(), child.iter().map(to_v).collect());
+    let (p, c) = (principal_frame(&parent), principal_frame(&child));
     if p.spread[0] <= 0.0 || c.spread[0] <= 0.0 || p.spread[1] <= 0.0 {
         return None;
     }
     let line = p.axes[0];
     let d = c.centre - p.centre;
     let off_line = (d - line * d.dot(&line)).norm() / p.spread[0];
-    let along = |q: &[f32; 3]| (Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64) - p.centre).dot(&line);
+    let along = |q: &Vector3<f64>| (q - p.centre).dot(&line);
     let (lo, hi) = parent
         .iter()
         .map(along)
