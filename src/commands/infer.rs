@@ -171,8 +171,15 @@ pub fn run(args: &InferArgs) -> anyhow::Result<Outcome> {
             ),
         };
         println!(
-            "part {} -> part {}: {what} (p_exist {:.3})",
-            j.parent, j.child, j.p_exist
+            "part {} -> part {}: {what} (p_exist {:.3}{})",
+            j.parent,
+            j.child,
+            j.p_exist,
+            if prediction.parts.get(j.child).is_some_and(|p| p.sleeve) {
+                "; a sleeve out of its parent: sliding, the networks said rotating"
+            } else {
+                ""
+            }
         );
     }
     eprintln!(
