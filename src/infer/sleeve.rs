@@ -5,9 +5,9 @@
 //!
 //! Why a rule: both networks miss it. On the catalog's noisy scans the lamps' telescoping
 //! sleeves (a thinner box sliding out of an arm's end) were called rotating on 55 of their 74
-//! matched edges of the train split and 18 of 22 of the test split: the segmentation branch
-//! sees the sleeve's points as more of the arm, the graph network sees a stick like the arms
-//! that turn. Their shape against the parent is plain, though (README, "From a scan to a
+//! matched edges of the train split and 18 of 22 of the test split (the likely reason: the
+//! segmentation branch sees the sleeve's points as more of the arm, the graph network a stick
+//! like the arms that turn). Their shape against the parent is plain, though (README, "From a scan to a
 //! URDF": the sleeve rule). The thresholds were read off the train split's edges (a grid over
 //! them, most edges fixed net of those broken) and only then run on the test split.
 //!
