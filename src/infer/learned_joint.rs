@@ -220,7 +220,7 @@ impl Candidates {
         let g = &self.geometry;
         let n = g.child.len().max(1) as f64;
         let centroid = g.child.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
-        let size = (g.cbox.hi - g.cbox.lo).norm().max(1e-6);
+        let size = self.size();
         self.list
             .iter()
             .map(|c| {
