@@ -481,7 +481,9 @@ fn is_hidden(rel: &str) -> bool {
     rel.split('/').any(|p| p.starts_with('.'))
 }
 
-fn collect_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), StoreError> {
+/// Every file under `dir`, as a path relative to `root` with `/` between its parts, appended to
+/// `out` in the listing's order.
+pub(crate) fn collect_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), StoreError> {
     let local = |cause| StoreError::Local {
         path: dir.to_path_buf(),
         cause,

@@ -801,11 +801,9 @@ mod tests {
         // and the optimizer state included, is byte-identical (burn's own parameter ids and
         // state order are not seeded: `checkpoint::seeded` and `checkpoint::write_optimizer`).
         let files = |dir: &std::path::Path| {
-            let mut names: Vec<_> = walk(dir)
-                .into_iter()
-                .map(|p| p.strip_prefix(dir).unwrap().to_owned())
-                .filter(|p| !p.ends_with("metrics.jsonl"))
-                .collect();
+            let mut names = Vec::new();
+            crate::store::collect_files(dir, dir, &mut names).unwrap();
+            names.retain(|p| !p.ends_with("metrics.jsonl"));
             names.sort();
             names
         };
@@ -814,8 +812,7 @@ mod tests {
         for name in files(a.path()) {
             assert!(
                 std::fs::read(a.path().join(&name)).unwrap() == std::fs::read(b.path().join(&name)).unwrap(),
-                "{} differs",
-                name.display()
+                "{name} differs"
             );
         }
         let device = Device::flex();
@@ -833,19 +830,6 @@ mod tests {
                 .all(|(x, y)| x.p_exist == y.p_exist && x.p_a_parent == y.p_a_parent && x.tree == y.tree),
             "predictions differ"
         );
-    }
-
-    fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
-        let mut out = Vec::new();
-        for entry in std::fs::read_dir(dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                out.extend(walk(&path));
-            } else {
-                out.push(path);
-            }
-        }
-        out
     }
 
     // Member k of an ensemble is the network seed + k trains alone (same losses); the run's
