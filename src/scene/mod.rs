@@ -57,7 +57,19 @@ impl ObjectGeometry {
     /// with surface are doubled only in part, 8 % of the corpus's area) and its part's share of
     /// the object's points.
     pub fn new(triangles: Vec<([Point3<f64>; 3], u16)>, parts: usize, rest_world_from_part: &[Iso]) -> Self {
-        let (mut triangles, mut triangle_part) = group_by_part(triangles, parts);
+        let (triangles, triangle_part) = group_by_part(triangles, parts);
+        Self::from_grouped(triangles, triangle_part, parts, rest_world_from_part)
+    }
+
+    /// As `new`, from corners already grouped by part (`triangle_part` ascending), in the
+    /// order `new`'s stable grouping would give them.
+    fn from_grouped(
+        mut triangles: Vec<[Point3<f64>; 3]>,
+        mut triangle_part: Vec<u16>,
+        parts: usize,
+        rest_world_from_part: &[Iso],
+    ) -> Self {
+        debug_assert!(triangle_part.windows(2).all(|w| w[0] <= w[1]));
         keep_first_copies(&mut triangles, &mut triangle_part);
         let mut cumulative_area_m2 = Vec::with_capacity(triangles.len());
         let mut part_area_m2 = vec![0.0; parts];
@@ -125,13 +137,25 @@ impl ObjectGeometry {
 /// so that it stays in cache for the large meshes; a key is rebuilt from its triangle where
 /// two hashes meet.
 fn keep_first_copies(triangles: &mut Vec<[Point3<f64>; 3]>, triangle_part: &mut Vec<u16>) {
-    use std::hash::BuildHasher;
     fn key(t: &[Point3<f64>; 3]) -> [[u64; 3]; 3] {
         let mut k = t.map(|c| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()]);
         k.sort_unstable();
         k
     }
-    let hash = |k: &[[u64; 3]; 3]| rustc_hash::FxBuildHasher.hash_one(k);
+    // The same for either winding and any order of the corners without sorting them: the
+    // corners' own hashes summed, then mixed (splitmix64's finaliser). The keys are compared,
+    // sorted, only where two hashes meet.
+    fn hash(t: &[Point3<f64>; 3]) -> u64 {
+        let corner = |c: &Point3<f64>| {
+            let h =
+                (c.x.to_bits().wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ c.y.to_bits()).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            (h ^ c.z.to_bits()).wrapping_mul(0x94d0_49bb_1331_11eb)
+        };
+        let mut h = corner(&t[0]).wrapping_add(corner(&t[1])).wrapping_add(corner(&t[2]));
+        h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        h ^ (h >> 31)
+    }
     let mut table: hashbrown::HashTable<u32> = hashbrown::HashTable::new();
     let mut kept = 0;
     let mut start = 0;
@@ -139,13 +163,13 @@ fn keep_first_copies(triangles: &mut Vec<[Point3<f64>; 3]>, triangle_part: &mut 
         let part = triangle_part[start];
         let end = start + triangle_part[start..].iter().take_while(|&&p| p == part).count();
         table.clear();
-        table.reserve(end - start, |&j| hash(&key(&triangles[j as usize])));
+        table.reserve(end - start, |&j| hash(&triangles[j as usize]));
         for i in start..end {
-            let k = key(&triangles[i]);
-            let h = hash(&k);
+            let h = hash(&triangles[i]);
             // Kept triangles sit at indices below `kept`, where earlier moves put them.
             let t = &triangles;
-            match table.entry(h, |&j| key(&t[j as usize]) == k, |&j| hash(&key(&t[j as usize]))) {
+            let same = |&j: &u32| key(&t[j as usize]) == key(&t[i]);
+            match table.entry(h, same, |&j| hash(&t[j as usize])) {
                 hashbrown::hash_table::Entry::Occupied(_) => {}
                 hashbrown::hash_table::Entry::Vacant(slot) => {
                     slot.insert(kept as u32);
@@ -238,9 +262,16 @@ pub fn load_geometry(
     let urdf_dir = model.source.parent().unwrap_or(Path::new("."));
     let rest = model.forward(&model.rest_values());
     let world_from_part = model.part_poses(&rest);
-    let mut cache: HashMap<PathBuf, TriangleSoup> = HashMap::new();
+    let parts = model.parts.len();
+    // First every visual's soup (each mesh file loaded once) and its place in its part, then
+    // the corners of every part's visuals in turn into one list sized exactly: the order a
+    // stable sort of all the triangles by part gives, without growing, copying or sorting
+    // that list.
+    let mut soups: Vec<TriangleSoup> = Vec::new();
+    let mut soup_of_path: HashMap<PathBuf, usize> = HashMap::new();
     let mut dirs = CanonicalDirs::default();
-    let mut triangles = Vec::new();
+    // (part, part_from_visual, soup, scale), in link then visual order.
+    let mut visuals: Vec<(usize, Iso, usize, [f64; 3])> = Vec::new();
     for (li, link) in model.links.iter().enumerate() {
         let Some(part) = model.link_part[li] else { continue };
         let part_from_link = world_from_part[part.0].inv_mul(&rest[li]);
@@ -252,40 +283,60 @@ pub fn load_geometry(
                 source: Box::new(source),
             };
             let part_from_visual = part_from_link * visual.link_from_visual;
-            let primitive;
             let (soup, scale) = match &visual.geometry {
                 Geometry::Mesh { filename, scale } => {
                     let path = resolve_mesh_path_in(filename, urdf_dir, roots, &mut dirs).map_err(err)?;
-                    if !cache.contains_key(&path) {
-                        let soup = load_mesh(&path, limits).map_err(err)?;
-                        cache.insert(path.clone(), soup);
-                    }
-                    (&cache[&path], *scale)
+                    let soup = match soup_of_path.get(&path) {
+                        Some(&k) => k,
+                        None => {
+                            soups.push(load_mesh(&path, limits).map_err(err)?);
+                            soup_of_path.insert(path, soups.len() - 1);
+                            soups.len() - 1
+                        }
+                    };
+                    (soup, *scale)
                 }
                 Geometry::Box { size } => {
-                    primitive = box_soup(*size);
-                    (&primitive, [1.0; 3])
+                    soups.push(box_soup(*size));
+                    (soups.len() - 1, [1.0; 3])
                 }
                 Geometry::Cylinder { radius, length } => {
-                    primitive = cylinder_soup(*radius, *length, 32);
-                    (&primitive, [1.0; 3])
+                    soups.push(cylinder_soup(*radius, *length, 32));
+                    (soups.len() - 1, [1.0; 3])
                 }
                 Geometry::Sphere { radius } => {
-                    primitive = sphere_soup(*radius, 16, 32);
-                    (&primitive, [1.0; 3])
+                    soups.push(sphere_soup(*radius, 16, 32));
+                    (soups.len() - 1, [1.0; 3])
                 }
             };
-            for t in &soup.triangles {
-                let corner = |i: u32| {
-                    let v = soup.vertices[i as usize];
-                    part_from_visual
-                        * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
-                };
-                triangles.push(([corner(t[0]), corner(t[1]), corner(t[2])], part.0 as u16));
-            }
+            visuals.push((part.0, part_from_visual, soup, scale));
         }
     }
-    Ok(ObjectGeometry::new(triangles, model.parts.len(), &world_from_part))
+    // A stable sort of the visuals by part: their triangles come out grouped by part, each
+    // part's in link, visual and file order.
+    visuals.sort_by_key(|v| v.0);
+    let count = visuals.iter().map(|v| soups[v.2].triangles.len()).sum();
+    let mut triangles: Vec<[Point3<f64>; 3]> = Vec::with_capacity(count);
+    let mut triangle_part: Vec<u16> = Vec::with_capacity(count);
+    for &(part, part_from_visual, soup, scale) in &visuals {
+        let soup = &soups[soup];
+        let corner = |i: u32| {
+            let v = soup.vertices[i as usize];
+            part_from_visual * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
+        };
+        triangles.extend(
+            soup.triangles
+                .iter()
+                .map(|t| [corner(t[0]), corner(t[1]), corner(t[2])]),
+        );
+        triangle_part.resize(triangles.len(), part as u16);
+    }
+    Ok(ObjectGeometry::from_grouped(
+        triangles,
+        triangle_part,
+        parts,
+        &world_from_part,
+    ))
 }
 
 /// A labelled point cloud in the object frame.
@@ -650,6 +701,73 @@ mod tests {
         let (corners, part) = group_by_part(triangles, 5);
         let expected: (Vec<_>, Vec<_>) = sorted.into_iter().unzip();
         assert_eq!((corners, part), expected);
+    }
+
+    // load_geometry writes every part's triangles in place: the same geometry as the flat
+    // list of every visual's triangles in link and visual order grouped by a stable sort,
+    // here with a part whose links come before and after another part's link, a mesh used
+    // by two visuals, a scaled mesh and primitives.
+    #[test]
+    fn loaded_geometry_is_the_stable_grouping_of_every_visual() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("meshes")).unwrap();
+        std::fs::write(
+            dir.path().join("meshes/quad.obj"),
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0.5\nf 1 2 3\nf 1 3 4\n",
+        )
+        .unwrap();
+        let urdf = r#"<robot name="r">
+  <link name="base"><visual><geometry><box size="1 2 3"/></geometry></visual>
+    <visual><origin xyz="0 0 1"/><geometry><mesh filename="meshes/quad.obj"/></geometry></visual></link>
+  <link name="door"><visual><origin xyz="0.1 0 0" rpy="0 0 0.3"/><geometry><mesh filename="meshes/quad.obj" scale="2 1 1"/></geometry></visual></link>
+  <link name="shelf"><visual><geometry><cylinder radius="0.2" length="0.5"/></geometry></visual></link>
+  <joint name="hinge" type="revolute"><parent link="base"/><child link="door"/><origin xyz="0.5 0 0"/>
+    <axis xyz="0 0 1"/><limit lower="0" upper="1" effort="1" velocity="1"/></joint>
+  <joint name="fixed" type="fixed"><parent link="base"/><child link="shelf"/><origin xyz="0 0 -1" rpy="0.2 0 0"/></joint>
+</robot>"#;
+        let path = dir.path().join("r.urdf");
+        std::fs::write(&path, urdf).unwrap();
+        let model = KinematicModel::from_urdf(&crate::urdf::read_str(urdf, &path).unwrap()).unwrap();
+        let root = dir.path().canonicalize().unwrap();
+        let got = load_geometry(&model, std::slice::from_ref(&root), &MeshLimits::default()).unwrap();
+
+        let rest = model.forward(&model.rest_values());
+        let world_from_part = model.part_poses(&rest);
+        let quad = load_mesh(&root.join("meshes/quad.obj"), &MeshLimits::default()).unwrap();
+        let mut flat = Vec::new();
+        for (li, link) in model.links.iter().enumerate() {
+            let part = model.link_part[li].unwrap();
+            for visual in &link.visuals {
+                let (soup, scale) = match &visual.geometry {
+                    Geometry::Mesh { scale, .. } => (quad.clone(), *scale),
+                    Geometry::Box { size } => (box_soup(*size), [1.0; 3]),
+                    Geometry::Cylinder { radius, length } => (cylinder_soup(*radius, *length, 32), [1.0; 3]),
+                    Geometry::Sphere { radius } => (sphere_soup(*radius, 16, 32), [1.0; 3]),
+                };
+                let part_from_visual = world_from_part[part.0].inv_mul(&rest[li]) * visual.link_from_visual;
+                for t in &soup.triangles {
+                    let corner = |i: u32| {
+                        let v = soup.vertices[i as usize];
+                        part_from_visual
+                            * Point3::new(v[0] as f64 * scale[0], v[1] as f64 * scale[1], v[2] as f64 * scale[2])
+                    };
+                    flat.push(([corner(t[0]), corner(t[1]), corner(t[2])], part.0 as u16));
+                }
+            }
+        }
+        assert_eq!(model.parts.len(), 2);
+        assert!(flat
+            .iter()
+            .map(|(_, p)| *p)
+            .collect::<Vec<_>>()
+            .windows(2)
+            .any(|w| w[0] > w[1]));
+        let want = ObjectGeometry::new(flat, model.parts.len(), &world_from_part);
+        assert_eq!(got.triangles, want.triangles);
+        assert_eq!(got.triangle_part, want.triangle_part);
+        assert_eq!(got.part_triangles, want.part_triangles);
+        assert_eq!(got.cumulative_area_m2, want.cumulative_area_m2);
+        assert_eq!(got.rest_diagonal_m, want.rest_diagonal_m);
     }
 
     fn area(soup: &TriangleSoup) -> f64 {

@@ -76,8 +76,15 @@ pub struct CanonicalDirs(std::collections::HashMap<PathBuf, Option<PathBuf>>);
 
 impl CanonicalDirs {
     /// `std::fs::canonicalize(path)`, or `path` itself when that fails (a missing file).
+    #[cfg(test)]
     fn canonicalize(&mut self, path: &Path) -> PathBuf {
-        let full = || std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        self.canonicalize_file(path).0
+    }
+
+    /// `canonicalize`, and whether the path is a regular file where the one `lstat` it made
+    /// already tells (the path is no symbolic link); `None` where it does not.
+    fn canonicalize_file(&mut self, path: &Path) -> (PathBuf, Option<bool>) {
+        let full = || (std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()), None);
         let (Some(parent), Some(name)) = (path.parent(), path.file_name()) else {
             return full();
         };
@@ -86,7 +93,7 @@ impl CanonicalDirs {
             .entry(parent.to_path_buf())
             .or_insert_with(|| std::fs::canonicalize(parent).ok());
         match (dir, std::fs::symlink_metadata(path)) {
-            (Some(dir), Ok(meta)) if !meta.file_type().is_symlink() => dir.join(name),
+            (Some(dir), Ok(meta)) if !meta.file_type().is_symlink() => (dir.join(name), Some(meta.is_file())),
             _ => full(),
         }
     }
@@ -131,7 +138,7 @@ pub fn resolve_mesh_path_in(
     let lexical = normalise_lexically(&candidate);
     // Canonicalise to see through symbolic links; a missing file is reported as missing only
     // once it is known to lie inside a root, so the message never reveals files outside.
-    let resolved = dirs.canonicalize(&lexical);
+    let (resolved, is_file) = dirs.canonicalize_file(&lexical);
     if !roots.iter().any(|root| resolved.starts_with(root)) {
         return Err(MeshPathError::OutsideRoot {
             filename: filename.into(),
@@ -143,7 +150,7 @@ pub fn resolve_mesh_path_in(
                 .join(", "),
         });
     }
-    if !resolved.is_file() {
+    if !is_file.unwrap_or_else(|| resolved.is_file()) {
         return Err(MeshPathError::NotFound(resolved));
     }
     Ok(resolved)
@@ -166,9 +173,16 @@ fn normalise_lexically(path: &Path) -> PathBuf {
 
 /// Loads one mesh file (OBJ, STL or COLLADA) into a single triangle soup.
 pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshPathError> {
-    let size = std::fs::metadata(path)
-        .map_err(|_| MeshPathError::NotFound(path.into()))?
-        .len();
+    use std::io::Read;
+    // One open and one fstat for the size check and the read.
+    let mut file = std::fs::File::open(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => MeshPathError::NotFound(path.into()),
+        _ => MeshPathError::Load {
+            path: path.into(),
+            msg: e.to_string(),
+        },
+    })?;
+    let size = file.metadata().map_err(|_| MeshPathError::NotFound(path.into()))?.len();
     if size == 0 {
         return Err(MeshPathError::Empty(path.into()));
     }
@@ -187,7 +201,8 @@ pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshP
     if !matches!(ext.as_str(), "obj" | "stl" | "dae") {
         return Err(MeshPathError::Unsupported(path.into()));
     }
-    let bytes = std::fs::read(path).map_err(|e| MeshPathError::Load {
+    let mut bytes = Vec::with_capacity(size as usize);
+    file.read_to_end(&mut bytes).map_err(|e| MeshPathError::Load {
         path: path.into(),
         msg: e.to_string(),
     })?;
@@ -205,19 +220,20 @@ pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshP
             msg: super::one_line(&e.to_string()),
         })?;
     let mut soup = TriangleSoup::default();
-    for mesh in &scene.meshes {
+    for mesh in scene.meshes {
         let base = soup.vertices.len() as u32;
         let n = mesh.vertices.len() as u32;
-        for f in &mesh.faces {
-            if f.iter().any(|&i| i >= n) {
-                return Err(MeshPathError::BadValues(path.into()));
-            }
-            soup.triangles.push([f[0] + base, f[1] + base, f[2] + base]);
-        }
-        if mesh.vertices.iter().flatten().any(|v| !v.is_finite()) {
+        if mesh.faces.iter().flatten().any(|&i| i >= n) || mesh.vertices.iter().flatten().any(|v| !v.is_finite()) {
             return Err(MeshPathError::BadValues(path.into()));
         }
-        soup.vertices.extend_from_slice(&mesh.vertices);
+        if soup.triangles.is_empty() && soup.vertices.is_empty() {
+            // The first (often the only) mesh of the file: its lists as they are.
+            (soup.vertices, soup.triangles) = (mesh.vertices, mesh.faces);
+        } else {
+            soup.triangles
+                .extend(mesh.faces.iter().map(|f| [f[0] + base, f[1] + base, f[2] + base]));
+            soup.vertices.extend_from_slice(&mesh.vertices);
+        }
         if soup.triangles.len() > limits.max_triangles {
             return Err(MeshPathError::TooManyTriangles {
                 path: path.into(),
