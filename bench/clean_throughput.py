@@ -3,6 +3,7 @@
 
 usage: bench/clean_throughput.py [--data ../shared/data/partnet-mobility] [--poses 18] [--points 10000]
                                  [--khfarm target/release/khfarm] [--repeat 3] [--zstd-level L]...
+                                 [--rounds N] [--baseline OTHER_KHFARM]...
 
 khfarm: `generate --threads 1` end to end (process start, URDF parse, mesh load, pose draws with
 interpenetration tests, sampling, part graph, MCAP encoding with zstd, sha256, manifest).
@@ -114,8 +115,17 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--zstd-level", type=int, action="append", default=[],
                     help="also time khfarm with --zstd-level L (repeatable); rows in the same run")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="rounds of (every khfarm binary, best of --repeat; the reference once, in process and as a process), "
+                         "each round's ratios printed and their median: the VM's swings last minutes, so a ratio within a round "
+                         "shares them")
+    ap.add_argument("--baseline", action="append", default=[],
+                    help="another khfarm binary timed in the same rounds (repeatable), in alternating order")
     args = ap.parse_args()
     data = os.path.abspath(args.data)
+    if args.rounds > 1 or args.baseline:
+        rounds(args, data)
+        return
     k_samples, k_secs, good, k_same = khfarm(args.khfarm, data, args.poses, args.points, args.repeat)
     levels = [(l, khfarm(args.khfarm, data, args.poses, args.points, args.repeat, l)[1]) for l in args.zstd_level]
     urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
@@ -136,6 +146,33 @@ def main():
         rate = k_samples / secs
         print(f"| khfarm generate --zstd-level {level} (whole process) | 1 | {k_samples} | {secs:.2f} | {rate:.1f} | {rate / r_rate:.1f}x; {rate / l_rate:.1f}x the reference with loading; {rate / w_rate:.1f}x its whole process |")
     print(f"| khfarm poses + FK + interpenetration + sampling stages (--timings) | 1 | {k_samples} | {k_same:.2f} | {k_samples / k_same:.1f} | {k_samples / k_same / r_rate:.1f}x |")
+
+
+def rounds(args, data):
+    binaries = [args.khfarm] + args.baseline
+    samples, _, good, _ = khfarm(args.khfarm, data, args.poses, args.points, 1)
+    urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
+    rows = []
+    for r in range(args.rounds):
+        order = list(range(len(binaries))) if r % 2 == 0 else list(range(len(binaries)))[::-1]
+        secs = {k: khfarm(binaries[k], data, args.poses, args.points, args.repeat)[1] for k in order}
+        r_samples, alone, loading = reference(urdfs, args.poses, args.points)
+        whole = reference_process(urdfs, args.poses, args.points, 1)
+        assert r_samples == samples, (r_samples, samples)
+        rows.append((secs, alone, loading, whole))
+    cpu = platform.processor() or platform.machine()
+    print(f"machine: {os.cpu_count()} cores, {cpu}; objects: {len(urdfs)} from {data}; {args.poses} poses, {args.points} points; "
+          f"{samples} samples; {args.rounds} rounds, khfarm best of {args.repeat} in each, the reference once")
+    names = binaries
+    print("| round | reference s: alone / with loading / whole process | " + " | ".join(f"{n}: s, vs with loading, vs whole process" for n in names) + " |")
+    print("|---|---|" + "---|" * len(binaries))
+    for r, (secs, alone, loading, whole) in enumerate(rows):
+        cells = [f"{secs[k]:.3f}, {loading / secs[k]:.1f}x, {whole / secs[k]:.1f}x" for k in range(len(binaries))]
+        print(f"| {r + 1} | {alone:.2f} / {loading:.2f} / {whole:.2f} | " + " | ".join(cells) + " |")
+    med = lambda xs: sorted(xs)[len(xs) // 2] if len(xs) % 2 else 0.5 * sum(sorted(xs)[len(xs) // 2 - 1:len(xs) // 2 + 1])
+    cells = [f"{med([row[0][k] for row in rows]):.3f}, {med([row[2] / row[0][k] for row in rows]):.1f}x, {med([row[3] / row[0][k] for row in rows]):.1f}x"
+             for k in range(len(binaries))]
+    print("| median | " + " / ".join(f"{med([row[k] for row in rows]):.2f}" for k in (1, 2, 3)) + " | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
