@@ -171,7 +171,9 @@ fn normalise_lexically(path: &Path) -> PathBuf {
     out
 }
 
-/// Loads one mesh file (OBJ, STL or COLLADA) into a single triangle soup.
+/// Loads one mesh file (OBJ, STL or COLLADA) into a single triangle soup. `path` is opened
+/// before its size is checked, so it must be a regular file, as `resolve_mesh_path` makes sure
+/// (a FIFO would block the open).
 pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshPathError> {
     use std::io::Read;
     // One open and one fstat for the size check and the read.
