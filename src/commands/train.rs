@@ -455,7 +455,8 @@ fn train_seg_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
             (true, _) => ", augmented".to_string(),
             (false, true) => format!(", scale jitter {}", opts.scale_jitter),
             (false, false) => String::new(),
-        } + if opts.redraw { ", drawn anew every epoch" } else { "" }
+        } + if opts.mirror { ", mirrored at random" } else { "" }
+            + if opts.redraw { ", drawn anew every epoch" } else { "" }
     );
     let bar = StageBar::new("seg", samples.len(), opts.batch, opts.epochs);
     train_seg(

@@ -123,6 +123,15 @@ pub fn stored_seg_sample(sample: &crate::shard::reader::StoredSample, points: Op
     .0
 }
 
+/// `sample` mirrored left to right: y to -y about the normalised cloud's centre, which
+/// `normalise` puts at the origin; every point keeps its labels.
+pub(super) fn mirrored(mut sample: SegSample) -> SegSample {
+    for p in sample.points.iter_mut() {
+        p[1] = -p[1];
+    }
+    sample
+}
+
 /// `sample` rotated about z by a random angle and scaled per axis in [0.9, 1.1] (`rotate`), or
 /// only scaled per axis in [1 - jitter, 1 + jitter] (seeded per sample and epoch), then
 /// normalised again.
@@ -205,6 +214,36 @@ mod tests {
             150,
             "fewer stored points than asked: repeats"
         );
+    }
+
+    // A mirrored cloud is the same normalised cloud with y negated, labels in place, and
+    // mirroring twice gives it back.
+    #[test]
+    fn mirrored_clouds_swap_sides_and_keep_labels() {
+        let mut pts: Vec<[f32; 3]> = (0..30)
+            .map(|i| [i as f32 * 0.1, (i % 7) as f32 - 1.0, (i % 3) as f32])
+            .collect();
+        normalise(&mut pts);
+        let sample = SegSample {
+            part: (0..30).map(|i| (i % 4) as u16).collect(),
+            motion: (0..30).map(|i| (i % 2) as u8).collect(),
+            parts: 4,
+            points: pts.clone(),
+        };
+        let m = mirrored(sample.clone());
+        assert_eq!(
+            (&m.part, &m.motion, m.parts),
+            (&sample.part, &sample.motion, sample.parts)
+        );
+        for (a, b) in m.points.iter().zip(&pts) {
+            assert_eq!([a[0], -a[1], a[2]], *b);
+        }
+        let mut again = m.points.clone();
+        normalise(&mut again);
+        for (a, b) in again.iter().zip(&m.points) {
+            assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-6), "still normalised");
+        }
+        assert_eq!(mirrored(m).points, pts);
     }
 
     // Scale jitter only stretches the axes (no rotation): every point keeps its signs and its

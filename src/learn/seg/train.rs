@@ -30,6 +30,11 @@ pub struct SegTrainOptions {
     /// against 0.824 without).
     #[config(default = 0.0)]
     pub scale_jitter: f32,
+    /// Mirror each training cloud left to right (y to -y; the catalog and PartNet-Mobility
+    /// face -x) with probability one half, seeded per cloud and epoch, before any other
+    /// augmentation. Default: false (one run on the catalog: README, "The seg stage's seed").
+    #[config(default = false)]
+    pub mirror: bool,
     /// Weight of the per-point mask-assignment cross-entropy (see `seg_loss`); 0 trains on
     /// the matched soft IoU alone. Default: 1.
     #[config(default = 1.0)]
@@ -187,6 +192,11 @@ pub fn train_seg<E: std::error::Error + Send + Sync + 'static>(
                     sample.points.len(),
                     config.points
                 );
+                let sample = if opts.mirror && derive_seed(seed, &[0x6d6972]) % 2 == 1 {
+                    mirrored(sample)
+                } else {
+                    sample
+                };
                 items.push(match (opts.augment, opts.scale_jitter > 0.0) {
                     (true, _) => augmented(sample, seed, true, 0.0),
                     (false, true) => augmented(sample, seed, false, opts.scale_jitter),
