@@ -20,6 +20,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -163,16 +164,14 @@ def rounds(args, data):
     cpu = platform.processor() or platform.machine()
     print(f"machine: {os.cpu_count()} cores, {cpu}; objects: {len(urdfs)} from {data}; {args.poses} poses, {args.points} points; "
           f"{samples} samples; {args.rounds} rounds, khfarm best of {args.repeat} in each, the reference once")
-    names = binaries
-    print("| round | reference s: alone / with loading / whole process | " + " | ".join(f"{n}: s, vs with loading, vs whole process" for n in names) + " |")
+    print("| round | reference s: alone / with loading / whole process | " + " | ".join(f"{b}: s, vs with loading, vs whole process" for b in binaries) + " |")
     print("|---|---|" + "---|" * len(binaries))
     for r, (secs, alone, loading, whole) in enumerate(rows):
         cells = [f"{secs[k]:.3f}, {loading / secs[k]:.1f}x, {whole / secs[k]:.1f}x" for k in range(len(binaries))]
         print(f"| {r + 1} | {alone:.2f} / {loading:.2f} / {whole:.2f} | " + " | ".join(cells) + " |")
-    med = lambda xs: sorted(xs)[len(xs) // 2] if len(xs) % 2 else 0.5 * sum(sorted(xs)[len(xs) // 2 - 1:len(xs) // 2 + 1])
-    cells = [f"{med([row[0][k] for row in rows]):.3f}, {med([row[2] / row[0][k] for row in rows]):.1f}x, {med([row[3] / row[0][k] for row in rows]):.1f}x"
+    cells = [f"{statistics.median([row[0][k] for row in rows]):.3f}, {statistics.median([row[2] / row[0][k] for row in rows]):.1f}x, {statistics.median([row[3] / row[0][k] for row in rows]):.1f}x"
              for k in range(len(binaries))]
-    print("| median | " + " / ".join(f"{med([row[k] for row in rows]):.2f}" for k in (1, 2, 3)) + " | " + " | ".join(cells) + " |")
+    print("| median | " + " / ".join(f"{statistics.median([row[k] for row in rows]):.2f}" for k in (1, 2, 3)) + " | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
