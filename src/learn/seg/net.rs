@@ -61,6 +61,22 @@ pub struct SegConfig {
 }
 
 impl SegConfig {
+    /// A network of test size (64 points, 4 masks, 16 / 8 centres of 8 neighbours), with the
+    /// optional levels' neighbour counts as given.
+    #[cfg(test)]
+    pub(crate) fn tiny(local_neighbours: usize, shape_neighbours: usize) -> Self {
+        Self {
+            points: 64,
+            masks: 4,
+            centres: [16, 8],
+            neighbours: 8,
+            radii: [0.3, 0.6],
+            local_neighbours,
+            shape_neighbours,
+            pooled_confidence: true,
+        }
+    }
+
     /// Shape features per point the network takes: `SHAPE_FEATURES`, or 0 when they are off.
     pub(super) fn shape_width(&self) -> usize {
         if self.shape_neighbours > 0 {
@@ -379,16 +395,7 @@ mod tests {
     #[test]
     fn output_shapes_and_a_finite_loss_with_gradients() {
         let device = Device::flex().autodiff();
-        let config = SegConfig {
-            points: 64,
-            masks: 4,
-            centres: [16, 8],
-            neighbours: 8,
-            radii: [0.3, 0.6],
-            local_neighbours: 4,
-            shape_neighbours: 5,
-            pooled_confidence: true,
-        };
+        let config = SegConfig::tiny(4, 5);
         let net = crate::learn::checkpoint::unseeded(|| SegNet::new(&config, &device));
         let mut pts: Vec<[f32; 3]> = (0..64)
             .map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0])

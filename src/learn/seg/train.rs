@@ -242,16 +242,7 @@ mod tests {
     #[test]
     fn halves_of_a_batch_add_up_to_the_batch() {
         let device = Device::flex().autodiff();
-        let config = SegConfig {
-            points: 64,
-            masks: 4,
-            centres: [16, 8],
-            neighbours: 8,
-            radii: [0.3, 0.6],
-            local_neighbours: 0,
-            shape_neighbours: 0,
-            pooled_confidence: true,
-        };
+        let config = SegConfig::tiny(0, 0);
         let net = crate::learn::checkpoint::unseeded(|| SegNet::new(&config, &device));
         let cloud = |shift: f32, parts: u16| {
             let mut pts: Vec<[f32; 3]> = (0..64)
@@ -329,16 +320,7 @@ mod tests {
     // network within seconds; at this size they do not, so this test does not catch that.)
     #[test]
     fn training_on_two_threads_matches_one_thread() {
-        let config = SegConfig {
-            points: 64,
-            masks: 4,
-            centres: [16, 8],
-            neighbours: 8,
-            radii: [0.3, 0.6],
-            local_neighbours: 0,
-            shape_neighbours: 0,
-            pooled_confidence: true,
-        };
+        let config = SegConfig::tiny(0, 0);
         let clouds: Vec<SegSample> = (0..24)
             .map(|c| {
                 let mut pts: Vec<[f32; 3]> = (0..64)
