@@ -32,8 +32,10 @@ pub struct SegTrainOptions {
     pub scale_jitter: f32,
     /// Mirror each training cloud left to right (y to -y; the catalog and PartNet-Mobility
     /// face -x) with probability one half, seeded per cloud and epoch, before any other
-    /// augmentation. Default: false (one run on the catalog: README, "The seg stage's seed").
-    #[config(default = false)]
+    /// augmentation. Default: true (on the catalog, seeds 0 and 1: clean mAP 0.858 and 0.892
+    /// against 0.822 and 0.865 unmirrored, noisy 0.862 and 0.876 against 0.856 and 0.870;
+    /// README, "The seg stage's seed").
+    #[config(default = true)]
     pub mirror: bool,
     /// Weight of the per-point mask-assignment cross-entropy (see `seg_loss`); 0 trains on
     /// the matched soft IoU alone. Default: 1.
