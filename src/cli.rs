@@ -246,7 +246,8 @@ pub struct GenerateArgs {
     /// Viewpoints per noisy sample [default: 8]
     #[arg(long, value_name = "V")]
     pub views: Option<usize>,
-    /// Depth renderer for noisy samples [default: wgpu, falling back to raycast]
+    /// Depth renderer for noisy samples [default: wgpu, falling back to raycast when no
+    /// adapter can be had; named here, it is used or the job fails]
     #[arg(long, value_enum)]
     pub renderer: Option<crate::render::RendererKind>,
     /// Depth sensor model for noisy samples [default: kinect]

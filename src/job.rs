@@ -91,6 +91,10 @@ pub struct GenerateConfig {
     pub distance_m: [f64; 2],
     pub elevation_deg: [f64; 2],
     pub renderer: crate::render::RendererKind,
+    /// `renderer` was asked for (`--renderer`, the job file): no falling back from wgpu to
+    /// the ray caster, whose scans' bytes differ.
+    #[serde(skip)]
+    pub exact_renderer: bool,
     pub sensor: crate::sensor::SensorKind,
     /// Recorded only when not the default, so the manifests of zstd jobs are what they were.
     #[serde(skip_serializing_if = "crate::shard::ShardCompression::is_default")]
@@ -178,6 +182,7 @@ impl GenerateConfig {
                 .renderer
                 .or(job.renderer)
                 .unwrap_or(crate::render::RendererKind::Wgpu),
+            exact_renderer: args.renderer.or(job.renderer).is_some(),
             sensor: args.sensor.or(job.sensor).unwrap_or(crate::sensor::SensorKind::Kinect),
             compression: args.compression.or(job.compression).unwrap_or_default(),
             zstd_level: args

@@ -198,6 +198,11 @@ pub struct UnitRecord {
     pub objects: Vec<ObjectEntry>,
     pub skipped_objects: Vec<SkippedObject>,
     pub skipped_samples: Vec<SkippedSample>,
+    /// The renderer that made the unit's noisy scans (`Renderer::name`: wgpu and its adapter,
+    /// or the ray caster); absent for clean units. Scans of different renderers differ in
+    /// their bytes, so a job run on machines that render differently says so.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub renderer: Option<String>,
 }
 
 pub fn unit_record_path(out: &Path, unit: &str) -> PathBuf {
@@ -409,6 +414,7 @@ mod tests {
             objects: vec![],
             skipped_objects: vec![],
             skipped_samples: vec![],
+            renderer: None,
         };
         let (shards, ..) = assemble(&[
             record("train-00000", vec![shard("train/shard-00000.mcap", Split::Train, 5)]),

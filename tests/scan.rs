@@ -191,6 +191,17 @@ fn noisy_and_clean_datasets_pair_up() {
     for ((pa, ba), (_, bb)) in ta.iter().zip(&tb) {
         assert!(ba == bb, "{pa} differs between --threads 1 and --threads 3");
     }
+    // The renderer that made the scans is recorded, in every unit's record and the manifest;
+    // clean data records none.
+    let raycast = "raycast (parry3d, CPU)";
+    assert_eq!(
+        read_json(&noisy.join("manifest.json"))["renderers"],
+        serde_json::json!([raycast])
+    );
+    for entry in std::fs::read_dir(noisy.join("units")).unwrap() {
+        assert_eq!(read_json(&entry.unwrap().path())["renderer"], raycast);
+    }
+    assert!(read_json(&clean.join("manifest.json")).get("renderers").is_none());
     let summaries: Vec<serde_json::Value> = [&clean, &noisy]
         .iter()
         .filter_map(|dir| {
@@ -220,6 +231,59 @@ fn noisy_and_clean_datasets_pair_up() {
     let m = read_json(&noisy.join("manifest.json"));
     assert_eq!(m["config"]["noisy"], true);
     assert_eq!(m["config"]["views"], 3);
+}
+
+// A renderer named on the command line is the one used: `--renderer wgpu` where no Vulkan
+// driver can be found fails with one error line (exit 1); left out, wgpu falls back to the ray
+// caster, says so, and the manifest names the ray caster.
+#[test]
+fn named_wgpu_renderer_does_not_fall_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let nowhere = tmp.path().join("no-such-icd.json");
+    let run = |out: &str, extra: &[&str]| {
+        let out = tmp.path().join(out);
+        let mut args = vec![
+            "generate",
+            "--objects",
+            "1",
+            "--poses",
+            "1",
+            "--points",
+            "500",
+            "--noisy",
+            "--views",
+            "1",
+            "--cache",
+            cache.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        std::process::Command::new(khfarm_bin())
+            .args(&args)
+            .env("VK_ICD_FILENAMES", &nowhere)
+            .env("VK_DRIVER_FILES", &nowhere)
+            .output()
+            .unwrap()
+    };
+    let named = run("named", &["--renderer", "wgpu"]);
+    let err = stderr(&named);
+    assert_eq!(named.status.code(), Some(1), "{err}");
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("khfarm: error:")).collect();
+    assert_eq!(errors.len(), 1, "{err}");
+    assert!(errors[0].contains("--renderer wgpu: no GPU adapter"), "{err}");
+    let default = run("default", &[]);
+    assert_success(&default, "generate --noisy without a Vulkan driver");
+    assert!(
+        stderr(&default).contains("rendering with the CPU ray caster instead"),
+        "{}",
+        stderr(&default)
+    );
+    assert_eq!(
+        read_json(&tmp.path().join("default/manifest.json"))["renderers"],
+        serde_json::json!(["raycast (parry3d, CPU)"])
+    );
 }
 
 // Memory stays bounded on long noisy jobs: 12 objects (384 frames) peak within 40 MiB of

@@ -27,7 +27,7 @@ use crate::dataset::{
 use crate::job::{GenerateConfig, DEFAULT_CATALOG_OBJECTS};
 use crate::kinematics::KinematicModel;
 use crate::plan::{assemble, JobPlan, PlanError, PlannedObject, UnitRecord, PLAN_FILE, UNITS_DIR};
-use crate::render::{open as open_renderer, Renderer};
+use crate::render::{open as open_renderer, open_exact, Renderer, RendererKind};
 use crate::scene::load_geometry;
 use crate::sensor::SensorModel;
 use crate::shard::manifest::{Manifest, ObjectEntry, SkippedObject, SkippedSample, Totals, FORMAT, FORMAT_VERSION};
@@ -579,6 +579,7 @@ fn run_plan(
         uploader,
         open: None,
         tally: None,
+        renderer: None,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each item.
     let scan_opts = ScanOptions {
@@ -593,14 +594,26 @@ fn run_plan(
     // Every simulated view, and every clean batch's clouds and encoded chunks, allocates and
     // frees the same large buffers.
     crate::memory::keep_freed_buffers();
+    // The first renderer decides the process's: every later one is of its kind, opened
+    // exactly (a wgpu device that cannot be had then skips the item's object, reported), so
+    // that the name each unit's record carries is the one that made all its scans.
+    let mut renderer_kind = RendererKind::Raycast;
     if config.noisy && !units.is_empty() {
-        let first = open_renderer(config.renderer);
+        let first = if config.exact_renderer {
+            open_exact(config.renderer).map_err(|e| {
+                anyhow::anyhow!("--renderer wgpu: {e} (without --renderer, khfarm falls back to the CPU ray caster)")
+            })?
+        } else {
+            open_renderer(config.renderer)
+        };
         eprintln!(
             "khfarm: noisy scans: {} views, sensor {:?}, renderer {}",
             config.views,
             config.sensor,
             first.name()
         );
+        renderer_kind = first.kind();
+        state.renderer = Some(first.name());
         renderers.lock().unwrap().push(first);
     }
     // An object's set-up, made once for all its items (the batch that holds its first item
@@ -633,7 +646,10 @@ fn run_plan(
                 let poses = item.poses.clone();
                 Ok(if config.noisy {
                     let taken = renderers.lock().unwrap().pop();
-                    let mut renderer = taken.unwrap_or_else(|| open_renderer(config.renderer));
+                    let mut renderer = match taken {
+                        Some(r) => r,
+                        None => open_exact(renderer_kind).map_err(|e| format!("another renderer: {e}"))?,
+                    };
                     let result = pose_samples(
                         &p.model,
                         setup,
@@ -821,6 +837,19 @@ pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyh
         skipped_objects: skipped_objects.len(),
         skipped_samples: skipped_samples.len(),
     };
+    let renderers: Vec<String> = records
+        .iter()
+        .filter_map(|r| r.renderer.clone())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    if renderers.len() > 1 {
+        eprintln!(
+            "khfarm: warning: the scans were made by {} renderers ({}): their bytes depend on which machine ran which unit",
+            renderers.len(),
+            renderers.join("; ")
+        );
+    }
     let manifest = Manifest {
         format: FORMAT.into(),
         format_version: FORMAT_VERSION,
@@ -832,6 +861,7 @@ pub fn write_manifest(out: &Path, job: &JobPlan, records: &[UnitRecord]) -> anyh
         objects,
         skipped_objects,
         skipped_samples,
+        renderers,
     };
     let manifest_path = out.join("manifest.json");
     let mut text = serde_json::to_string_pretty(&manifest)?;
@@ -881,6 +911,8 @@ struct RunState<'a> {
     open: Option<(SplitWriter, UnitRecord)>,
     /// The object being written, when a batch ended inside it.
     tally: Option<ObjectTally>,
+    /// The renderer of this process's noisy scans (`Renderer::name`), for the units' records.
+    renderer: Option<String>,
 }
 
 impl RunState<'_> {
@@ -903,6 +935,7 @@ impl RunState<'_> {
                         objects: Vec::new(),
                         skipped_objects: Vec::new(),
                         skipped_samples: Vec::new(),
+                        renderer: self.renderer.clone(),
                     },
                 ),
             };

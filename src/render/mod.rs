@@ -208,6 +208,14 @@ impl Renderer {
         }
     }
 
+    /// The kind this renderer is: `Raycast` for a `Wgpu` request that fell back.
+    pub fn kind(&self) -> RendererKind {
+        match self {
+            Renderer::Gpu(_) => RendererKind::Wgpu,
+            Renderer::Raycast(_) => RendererKind::Raycast,
+        }
+    }
+
     /// Renders every camera of `cameras` (one submission on the GPU).
     pub fn render(&mut self, scene: &PosedScene, cameras: &[Camera]) -> Result<Vec<Frame>, RenderError> {
         if scene.triangles.is_empty() {
@@ -233,16 +241,18 @@ pub enum RendererKind {
 /// Opens the asked-for renderer; `Wgpu` falls back to ray casting with one line on stderr
 /// when no adapter can be had.
 pub fn open(kind: RendererKind) -> Renderer {
-    match kind {
+    open_exact(kind).unwrap_or_else(|e| {
+        eprintln!("khfarm: {e}; rendering with the CPU ray caster instead (its scans' bytes differ from wgpu's)");
+        Renderer::Raycast(raycast::RaycastRenderer)
+    })
+}
+
+/// Opens exactly the asked-for renderer: `Wgpu` without an adapter is an error.
+pub fn open_exact(kind: RendererKind) -> Result<Renderer, RenderError> {
+    Ok(match kind {
         RendererKind::Raycast => Renderer::Raycast(raycast::RaycastRenderer),
-        RendererKind::Wgpu => match gpu::GpuRenderer::new() {
-            Ok(g) => Renderer::Gpu(Box::new(g)),
-            Err(e) => {
-                eprintln!("khfarm: {e}; rendering with the CPU ray caster instead");
-                Renderer::Raycast(raycast::RaycastRenderer)
-            }
-        },
-    }
+        RendererKind::Wgpu => Renderer::Gpu(Box::new(gpu::GpuRenderer::new()?)),
+    })
 }
 
 #[cfg(test)]

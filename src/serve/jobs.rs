@@ -531,6 +531,7 @@ mod tests {
             objects: vec![],
             skipped_objects: vec![],
             skipped_samples: vec![],
+            renderer: None,
         };
         let mut p = Progress {
             plan: Some(PlanView {

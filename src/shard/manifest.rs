@@ -82,6 +82,10 @@ pub struct Manifest {
     pub objects: Vec<ObjectEntry>,
     pub skipped_objects: Vec<SkippedObject>,
     pub skipped_samples: Vec<SkippedSample>,
+    /// The renderers that made the noisy scans, sorted (the units' records); absent for clean
+    /// data. More than one means the scans' bytes depend on which machine ran which unit.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub renderers: Vec<String>,
 }
 
 impl Manifest {
