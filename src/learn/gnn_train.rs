@@ -527,13 +527,23 @@ pub fn argmax(values: &[f32]) -> usize {
 }
 
 /// How many ensemble members `run_dir/config.json` says its gnn stage trained
-/// (`gnn.train.members`; 1 for a run written before ensembles, or without a config.json).
+/// (`gnn.train.members`). Where it says nothing (no config.json, or one written by other
+/// stages: a gnn stage copied into another run's folder, `cp -r K/gnn RUN/`, brings its
+/// members but not the record that counts them), the members present: `gnn/member-1`, ...
+/// in turn while each has its state (1 for a run written before ensembles).
 pub fn recorded_members(run_dir: &std::path::Path) -> usize {
-    std::fs::read_to_string(run_dir.join("config.json"))
+    let recorded = std::fs::read_to_string(run_dir.join("config.json"))
         .ok()
         .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .and_then(|v| v["gnn"]["train"]["members"].as_u64())
-        .map_or(1, |m| m.max(1) as usize)
+        .and_then(|v| v["gnn"]["train"]["members"].as_u64());
+    match recorded {
+        Some(m) => m.max(1) as usize,
+        None => {
+            1 + (1..)
+                .take_while(|&k| run_dir.join(member_stage(k)).join("state.json").exists())
+                .count()
+        }
+    }
 }
 
 /// Loads the trained graph network of `run_dir`: the `recorded_members` ensemble members
@@ -881,8 +891,12 @@ mod tests {
         );
         assert_eq!(second[0].0, "gnn/member-1");
         let device = Device::flex();
-        // No config.json: one network, as runs before ensembles.
-        assert_eq!(load_gnn(run.path(), &device).unwrap().0.len(), 1);
+        // No config.json (the stage copied into another run's folder), or one of other stages:
+        // the members present; one network where only the first is (a run before ensembles).
+        assert_eq!(load_gnn(run.path(), &device).unwrap().0.len(), 2);
+        std::fs::write(run.path().join("config.json"), r#"{"seg": {"clouds": 8}}"#).unwrap();
+        assert_eq!(load_gnn(run.path(), &device).unwrap().0.len(), 2);
+        assert_eq!(load_gnn(alone.path(), &device).unwrap().0.len(), 1);
         std::fs::write(run.path().join("config.json"), r#"{"gnn": {"train": {"members": 2}}}"#).unwrap();
         let (both, _) = load_gnn(run.path(), &device).unwrap();
         assert_eq!(both.len(), 2);
