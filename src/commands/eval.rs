@@ -168,7 +168,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
                 )
             })
             .collect();
-        let examples = encode(&encoder, graphs, ae.latent, 1, &device);
+        let examples = encode(&encoder, graphs, ae.latent, 1, false, &device);
         let predictions = predict(&net, &examples, gnn.latent, 32, &device);
         for (((example, prediction), (object, pose, parts)), sample) in
             examples.iter().zip(&predictions).zip(&ids).zip(&samples)
@@ -727,12 +727,13 @@ fn end_to_end(
         truth_parts.push(truth.nodes.iter().map(|n| n.part).collect::<Vec<u16>>());
         truth_graphs.push(truth);
     }
-    let truth_examples = encode(encoder, truth_graphs, ae.latent, 1, device);
+    let truth_examples = encode(encoder, truth_graphs, ae.latent, 1, false, device);
     let pred_examples: Vec<GnnExample> = encode(
         encoder,
         pred_graphs.into_iter().filter(|g| !g.nodes.is_empty()).collect(),
         ae.latent,
         1,
+        false,
         device,
     );
     let mut predictions = predict(net, &pred_examples, gnn.latent, 32, device);

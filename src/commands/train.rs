@@ -28,7 +28,7 @@ use crate::learn::ae::PointNetEncoder;
 use crate::learn::ae::{load_encoder, train_ae, AeConfig};
 use crate::learn::data::{DiskDataset, DiskWriter};
 use crate::learn::gnn_train::GnnExample;
-use crate::learn::gnn_train::{encode, member_stage, train_gnn};
+use crate::learn::gnn_train::{encode, member_stage, train_gnn, GnnTrainOptions};
 use crate::learn::graph_data::{example_seed, graph_example, GraphExample};
 use crate::learn::sources::Sources;
 use crate::learn::train_config::TrainConfig;
@@ -148,17 +148,20 @@ fn part_dataset(
 }
 
 /// The train split of every `--data` folder as encoded graph examples (the frozen encoder's
-/// latents), encoded `ENCODE_BLOCK` samples at a time into `RUN_DIR/gnn/graphs.tmp`; also
-/// returns how many nodes they have.
+/// latents, at the rotations and mirror `opts` augments with), encoded `ENCODE_BLOCK` samples
+/// at a time into `RUN_DIR/gnn/graphs.tmp`; also returns how many nodes they have.
 fn graph_dataset(
     args: &TrainArgs,
     sources: &Sources,
     encoder: &PointNetEncoder,
     ae: &AeConfig,
-    seed: u64,
-    rotations: usize,
+    opts: &GnnTrainOptions,
     device: &crate::learn::backend::Device,
 ) -> anyhow::Result<(DiskDataset<GnnExample>, usize, f64)> {
+    let (seed, rotations, mirror) = match opts.augment {
+        true => (opts.seed, opts.rotations, opts.mirror),
+        false => (opts.seed, 1, false),
+    };
     const ENCODE_BLOCK: usize = 64;
     let path = stage_file(args, "gnn", "graphs.tmp")?;
     let mut writer = DiskWriter::create(&path)?;
@@ -166,7 +169,7 @@ fn graph_dataset(
     let mut nodes = 0;
     let mut largest_diagonal_m = 0.0f64;
     let mut flush = |block: &mut Vec<GraphExample>, writer: &mut DiskWriter<GnnExample>| -> anyhow::Result<()> {
-        for example in encode(encoder, std::mem::take(block), ae.latent, rotations, device) {
+        for example in encode(encoder, std::mem::take(block), ae.latent, rotations, mirror, device) {
             nodes += example.nodes();
             writer.push(&example)?;
         }
@@ -363,15 +366,7 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         start_from_stage(args, stage, if lacks { "gnn" } else { stage }, &config)?;
     }
     let clock = std::time::Instant::now();
-    let (examples, nodes, largest_diagonal_m) = graph_dataset(
-        args,
-        sources,
-        &encoder,
-        &ae,
-        opts.seed,
-        if opts.augment { opts.rotations } else { 1 },
-        &device,
-    )?;
+    let (examples, nodes, largest_diagonal_m) = graph_dataset(args, sources, &encoder, &ae, opts, &device)?;
     eprintln!(
         "khfarm: encoded {} graphs ({} parts) in {:.1} s",
         examples.len(),
@@ -399,8 +394,14 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         opts.lr,
         match (opts.augment, opts.rotations) {
             (false, _) => String::new(),
-            (true, r) if r > 1 => format!(", augmented at {r} rotations"),
-            (true, _) => ", augmented (layout only)".into(),
+            (true, r) if r > 1 => format!(
+                ", augmented at {r} rotations{}",
+                if opts.mirror { ", mirrored" } else { "" }
+            ),
+            (true, _) => format!(
+                ", augmented (layout only){}",
+                if opts.mirror { ", mirrored" } else { "" }
+            ),
         }
     );
     for member in 0..opts.members {

@@ -344,7 +344,7 @@ pub fn infer_cloud(
         .map(|nd| (nd.part as usize, nd.centroid, nd.extent))
         .collect();
     let graph = unlabelled_graph("", nodes, edges);
-    let examples = crate::learn::gnn_train::encode(&models.encoder, vec![graph], models.ae.latent, 1, device);
+    let examples = crate::learn::gnn_train::encode(&models.encoder, vec![graph], models.ae.latent, 1, false, device);
     let mut p = crate::learn::gnn_train::predict(&models.net, &examples, models.gnn.latent, 1, device).remove(0);
     let seg_p: Vec<[f32; 4]> = seg_parts.iter().map(|part| part.motion_p).collect();
     let part_of_node: Vec<usize> = summaries.iter().map(|s| s.0).collect();

@@ -36,6 +36,9 @@ pub struct GnnExample {
     /// For training with `rotations` R > 1: the latents of each node's points rotated about z
     /// by 2 pi k / R, k = 1..R (R - 1 blocks of nodes x latent); empty otherwise.
     pub rotated_latents: Vec<Vec<f32>>,
+    /// For training with `mirror`: the latents of each node's points mirrored left to right
+    /// (y to -y) and then rotated about z by 2 pi k / R, k = 0..R (R blocks); empty otherwise.
+    pub mirrored_latents: Vec<Vec<f32>>,
     pub geometry: Vec<[f32; GEOMETRY]>,
     pub edges: Vec<(usize, usize)>,
     pub edge_in_tree: Vec<bool>,
@@ -78,28 +81,36 @@ pub fn normalised_geometry(nodes: &[NodeInput]) -> Vec<[f32; GEOMETRY]> {
 
 /// Encodes every node of `examples` with the (frozen) part encoder, `chunk` parts at a time;
 /// with `rotations` R > 1 also each node's points rotated about z by 2 pi k / R, k = 1..R
-/// (`GnnExample::rotated_latents`, what the layout augmentation turns the graph by).
+/// (`GnnExample::rotated_latents`, what the layout augmentation turns the graph by); with
+/// `mirror` also each node's points mirrored (y to -y) and rotated by 2 pi k / R, k = 0..R
+/// (`GnnExample::mirrored_latents`).
 pub fn encode(
     encoder: &PointNetEncoder,
     examples: Vec<GraphExample>,
     latent: usize,
     rotations: usize,
+    mirror: bool,
     device: &Device,
 ) -> Vec<GnnExample> {
     // 128 parts of 256 points: the widest activation (256 features) is 32 MiB.
     const CHUNK: usize = 128;
     let parts: Vec<&NodeInput> = examples.iter().flat_map(|e| &e.nodes).collect();
-    let encode_all = |angle: f32| -> Vec<f32> {
+    let encode_all = |angle: f32, mirrored: bool| -> Vec<f32> {
         let mut latents: Vec<f32> = Vec::with_capacity(parts.len() * latent);
         for chunk in parts.chunks(CHUNK) {
             let n = chunk[0].points.len();
             let flat: Vec<f32> = chunk
                 .iter()
                 .flat_map(|p| {
-                    if angle == 0.0 {
-                        p.points.clone()
+                    let points = if mirrored {
+                        mirrored_in_y(&p.points)
                     } else {
-                        rotated_about_z(&p.points, angle)
+                        p.points.clone()
+                    };
+                    if angle == 0.0 {
+                        points
+                    } else {
+                        rotated_about_z(&points, angle)
                     }
                 })
                 .flatten()
@@ -109,10 +120,17 @@ pub fn encode(
         }
         latents
     };
-    let latents = encode_all(0.0);
+    let latents = encode_all(0.0, false);
     let rotated: Vec<Vec<f32>> = (1..rotations.max(1))
-        .map(|k| encode_all(rotation_angle(k, rotations)))
+        .map(|k| encode_all(rotation_angle(k, rotations), false))
         .collect();
+    let mirrored: Vec<Vec<f32>> = if mirror {
+        (0..rotations.max(1))
+            .map(|k| encode_all(rotation_angle(k, rotations.max(1)), true))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut offset = 0;
     examples
         .into_iter()
@@ -123,6 +141,7 @@ pub fn encode(
                 category: e.category,
                 latents: block(&latents),
                 rotated_latents: rotated.iter().map(|l| block(l)).collect(),
+                mirrored_latents: mirrored.iter().map(|l| block(l)).collect(),
                 geometry: normalised_geometry(&e.nodes),
                 edges: e.edges,
                 edge_in_tree: e.edge_in_tree,
@@ -134,6 +153,11 @@ pub fn encode(
             out
         })
         .collect()
+}
+
+/// `points` mirrored left to right: y to -y.
+fn mirrored_in_y(points: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    points.iter().map(|p| [p[0], -p[1], p[2]]).collect()
 }
 
 /// The k-th of `rotations` angles about z: 2 pi k / rotations.
@@ -159,20 +183,35 @@ fn transform(geometry: &[[f32; GEOMETRY]], angle: f32, s: [f32; 3]) -> Vec<[f32;
 /// does not depend on the batch it falls in): its layout rotated about z and scaled per axis
 /// in [0.9, 1.1]. With rotated latents (R - 1 of them) the angle is one of the R encoded
 /// ones, 2 pi k / R, and the nodes' latents are those of their points turned the same way;
-/// without, the angle is uniform and only the layout turns.
+/// without, the angle is uniform and only the layout turns. With mirrored latents, half the
+/// graphs (a coin of the same seed) are mirrored left to right first: the layout's y negated
+/// and the nodes' latents those of their points mirrored, then turned.
 pub fn augmented(mut example: GnnExample, seed: u64) -> GnnExample {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let rotations = example.rotated_latents.len() + 1;
+    let k = if rotations > 1 {
+        rng.random_range(0..rotations)
+    } else {
+        0
+    };
     let angle = if rotations > 1 {
-        let k = rng.random_range(0..rotations);
-        if k > 0 {
-            example.latents = std::mem::take(&mut example.rotated_latents[k - 1]);
-        }
         rotation_angle(k, rotations)
     } else {
         rng.random_range(0.0..std::f32::consts::TAU)
     };
+    // Drawn after the angle, so that a run without mirrored latents draws as before.
+    let mirror = !example.mirrored_latents.is_empty() && rng.random_bool(0.5);
+    if mirror {
+        let last = example.mirrored_latents.len() - 1;
+        example.latents = std::mem::take(&mut example.mirrored_latents[k.min(last)]);
+        for g in &mut example.geometry {
+            g[1] = -g[1];
+        }
+    } else if k > 0 {
+        example.latents = std::mem::take(&mut example.rotated_latents[k - 1]);
+    }
     example.rotated_latents = Vec::new();
+    example.mirrored_latents = Vec::new();
     let s: [f32; 3] = [
         rng.random_range(0.9..1.1),
         rng.random_range(0.9..1.1),
@@ -302,6 +341,11 @@ pub struct GnnTrainOptions {
     /// they are. Default: 8 (README, "Why real objects fail").
     #[config(default = 8)]
     pub rotations: usize,
+    /// With `augment`: mirror half the graphs left to right (y to -y, layout and the nodes'
+    /// points alike, each node's points encoded mirrored at every rotation) before turning
+    /// them: a door hinged on the left is seen hinged on the right too. Default: false.
+    #[config(default = false)]
+    pub mirror: bool,
     /// Seed of batches and augmentation. Default: 0.
     #[config(default = 0)]
     pub seed: u64,
@@ -602,6 +646,7 @@ mod tests {
             category: "Test".into(),
             latents: (0..nodes * latent).map(|_| rng.random_range(-1.0..1.0)).collect(),
             rotated_latents: Vec::new(),
+            mirrored_latents: Vec::new(),
             geometry: (0..nodes)
                 .map(|_| [0; GEOMETRY].map(|_| rng.random_range(-1.0..1.0)))
                 .collect(),
@@ -649,6 +694,105 @@ mod tests {
         assert_eq!(seen, [true; 4], "every rotation is drawn");
     }
 
+    // With mirrored latents, half the graphs are mirrored: their layout's y negated before the
+    // turn, and their latents the mirrored block of the same angle.
+    #[test]
+    fn mirroring_negates_y_before_the_turn_and_takes_the_mirrored_latents() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut example = random_example(&mut rng, 1, 1);
+        example.geometry = vec![[1.0, 0.5, 0.5, 0.2, 0.1, 0.3]];
+        example.latents = vec![0.0];
+        example.rotated_latents = vec![vec![1.0], vec![2.0], vec![3.0]];
+        example.mirrored_latents = vec![vec![10.0], vec![11.0], vec![12.0], vec![13.0]];
+        let mut seen = [[false; 4]; 2];
+        for seed in 0..128 {
+            let a = augmented(example.clone(), seed);
+            assert!(a.rotated_latents.is_empty() && a.mirrored_latents.is_empty());
+            let v = a.latents[0] as usize;
+            let (mirrored, k) = if v >= 10 { (true, v - 10) } else { (false, v) };
+            seen[mirrored as usize][k] = true;
+            let y0 = if mirrored { -0.5f32 } else { 0.5 };
+            let angle = std::f32::consts::FRAC_PI_2 * k as f32;
+            let (x, y) = (angle.cos() - angle.sin() * y0, angle.sin() + angle.cos() * y0);
+            let g = a.geometry[0];
+            assert!(
+                (g[0] - x).abs() <= 0.11 * x.abs() + 1e-5 && (g[1] - y).abs() <= 0.11 * y.abs() + 1e-5,
+                "mirrored {mirrored}, k {k}: {g:?} against ({x}, {y})"
+            );
+        }
+        assert_eq!(seen, [[true; 4]; 2], "every rotation is drawn, mirrored and not");
+        // Without mirrored latents the draws are those of before: the same angle and scales.
+        let mut plain = example.clone();
+        plain.mirrored_latents = Vec::new();
+        let a = augmented(plain.clone(), 7);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let k = rng.random_range(0..4usize);
+        let s = [0; 3].map(|_| rng.random_range(0.9f32..1.1));
+        let expected = transform(&plain.geometry, rotation_angle(k, 4), s);
+        assert_eq!(a.geometry, expected);
+    }
+
+    // The k-th mirrored latents are the encoder's latents of the points mirrored in y and
+    // then turned by 2 pi k / R; no mirror, no mirrored latents.
+    #[test]
+    fn mirrored_latents_encode_the_mirrored_turned_points() {
+        use crate::learn::graph_data::NodeInput;
+        let device = Device::flex();
+        let encoder = seeded(&device, 3, || PointNetEncoder::new(8, &device));
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let points: Vec<[f32; 3]> = (0..32)
+            .map(|_| [0; 3].map(|_| rng.random_range(-0.5f32..0.5)))
+            .collect();
+        let graph = |points: Vec<[f32; 3]>| GraphExample {
+            object_id: "o".into(),
+            pose_index: 0,
+            category: "Test".into(),
+            data_type: "clean".into(),
+            nodes: vec![NodeInput {
+                part: 0,
+                points,
+                centroid: [0.0; 3],
+                extent: [1.0; 3],
+            }],
+            edges: Vec::new(),
+            edge_in_tree: Vec::new(),
+            edge_first_is_parent: Vec::new(),
+            motion: vec![0],
+            tree: Tree {
+                root: 0,
+                parent: vec![None],
+            },
+        };
+        let four = encode(&encoder, vec![graph(points.clone())], 8, 4, true, &device);
+        assert_eq!(four[0].mirrored_latents.len(), 4);
+        assert!(encode(&encoder, vec![graph(points.clone())], 8, 4, false, &device)[0]
+            .mirrored_latents
+            .is_empty());
+        let mirrored: Vec<[f32; 3]> = points.iter().map(|p| [p[0], -p[1], p[2]]).collect();
+        for (k, angle) in [(0, 0.0), (1, std::f32::consts::FRAC_PI_2)] {
+            let by_hand = encode(
+                &encoder,
+                vec![graph(rotated_about_z(&mirrored, angle))],
+                8,
+                1,
+                false,
+                &device,
+            );
+            let (a, b) = (&four[0].mirrored_latents[k], &by_hand[0].latents);
+            assert!(
+                a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5),
+                "k {k}: {a:?} vs {b:?}"
+            );
+        }
+        assert!(
+            four[0].mirrored_latents[0]
+                .iter()
+                .zip(&four[0].latents)
+                .any(|(x, y)| (x - y).abs() > 1e-4),
+            "a mirror changes the latents"
+        );
+    }
+
     // The k-th rotated latents are the encoder's latents of the points turned by 2 pi k / R.
     #[test]
     fn rotated_latents_encode_the_turned_points() {
@@ -679,10 +823,10 @@ mod tests {
                 parent: vec![None],
             },
         };
-        let four = encode(&encoder, vec![graph(points.clone())], 8, 4, &device);
+        let four = encode(&encoder, vec![graph(points.clone())], 8, 4, false, &device);
         assert_eq!(four[0].rotated_latents.len(), 3);
         let turned = rotated_about_z(&points, std::f32::consts::PI);
-        let one = encode(&encoder, vec![graph(turned)], 8, 1, &device);
+        let one = encode(&encoder, vec![graph(turned)], 8, 1, false, &device);
         assert!(one[0].rotated_latents.is_empty());
         let (a, b) = (&four[0].rotated_latents[1], &one[0].latents);
         assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5), "{a:?} vs {b:?}");
@@ -710,6 +854,7 @@ mod tests {
             lr: 3e-3,
             augment: false,
             rotations: 1,
+            mirror: false,
             seed: 1,
             members: 1,
         };
@@ -777,6 +922,7 @@ mod tests {
             lr: 1e-3,
             augment: true,
             rotations: 1,
+            mirror: false,
             seed: 9,
             members: 1,
         };
@@ -862,6 +1008,7 @@ mod tests {
             lr: 1e-3,
             augment: true,
             rotations: 1,
+            mirror: false,
             seed: 4,
             members: 2,
         };
