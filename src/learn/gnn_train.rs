@@ -694,6 +694,42 @@ mod tests {
         assert_eq!(seen, [true; 4], "every rotation is drawn");
     }
 
+    /// A seeded encoder of 8 latents, and 32 seeded points in the unit cube about 0.
+    fn one_part_encoder_and_points() -> (Device, PointNetEncoder, Vec<[f32; 3]>) {
+        let device = Device::flex();
+        let encoder = seeded(&device, 3, || PointNetEncoder::new(8, &device));
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let points = (0..32)
+            .map(|_| [0; 3].map(|_| rng.random_range(-0.5f32..0.5)))
+            .collect();
+        (device, encoder, points)
+    }
+
+    /// A graph of one part with `points`.
+    fn graph(points: Vec<[f32; 3]>) -> GraphExample {
+        use crate::learn::graph_data::NodeInput;
+        GraphExample {
+            object_id: "o".into(),
+            pose_index: 0,
+            category: "Test".into(),
+            data_type: "clean".into(),
+            nodes: vec![NodeInput {
+                part: 0,
+                points,
+                centroid: [0.0; 3],
+                extent: [1.0; 3],
+            }],
+            edges: Vec::new(),
+            edge_in_tree: Vec::new(),
+            edge_first_is_parent: Vec::new(),
+            motion: vec![0],
+            tree: Tree {
+                root: 0,
+                parent: vec![None],
+            },
+        }
+    }
+
     // With mirrored latents, half the graphs are mirrored: their layout's y negated before the
     // turn, and their latents the mirrored block of the same angle.
     #[test]
@@ -736,33 +772,7 @@ mod tests {
     // then turned by 2 pi k / R; no mirror, no mirrored latents.
     #[test]
     fn mirrored_latents_encode_the_mirrored_turned_points() {
-        use crate::learn::graph_data::NodeInput;
-        let device = Device::flex();
-        let encoder = seeded(&device, 3, || PointNetEncoder::new(8, &device));
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
-        let points: Vec<[f32; 3]> = (0..32)
-            .map(|_| [0; 3].map(|_| rng.random_range(-0.5f32..0.5)))
-            .collect();
-        let graph = |points: Vec<[f32; 3]>| GraphExample {
-            object_id: "o".into(),
-            pose_index: 0,
-            category: "Test".into(),
-            data_type: "clean".into(),
-            nodes: vec![NodeInput {
-                part: 0,
-                points,
-                centroid: [0.0; 3],
-                extent: [1.0; 3],
-            }],
-            edges: Vec::new(),
-            edge_in_tree: Vec::new(),
-            edge_first_is_parent: Vec::new(),
-            motion: vec![0],
-            tree: Tree {
-                root: 0,
-                parent: vec![None],
-            },
-        };
+        let (device, encoder, points) = one_part_encoder_and_points();
         let four = encode(&encoder, vec![graph(points.clone())], 8, 4, true, &device);
         assert_eq!(four[0].mirrored_latents.len(), 4);
         assert!(encode(&encoder, vec![graph(points.clone())], 8, 4, false, &device)[0]
@@ -796,33 +806,7 @@ mod tests {
     // The k-th rotated latents are the encoder's latents of the points turned by 2 pi k / R.
     #[test]
     fn rotated_latents_encode_the_turned_points() {
-        use crate::learn::graph_data::NodeInput;
-        let device = Device::flex();
-        let encoder = seeded(&device, 3, || PointNetEncoder::new(8, &device));
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
-        let points: Vec<[f32; 3]> = (0..32)
-            .map(|_| [0; 3].map(|_| rng.random_range(-0.5f32..0.5)))
-            .collect();
-        let graph = |points: Vec<[f32; 3]>| GraphExample {
-            object_id: "o".into(),
-            pose_index: 0,
-            category: "Test".into(),
-            data_type: "clean".into(),
-            nodes: vec![NodeInput {
-                part: 0,
-                points,
-                centroid: [0.0; 3],
-                extent: [1.0; 3],
-            }],
-            edges: Vec::new(),
-            edge_in_tree: Vec::new(),
-            edge_first_is_parent: Vec::new(),
-            motion: vec![0],
-            tree: Tree {
-                root: 0,
-                parent: vec![None],
-            },
-        };
+        let (device, encoder, points) = one_part_encoder_and_points();
         let four = encode(&encoder, vec![graph(points.clone())], 8, 4, false, &device);
         assert_eq!(four[0].rotated_latents.len(), 3);
         let turned = rotated_about_z(&points, std::f32::consts::PI);
