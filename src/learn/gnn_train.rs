@@ -189,21 +189,17 @@ fn transform(geometry: &[[f32; GEOMETRY]], angle: f32, s: [f32; 3]) -> Vec<[f32;
 pub fn augmented(mut example: GnnExample, seed: u64) -> GnnExample {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let rotations = example.rotated_latents.len() + 1;
-    let k = if rotations > 1 {
-        rng.random_range(0..rotations)
+    let (k, angle) = if rotations > 1 {
+        let k = rng.random_range(0..rotations);
+        (k, rotation_angle(k, rotations))
     } else {
-        0
-    };
-    let angle = if rotations > 1 {
-        rotation_angle(k, rotations)
-    } else {
-        rng.random_range(0.0..std::f32::consts::TAU)
+        (0, rng.random_range(0.0..std::f32::consts::TAU))
     };
     // Drawn after the angle, so that a run without mirrored latents draws as before.
     let mirror = !example.mirrored_latents.is_empty() && rng.random_bool(0.5);
     if mirror {
-        let last = example.mirrored_latents.len() - 1;
-        example.latents = std::mem::take(&mut example.mirrored_latents[k.min(last)]);
+        // `encode` wrote one mirrored block per turn: the k-th is this turn's.
+        example.latents = std::mem::take(&mut example.mirrored_latents[k]);
         for g in &mut example.geometry {
             g[1] = -g[1];
         }
