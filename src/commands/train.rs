@@ -158,9 +158,11 @@ fn graph_dataset(
     opts: &GnnTrainOptions,
     device: &crate::learn::backend::Device,
 ) -> anyhow::Result<(DiskDataset<GnnExample>, usize, f64)> {
-    let (seed, rotations, mirror) = match opts.augment {
-        true => (opts.seed, opts.rotations, opts.mirror),
-        false => (opts.seed, 1, false),
+    let seed = opts.seed;
+    let (rotations, mirror) = if opts.augment {
+        (opts.rotations, opts.mirror)
+    } else {
+        (1, false)
     };
     const ENCODE_BLOCK: usize = 64;
     let path = stage_file(args, "gnn", "graphs.tmp")?;
@@ -392,16 +394,14 @@ fn train_gnn_stage(args: &TrainArgs, sources: &Sources, resolved: &TrainConfig) 
         opts.epochs,
         opts.batch,
         opts.lr,
-        match (opts.augment, opts.rotations) {
-            (false, _) => String::new(),
-            (true, r) if r > 1 => format!(
-                ", augmented at {r} rotations{}",
-                if opts.mirror { ", mirrored" } else { "" }
-            ),
-            (true, _) => format!(
-                ", augmented (layout only){}",
-                if opts.mirror { ", mirrored" } else { "" }
-            ),
+        match (
+            opts.augment,
+            opts.rotations,
+            if opts.mirror { ", mirrored" } else { "" }
+        ) {
+            (false, _, _) => String::new(),
+            (true, r, mirrored) if r > 1 => format!(", augmented at {r} rotations{mirrored}"),
+            (true, _, mirrored) => format!(", augmented (layout only){mirrored}"),
         }
     );
     for member in 0..opts.members {
