@@ -57,9 +57,8 @@ def reference(urdfs, poses, points, seed=0):
     return samples, end - start, end - load_start
 
 
-def khfarm(binary, data, poses, points, repeat, level=None):
+def khfarm(binary, data, poses, points, repeat, extra=()):
     best = None
-    extra = [] if level is None else ["--zstd-level", str(level)]
     for _ in range(repeat):
         out = tempfile.mkdtemp()
         start = time.perf_counter()
@@ -116,6 +115,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--zstd-level", type=int, action="append", default=[],
                     help="also time khfarm with --zstd-level L (repeatable); rows in the same run")
+    ap.add_argument("--compression", action="append", default=[], choices=["zstd", "lz4", "none"],
+                    help="also time khfarm with --compression C (repeatable); rows in the same run")
     ap.add_argument("--rounds", type=int, default=1,
                     help="rounds of (every khfarm binary, best of --repeat; the reference once, in process and as a process), "
                          "each round's ratios printed and their median: the VM's swings last minutes, so a ratio within a round "
@@ -128,7 +129,9 @@ def main():
         rounds(args, data)
         return
     k_samples, k_secs, good, k_same = khfarm(args.khfarm, data, args.poses, args.points, args.repeat)
-    levels = [(l, khfarm(args.khfarm, data, args.poses, args.points, args.repeat, l)[1]) for l in args.zstd_level]
+    variants = [(f"--zstd-level {l}", ["--zstd-level", str(l)]) for l in args.zstd_level]
+    variants += [(f"--compression {c}", ["--compression", c]) for c in args.compression]
+    variants = [(name, khfarm(args.khfarm, data, args.poses, args.points, args.repeat, extra)[1]) for name, extra in variants]
     urdfs = [os.path.join(os.path.dirname(data), s) for s in good]
     runs = [reference(urdfs, args.poses, args.points) for _ in range(args.repeat)]
     r_samples, r_secs = runs[0][0], min(r[1] for r in runs)
@@ -143,9 +146,9 @@ def main():
     print(f"| yourdfpy + trimesh, URDF and mesh loading included | 1 | {r_samples} | {l_secs:.2f} | {l_rate:.1f} | {l_rate / r_rate:.2f}x |")
     print(f"| yourdfpy + trimesh, whole process (interpreter start, imports, loading) | 1 | {r_samples} | {w_secs:.2f} | {w_rate:.1f} | {w_rate / r_rate:.2f}x |")
     print(f"| khfarm generate (end to end, whole process) | 1 | {k_samples} | {k_secs:.2f} | {k_rate:.1f} | {k_rate / r_rate:.1f}x; {k_rate / l_rate:.1f}x the reference with loading; {k_rate / w_rate:.1f}x its whole process |")
-    for level, secs in levels:
+    for name, secs in variants:
         rate = k_samples / secs
-        print(f"| khfarm generate --zstd-level {level} (whole process) | 1 | {k_samples} | {secs:.2f} | {rate:.1f} | {rate / r_rate:.1f}x; {rate / l_rate:.1f}x the reference with loading; {rate / w_rate:.1f}x its whole process |")
+        print(f"| khfarm generate {name} (whole process) | 1 | {k_samples} | {secs:.2f} | {rate:.1f} | {rate / r_rate:.1f}x; {rate / l_rate:.1f}x the reference with loading; {rate / w_rate:.1f}x its whole process |")
     print(f"| khfarm poses + FK + interpenetration + sampling stages (--timings) | 1 | {k_samples} | {k_same:.2f} | {k_samples / k_same:.1f} | {k_samples / k_same / r_rate:.1f}x |")
 
 
