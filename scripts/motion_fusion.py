@@ -22,6 +22,7 @@ Parts that the run's sleeve rule slid (`predicted.sleeves`) keep the dumped type
 called rotating and slid is not known from the dump (the catalog's lamps: under 2 % of parts).
 The root, and with it the tree, is not re-picked: Tree F1 is not recomputed.
 """
+import argparse
 import json
 import math
 import sys
@@ -80,9 +81,11 @@ def e_type(lines, fuse):
 
 
 def main():
-    if len(sys.argv) < 2:
-        sys.exit("usage: motion_fusion.py DUMP.jsonl [DUMP.jsonl ...]")
-    for path in sys.argv[1:]:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("dumps", nargs="+", metavar="DUMP.jsonl", help="a file from `khfarm eval --dump-predictions`")
+    for path in parser.parse_args().dumps:
         try:
             with open(path) as f:
                 lines = [json.loads(l) for l in f if l.strip()]
