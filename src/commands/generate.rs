@@ -580,6 +580,7 @@ fn run_plan(
         open: None,
         tally: None,
         renderer: None,
+        committing: None,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each item.
     let scan_opts = ScanOptions {
@@ -704,6 +705,7 @@ fn run_plan(
     if let Some((o, r)) = pending.take() {
         state.write_items(plan, o, r)?;
     }
+    state.settle()?;
     state.times += setup_times.into_inner().unwrap();
     debug_assert!(state.open.is_none(), "every unit finished");
     progress.finish_and_clear();
@@ -913,6 +915,19 @@ struct RunState<'a> {
     tally: Option<ObjectTally>,
     /// The renderer of this process's noisy scans (`Renderer::name`), for the units' records.
     renderer: Option<String>,
+    /// The last finished unit, its shards and record being made durable meanwhile.
+    committing: Option<Committing>,
+}
+
+/// A finished unit whose shards are being synced and renamed into place, then its record
+/// written, on a thread of their own: the wait on the disk overlaps the next unit's sampling.
+/// The thread computes nothing (the shards' bytes, sizes and sha256 are all made before it
+/// starts), so `--threads` still counts the cores that work. At most one is in flight, and
+/// records are taken in plan order: a unit's record exists only once its shards are durable,
+/// and its files go to the uploader only after that.
+struct Committing {
+    unit: usize,
+    thread: std::thread::JoinHandle<anyhow::Result<UnitRecord>>,
 }
 
 impl RunState<'_> {
@@ -955,15 +970,44 @@ impl RunState<'_> {
         Ok(())
     }
 
-    /// Closes unit `u`'s shards, then writes its record (durable) and queues both for upload.
+    /// Closes unit `u`'s shards and starts making them durable, then its record, on a thread
+    /// of their own ([`Committing`]); the unit before it, committed meanwhile, is settled first.
     fn finish_unit(&mut self, u: usize, writer: SplitWriter, mut record: UnitRecord) -> anyhow::Result<()> {
         let clock = Instant::now();
-        record.shards = writer
-            .finish()
+        let closed = writer
+            .close()
             .with_context(|| format!("writing work unit {}", record.unit))?;
-        record
-            .write(self.out)
-            .with_context(|| format!("cannot record work unit {} in {}", record.unit, self.out.display()))?;
+        record.shards = closed.entries().to_vec();
+        self.times.write += clock.elapsed();
+        self.settle()?;
+        let out = self.out.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name(format!("commit {}", record.unit))
+            .spawn(move || {
+                closed
+                    .commit()
+                    .with_context(|| format!("writing work unit {}", record.unit))?;
+                record
+                    .write(&out)
+                    .with_context(|| format!("cannot record work unit {} in {}", record.unit, out.display()))?;
+                Ok(record)
+            })
+            .context("cannot start a thread to commit a work unit")?;
+        self.committing = Some(Committing { unit: u, thread });
+        Ok(())
+    }
+
+    /// Waits for the unit in flight (if any) to be durable, then takes its record and queues
+    /// its files for upload.
+    fn settle(&mut self) -> anyhow::Result<()> {
+        let Some(Committing { unit: u, thread }) = self.committing.take() else {
+            return Ok(());
+        };
+        let clock = Instant::now();
+        let record = match thread.join() {
+            Ok(record) => record?,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
         if let Some(uploader) = &mut self.uploader {
             let shards: Vec<String> = record.shards.iter().map(|s| s.path.clone()).collect();
             let mut files = shards.clone();

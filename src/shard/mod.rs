@@ -156,6 +156,45 @@ struct OpenShard {
     first_sample: u64,
 }
 
+/// A shard written whole to its temporary, not yet durable: [`ClosedShards::commit`] syncs it
+/// and renames it into place.
+struct ClosedShard {
+    file: File,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+/// Every shard a [`SplitWriter`] wrote, closed (their entries, sizes and sha256 known) but not
+/// yet synced to disk or renamed into place. `commit` does both, in order, so that it can run
+/// on a thread of its own while the caller goes on: the sync is a wait on the disk (about 50 ms
+/// for a 30 MB shard on this project's VM), not work for a core.
+pub struct ClosedShards {
+    entries: Vec<ShardEntry>,
+    files: Vec<ClosedShard>,
+}
+
+impl ClosedShards {
+    /// The shards' entries, in order, as the manifest will name them.
+    pub fn entries(&self) -> &[ShardEntry] {
+        &self.entries
+    }
+
+    /// Syncs each shard's bytes to disk, then renames it from its temporary into place: a
+    /// shard is under its name only once its bytes are durable. Returns the entries.
+    pub fn commit(self) -> Result<Vec<ShardEntry>, ShardError> {
+        for shard in self.files {
+            let io = |source| ShardError::Io {
+                path: shard.tmp.clone(),
+                source,
+            };
+            shard.file.sync_all().map_err(io)?;
+            drop(shard.file);
+            std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
+        }
+        Ok(self.entries)
+    }
+}
+
 /// Writes samples of one split into `dir/shard-NNNNN.mcap`, in the order given, numbering
 /// shards from `first_shard` (a work unit's first planned shard).
 pub struct SplitWriter {
@@ -166,6 +205,8 @@ pub struct SplitWriter {
     next_index: u64,
     first_shard: u32,
     shards: Vec<ShardEntry>,
+    /// The full shards, closed and waiting for `commit`.
+    closed: Vec<ClosedShard>,
 }
 
 impl SplitWriter {
@@ -184,6 +225,7 @@ impl SplitWriter {
             next_index: 0,
             first_shard,
             shards: Vec::new(),
+            closed: Vec::new(),
         }
     }
 
@@ -244,10 +286,19 @@ impl SplitWriter {
         Ok(())
     }
 
-    /// Closes the last shard and returns every shard written, in order.
-    pub fn finish(mut self) -> Result<Vec<ShardEntry>, ShardError> {
+    /// Closes the last shard, makes every shard durable under its name, and returns them all,
+    /// in order.
+    pub fn finish(self) -> Result<Vec<ShardEntry>, ShardError> {
+        self.close()?.commit()
+    }
+
+    /// Closes the last shard and hands every shard back, written but not yet committed.
+    pub fn close(mut self) -> Result<ClosedShards, ShardError> {
         self.finish_shard()?;
-        Ok(self.shards)
+        Ok(ClosedShards {
+            entries: self.shards,
+            files: self.closed,
+        })
     }
 
     fn start_shard(&self) -> Result<OpenShard, ShardError> {
@@ -348,9 +399,6 @@ impl SplitWriter {
         let sink = shard.writer.into_inner().into_inner();
         let (sha256, bytes) = (hex(&sink.sha256.finalize()), sink.bytes);
         let file = sink.out.into_inner().map_err(|e| io(e.into_error()))?;
-        file.sync_all().map_err(io)?;
-        drop(file);
-        std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
         let rel = format!(
             "{}/{}",
             self.split.name(),
@@ -363,6 +411,11 @@ impl SplitWriter {
             first_sample: shard.first_sample,
             bytes,
             sha256,
+        });
+        self.closed.push(ClosedShard {
+            file,
+            tmp: shard.tmp,
+            path: shard.path,
         });
         Ok(())
     }

@@ -252,6 +252,61 @@ mod tests {
         ));
     }
 
+    // A closed writer's shards are complete but not yet under their names (only their
+    // temporaries are in the split's folder); `commit` puts them there with the bytes and
+    // sha256 the entries already gave, in order, and leaves no temporary behind.
+    #[test]
+    fn closed_shards_appear_under_their_names_only_on_commit() {
+        let tmp = tempfile::tempdir().unwrap();
+        let opts = SampleOptions {
+            poses: 3,
+            points: 500,
+            ..Default::default()
+        };
+        let (_, samples) = catalog_object_samples(tmp.path(), 3, 4, 2, &opts);
+        let out = tmp.path().join("out");
+        let mut writer = SplitWriter::new(
+            &out,
+            Split::Train,
+            ShardOptions {
+                shard_samples: 2,
+                ..Default::default()
+            },
+        );
+        for s in &samples {
+            writer.write(s).unwrap();
+        }
+        let closed = writer.close().unwrap();
+        let entries = closed.entries().to_vec();
+        assert_eq!(entries.len(), 2);
+        let names = || -> Vec<String> {
+            let mut names: Vec<String> = std::fs::read_dir(out.join("train"))
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            names.sort();
+            names
+        };
+        let before = names();
+        assert_eq!(before.len(), 2);
+        assert!(
+            before
+                .iter()
+                .all(|n| n.starts_with(".shard-0000") && n.ends_with(".tmp")),
+            "only temporaries before the commit: {before:?}"
+        );
+        assert_eq!(closed.commit().unwrap(), entries);
+        assert_eq!(names(), vec!["shard-00000.mcap", "shard-00001.mcap"]);
+        let read: Vec<_> = entries
+            .iter()
+            .flat_map(|e| {
+                assert_eq!(std::fs::metadata(out.join(&e.path)).unwrap().len(), e.bytes);
+                read_shard(&out.join(&e.path), Some(&e.sha256)).unwrap()
+            })
+            .collect();
+        assert_eq!(read.len(), samples.len());
+    }
+
     // zstd levels go through the mcap crate's u32 as zstd's own: a negative level writes other,
     // larger chunks than level 1 (so it was not clamped to a default), level 5 smaller ones,
     // and every level's shard reads back the same samples (through the chunks' CRCs).
