@@ -11,7 +11,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use khfarm::kinematics::{Geometry, KinematicModel};
+#[path = "common.rs"]
+mod common;
+
+use khfarm::kinematics::Geometry;
 use khfarm::urdf::mesh::{resolve_mesh_path, MeshLimits};
 
 fn main() -> anyhow::Result<()> {
@@ -20,21 +23,9 @@ fn main() -> anyhow::Result<()> {
         args.first()
             .ok_or_else(|| anyhow::anyhow!("usage: mesh_load DIR [--repeat N]"))?,
     );
-    let repeat: usize = match args.iter().position(|a| a == "--repeat") {
-        Some(i) => args
-            .get(i + 1)
-            .ok_or_else(|| anyhow::anyhow!("--repeat needs a number"))?
-            .parse()?,
-        None => 5,
-    };
+    let repeat = common::flag(&args, "--repeat", 5)?;
     let mut objects = Vec::new();
-    for source in khfarm::urdf::object::discover(&input)? {
-        let Ok(urdf) = khfarm::urdf::read_file(&source.urdf, &Default::default()) else {
-            continue;
-        };
-        let Ok(model) = KinematicModel::from_urdf(&urdf) else {
-            continue;
-        };
+    for (source, model) in common::parsed_objects(&input)? {
         let dir = source.urdf.parent().unwrap().to_path_buf();
         let roots = vec![source.root.clone()];
         let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();

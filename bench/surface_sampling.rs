@@ -10,21 +10,14 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use khfarm::kinematics::{KinematicModel, Motion};
+#[path = "common.rs"]
+mod common;
+
+use khfarm::kinematics::Motion;
 use khfarm::urdf::mesh::MeshLimits;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
-
-fn flag(args: &[String], name: &str, default: usize) -> anyhow::Result<usize> {
-    Ok(match args.iter().position(|a| a == name) {
-        Some(i) => args
-            .get(i + 1)
-            .ok_or_else(|| anyhow::anyhow!("{name} needs a number"))?
-            .parse()?,
-        None => default,
-    })
-}
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -32,17 +25,11 @@ fn main() -> anyhow::Result<()> {
         args.first()
             .ok_or_else(|| anyhow::anyhow!("usage: surface_sampling DIR [--points N] [--samples N] [--repeat N]"))?,
     );
-    let points = flag(&args, "--points", 10_000)?;
-    let samples = flag(&args, "--samples", 18)?;
-    let repeat = flag(&args, "--repeat", 5)?;
+    let points = common::flag(&args, "--points", 10_000)?;
+    let samples = common::flag(&args, "--samples", 18)?;
+    let repeat = common::flag(&args, "--repeat", 5)?;
     let mut objects = Vec::new();
-    for source in khfarm::urdf::object::discover(&input)? {
-        let Ok(urdf) = khfarm::urdf::read_file(&source.urdf, &Default::default()) else {
-            continue;
-        };
-        let Ok(model) = KinematicModel::from_urdf(&urdf) else {
-            continue;
-        };
+    for (source, model) in common::parsed_objects(&input)? {
         let Ok(geometry) =
             khfarm::scene::load_geometry(&model, std::slice::from_ref(&source.root), &MeshLimits::default())
         else {

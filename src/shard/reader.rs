@@ -197,11 +197,16 @@ mod tests {
         opts: ShardOptions,
         samples: &[crate::dataset::Sample],
     ) -> Vec<ShardEntry> {
+        train_writer(out, opts, samples).finish().unwrap()
+    }
+
+    /// A train-split writer of `out` that has written `samples`, in order, not yet finished.
+    fn train_writer(out: &std::path::Path, opts: ShardOptions, samples: &[crate::dataset::Sample]) -> SplitWriter {
         let mut writer = SplitWriter::new(out, Split::Train, opts);
         for s in samples {
             writer.write(s).unwrap();
         }
-        writer.finish().unwrap()
+        writer
     }
 
     // Round trip: samples of a catalog object written into two shards read back equal, in order,
@@ -265,18 +270,11 @@ mod tests {
         };
         let (_, samples) = catalog_object_samples(tmp.path(), 3, 4, 2, &opts);
         let out = tmp.path().join("out");
-        let mut writer = SplitWriter::new(
-            &out,
-            Split::Train,
-            ShardOptions {
-                shard_samples: 2,
-                ..Default::default()
-            },
-        );
-        for s in &samples {
-            writer.write(s).unwrap();
-        }
-        let closed = writer.close().unwrap();
+        let shard_opts = ShardOptions {
+            shard_samples: 2,
+            ..Default::default()
+        };
+        let closed = train_writer(&out, shard_opts, &samples).close().unwrap();
         let entries = closed.entries().to_vec();
         assert_eq!(entries.len(), 2);
         let names = || -> Vec<String> {
