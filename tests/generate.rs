@@ -259,13 +259,14 @@ fn output_is_byte_identical_across_thread_counts() {
     let (a, b, d) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("d"));
     let common = [
         "--objects",
-        "5",
+        "11",
         "--poses",
         "3",
         "--points",
         "2000",
         // Units of three objects: with one thread (batches of two objects) a unit's shard
-        // stays open across batches.
+        // stays open across batches; with three, three units are written side by side and a
+        // unit that finishes hands its lane to the next.
         "--shard-samples",
         "9",
         "--cache",
@@ -277,6 +278,11 @@ fn output_is_byte_identical_across_thread_counts() {
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--threads", "3"]);
     assert_success(&generate(&b, &args), "generate --threads 3");
+    let units = read_json(&a.join("plan.json"))["units"].as_array().unwrap().len();
+    assert!(
+        units > 3,
+        "{units} units: three lanes and a unit more, so that a lane is handed on"
+    );
     let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
     assert_eq!(
         ta.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>(),

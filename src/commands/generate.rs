@@ -317,11 +317,14 @@ struct Item {
     last: bool,
 }
 
-/// Every object's poses as work items, in plan order.
-fn work_items(plan: &Plan, units: &[usize], poses: usize) -> Vec<Item> {
+/// Every object's poses as work items: each unit's in plan order, `lanes` units at a time
+/// interleaved item by item (a unit that runs out hands its lane to the next unit in the
+/// order given), so that a batch holds items of several units and their shards are written
+/// side by side, one zstd stream a thread; one lane is plan order.
+fn work_items(plan: &Plan, units: &[usize], poses: usize, lanes: usize) -> Vec<Item> {
     let per = poses.div_ceil(poses.div_ceil(POSES_PER_ITEM).max(1)).max(1);
-    let mut items = Vec::new();
-    for &u in units {
+    let unit_items = |u: usize| {
+        let mut items = Vec::new();
         for &i in &plan.job.units[u].objects {
             let mut p0 = 0;
             loop {
@@ -336,6 +339,27 @@ fn work_items(plan: &Plan, units: &[usize], poses: usize) -> Vec<Item> {
                     break;
                 }
                 p0 = p1;
+            }
+        }
+        items.into_iter()
+    };
+    let mut waiting = units.iter().copied();
+    let mut running: Vec<_> = waiting.by_ref().take(lanes.max(1)).map(unit_items).collect();
+    let mut items = Vec::new();
+    while !running.is_empty() {
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].next() {
+                Some(item) => {
+                    items.push(item);
+                    k += 1;
+                }
+                None => match waiting.next() {
+                    Some(u) => running[k] = unit_items(u),
+                    None => {
+                        running.remove(k);
+                    }
+                },
             }
         }
     }
@@ -577,10 +601,10 @@ fn run_plan(
         units_done: 0,
         total_units: units.len(),
         uploader,
-        open: None,
-        tally: None,
+        open: BTreeMap::new(),
         renderer: None,
-        committing: None,
+        committing: std::collections::VecDeque::new(),
+        lanes: threads.max(1),
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each item.
     let scan_opts = ScanOptions {
@@ -675,9 +699,10 @@ fn run_plan(
     // two batches' samples and the set-ups of the objects they touch, whatever the size of the
     // job, of its units or of its objects' pose counts.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let items = work_items(plan, units, config.poses);
+    let items = work_items(plan, units, config.poses, threads);
     let mut setups: BTreeMap<usize, Result<Arc<ObjectSetup>, String>> = BTreeMap::new();
-    // Pipelined: batch k is written (serially, in plan order) while batch k+1 is computed.
+    // Pipelined: batch k is written (its units side by side, each unit's items in plan order)
+    // while batch k+1 is computed.
     let mut pending: Option<(&[Item], Vec<ItemResult>)> = None;
     for items in items.chunks(batch) {
         let (written, results) = rayon::join(
@@ -705,9 +730,11 @@ fn run_plan(
     if let Some((o, r)) = pending.take() {
         state.write_items(plan, o, r)?;
     }
-    state.settle()?;
+    while !state.committing.is_empty() {
+        state.settle()?;
+    }
     state.times += setup_times.into_inner().unwrap();
-    debug_assert!(state.open.is_none(), "every unit finished");
+    debug_assert!(state.open.is_empty(), "every unit finished");
     progress.finish_and_clear();
     Ok(RunOutput {
         records: state.records,
@@ -909,42 +936,56 @@ struct RunState<'a> {
     total_units: usize,
     /// Takes each finished unit to the bucket (an output URL).
     uploader: Option<Uploader>,
-    /// The unit being written (its shards open), when a batch ended inside it.
-    open: Option<(SplitWriter, UnitRecord)>,
-    /// The object being written, when a batch ended inside it.
-    tally: Option<ObjectTally>,
+    /// The units being written (their shards open), when a batch ended inside them: one a
+    /// lane (`work_items`).
+    open: BTreeMap<usize, OpenUnit>,
     /// The renderer of this process's noisy scans (`Renderer::name`), for the units' records.
     renderer: Option<String>,
-    /// The last finished unit, its shards and record being made durable meanwhile.
-    committing: Option<Committing>,
+    /// The finished units whose shards and records are being made durable meanwhile, in the
+    /// order they finished; at most `lanes`.
+    committing: std::collections::VecDeque<Committing>,
+    /// Units written side by side (`work_items`).
+    lanes: usize,
 }
 
 /// A finished unit whose shards are being synced and renamed into place, then its record
 /// written, on a thread of their own: the wait on the disk overlaps the next unit's sampling.
 /// The thread computes nothing (the shards' bytes, sizes and sha256 are all made before it
-/// starts), so `--threads` still counts the cores that work. At most one is in flight, and
-/// records are taken in plan order: a unit's record exists only once its shards are durable,
-/// and its files go to the uploader only after that.
+/// starts), so `--threads` still counts the cores that work. At most one a lane is in
+/// flight, and records are taken in the order the units finished: a unit's record exists only
+/// once its shards are durable, and its files go to the uploader only after that.
 struct Committing {
     unit: usize,
     thread: std::thread::JoinHandle<anyhow::Result<UnitRecord>>,
 }
 
 impl RunState<'_> {
-    /// Writes a batch's items (in plan order, `results` in the same order) into their units'
-    /// shards; an item that ends its object adds the object's entry to its unit's record, and
-    /// a unit whose last object that is is finished: its shards closed, then its record written
-    /// (and both handed to the uploader).
+    /// Writes a batch's items (`results` in the same order) into their units' shards, the units
+    /// side by side (each unit's items in their order: a unit's bytes do not depend on which
+    /// others share its batches); an item that ends its object adds the object's entry to its
+    /// unit's record, and a unit whose last object that is is finished: its shards closed, then
+    /// made durable and its record written (and both handed to the uploader).
     fn write_items(&mut self, plan: &Plan, items: &[Item], results: Vec<ItemResult>) -> anyhow::Result<()> {
+        // The batch's items by unit, units in the order of their first item.
+        let mut groups: Vec<(usize, UnitItems)> = Vec::new();
         for (item, result) in items.iter().zip(results) {
-            let unit = &plan.job.units[item.unit];
-            // (`write_item` needs `self` whole: the open unit is taken out meanwhile.)
-            let (mut writer, mut record) = match self.open.take() {
-                Some(open) => open,
-                None => (
-                    SplitWriter::numbered_from(self.out, unit.split, self.shard_opts.clone(), unit.first_shard),
-                    UnitRecord {
-                        unit: unit.id.clone(),
+            match groups.iter_mut().find(|(u, _)| *u == item.unit) {
+                Some((_, entries)) => entries.push((item, result)),
+                None => groups.push((item.unit, vec![(item, result)])),
+            }
+        }
+        let lanes: Vec<(usize, UnitItems, OpenUnit)> = groups
+            .into_iter()
+            .map(|(u, entries)| {
+                let open = self.open.remove(&u).unwrap_or_else(|| OpenUnit {
+                    writer: SplitWriter::numbered_from(
+                        self.out,
+                        plan.job.units[u].split,
+                        self.shard_opts.clone(),
+                        plan.job.units[u].first_shard,
+                    ),
+                    record: UnitRecord {
+                        unit: plan.job.units[u].id.clone(),
                         plan: self.digest.to_string(),
                         shards: Vec::new(),
                         objects: Vec::new(),
@@ -952,26 +993,49 @@ impl RunState<'_> {
                         skipped_samples: Vec::new(),
                         renderer: self.renderer.clone(),
                     },
-                ),
-            };
-            debug_assert_eq!(record.unit, unit.id, "a unit's objects are consecutive");
-            debug_assert_eq!(
-                unit.objects[record.objects.len() + record.skipped_objects.len()],
-                item.object,
-                "objects in plan order"
-            );
-            self.write_item(&plan.objects[item.object], item, result, &mut writer, &mut record)?;
-            if record.objects.len() + record.skipped_objects.len() == unit.objects.len() {
-                self.finish_unit(item.unit, writer, record)?;
+                    tally: None,
+                });
+                (u, entries, open)
+            })
+            .collect();
+        let progress = self.progress;
+        let written: Vec<_> = lanes
+            .into_par_iter()
+            .map(|(u, entries, mut open)| {
+                let mut notes = Vec::new();
+                let mut times = StageTimes::default();
+                for (item, result) in entries {
+                    progress.inc(item.poses.len() as u64);
+                    let objects = &plan.job.units[u].objects;
+                    open.write_item(
+                        objects,
+                        &plan.objects[item.object],
+                        item,
+                        result,
+                        &mut notes,
+                        &mut times,
+                    )?;
+                }
+                Ok((u, open, notes, times))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        for (u, open, notes, times) in written {
+            for note in notes {
+                progress.suspend(|| eprintln!("{note}"));
+            }
+            self.times += times;
+            let unit = &plan.job.units[u];
+            if open.record.objects.len() + open.record.skipped_objects.len() == unit.objects.len() {
+                self.finish_unit(u, open.writer, open.record)?;
             } else {
-                self.open = Some((writer, record));
+                self.open.insert(u, open);
             }
         }
         Ok(())
     }
 
     /// Closes unit `u`'s shards and starts making them durable, then its record, on a thread
-    /// of their own ([`Committing`]); the unit before it, committed meanwhile, is settled first.
+    /// of their own ([`Committing`]); the commits already done are settled first.
     fn finish_unit(&mut self, u: usize, writer: SplitWriter, mut record: UnitRecord) -> anyhow::Result<()> {
         let clock = Instant::now();
         let closed = writer
@@ -979,7 +1043,10 @@ impl RunState<'_> {
             .with_context(|| format!("writing work unit {}", record.unit))?;
         record.shards = closed.entries().to_vec();
         self.times.write += clock.elapsed();
-        self.settle()?;
+        // The commits already done are taken; a full queue waits for its oldest.
+        while self.committing.front().is_some_and(|c| c.thread.is_finished()) || self.committing.len() >= self.lanes {
+            self.settle()?;
+        }
         let out = self.out.to_path_buf();
         let thread = std::thread::Builder::new()
             .name(format!("commit {}", record.unit))
@@ -993,14 +1060,14 @@ impl RunState<'_> {
                 Ok(record)
             })
             .context("cannot start a thread to commit a work unit")?;
-        self.committing = Some(Committing { unit: u, thread });
+        self.committing.push_back(Committing { unit: u, thread });
         Ok(())
     }
 
-    /// Waits for the unit in flight (if any) to be durable, then takes its record and queues
-    /// its files for upload.
+    /// Waits for the oldest unit in flight (if any) to be durable, then takes its record and
+    /// queues its files for upload.
     fn settle(&mut self) -> anyhow::Result<()> {
-        let Some(Committing { unit: u, thread }) = self.committing.take() else {
+        let Some(Committing { unit: u, thread }) = self.committing.pop_front() else {
             return Ok(());
         };
         let clock = Instant::now();
@@ -1023,23 +1090,42 @@ impl RunState<'_> {
             .set_message(format!("{}/{} units", self.units_done, self.total_units));
         Ok(())
     }
+}
 
+/// One unit's items of a batch with their results, in order.
+type UnitItems<'a> = Vec<(&'a Item, ItemResult)>;
+
+/// A unit being written: its shards, its record so far, and the object it is in the middle of.
+struct OpenUnit {
+    writer: SplitWriter,
+    record: UnitRecord,
+    /// The object being written, when a batch ended inside it.
+    tally: Option<ObjectTally>,
+}
+
+impl OpenUnit {
+    /// Writes one item's samples; the item that ends its object adds the object's entry (or
+    /// its skip) to the record. Lines for the terminal go to `notes`.
     fn write_item(
         &mut self,
+        unit_objects: &[usize],
         p: &Planned,
         item: &Item,
         result: ItemResult,
-        writer: &mut SplitWriter,
-        record: &mut UnitRecord,
+        notes: &mut Vec<String>,
+        times: &mut StageTimes,
     ) -> anyhow::Result<()> {
-        self.progress.inc(item.poses.len() as u64);
+        debug_assert_eq!(
+            unit_objects[self.record.objects.len() + self.record.skipped_objects.len()],
+            item.object,
+            "a unit's objects in plan order"
+        );
         let tally = match result {
             // Every item of a skipped object carries the reason: the last one records it.
             Err(reason) => {
                 if item.last {
-                    self.progress
-                        .suspend(|| eprintln!("khfarm: skipped {}: {}", p.source.id, reason));
-                    record.skipped_objects.push(SkippedObject {
+                    notes.push(format!("khfarm: skipped {}: {}", p.source.id, reason));
+                    self.record.skipped_objects.push(SkippedObject {
                         id: p.source.id.clone(),
                         source: p.rel_source.clone(),
                         reason,
@@ -1052,7 +1138,7 @@ impl RunState<'_> {
                 let tally = self.tally.get_or_insert_with(ObjectTally::default);
                 let clock = Instant::now();
                 for sample in &tally.add(chunk) {
-                    writer
+                    self.writer
                         .write(sample)
                         .with_context(|| format!("writing {}", p.source.id))?;
                 }
@@ -1063,7 +1149,8 @@ impl RunState<'_> {
                 self.tally.take().unwrap()
             }
         };
-        self.times += tally.times;
+        *times += tally.times;
+        let record = &mut self.record;
         for (pose, reason) in &tally.skipped {
             record.skipped_samples.push(SkippedSample {
                 object: p.source.id.clone(),
@@ -1073,12 +1160,10 @@ impl RunState<'_> {
         }
         let missing_tree_edges = tally.missing_tree_edges(&p.model);
         for m in &missing_tree_edges {
-            self.progress.suspend(|| {
-                eprintln!(
-                    "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
-                    p.source.id, m.parent_link, m.child_link, m.samples, tally.samples, m.reason
-                )
-            });
+            notes.push(format!(
+                "khfarm: {}: tree edge '{}' -> '{}' missing from {} of {} part graphs: {}",
+                p.source.id, m.parent_link, m.child_link, m.samples, tally.samples, m.reason
+            ));
         }
         record.objects.push(ObjectEntry {
             id: p.source.id.clone(),
