@@ -1,10 +1,10 @@
 //! `khfarm generate`: plan (resolve the job, find and parse every object, assign splits), then
-//! run (per object in parallel: load meshes, draw poses, sample, build the graph; write shards
-//! in plan order), then write the manifest.
+//! run (per object in parallel: load meshes, draw poses, sample, build the graph; write each
+//! unit's shards in plan order, `--threads` units side by side), then write the manifest.
 //!
 //! Determinism: the plan is sorted by object id; each object's samples depend only on the
-//! object, the options and the seed; shards are written in plan order. Threads change speed,
-//! never bytes.
+//! object, the options and the seed; each unit's shards hold its objects in plan order. Threads
+//! change speed, never bytes.
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -554,11 +554,11 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
     })
 }
 
-/// The run: the units given, in plan order, in batches of at least two objects per thread;
-/// a batch's objects are sampled in parallel (load meshes, draw poses, sample clean clouds or
-/// noisy scans, build the graphs) while the previous batch's units are written, each into its
-/// own shards and then its record (`units/<id>.json`, durable), so a crash loses only the units
-/// without a record.
+/// The run: the units given, `threads` at a time interleaved (`work_items`), in batches of
+/// two items per thread; a batch's items are sampled in parallel (load meshes, draw poses,
+/// sample clean clouds or noisy scans, build the graphs) while the previous batch's units are
+/// written side by side, each into its own shards and then its record (`units/<id>.json`,
+/// durable), so a crash loses only the units without a record.
 fn run_plan(
     config: &GenerateConfig,
     plan: &Plan,
@@ -695,9 +695,9 @@ fn run_plan(
             })
             .collect()
     };
-    // Batches of `batch` items in plan order, across object and unit boundaries. Memory holds
-    // two batches' samples and the set-ups of the objects they touch, whatever the size of the
-    // job, of its units or of its objects' pose counts.
+    // Batches of `batch` items in `work_items`' order, across object and unit boundaries.
+    // Memory holds two batches' samples, the set-ups of the objects they touch and one open
+    // unit a lane, whatever the size of the job, of its units or of its objects' pose counts.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
     let items = work_items(plan, units, config.poses, threads);
     let mut setups: BTreeMap<usize, Result<Arc<ObjectSetup>, String>> = BTreeMap::new();
@@ -924,7 +924,7 @@ fn publish_manifest(remote: &Remote, staging: &Path, records: &[UnitRecord]) -> 
         .map_err(store_error)
 }
 
-/// What the writing side of the run accumulates, in plan order.
+/// What the writing side of the run accumulates (records by unit, in plan order).
 struct RunState<'a> {
     out: &'a Path,
     shard_opts: ShardOptions,
