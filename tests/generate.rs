@@ -265,7 +265,7 @@ fn output_is_byte_identical_across_thread_counts() {
         "--points",
         "2000",
         // Units of three objects: with one thread (batches of two objects) a unit's shard
-        // stays open across batches; with three, three units are written side by side and a
+        // stays open across batches; with four, two units are written side by side and a
         // unit that finishes hands its lane to the next.
         "--shard-samples",
         "9",
@@ -276,12 +276,12 @@ fn output_is_byte_identical_across_thread_counts() {
     args.extend(["--threads", "1"]);
     assert_success(&generate(&a, &args), "generate --threads 1");
     let mut args: Vec<&str> = common.to_vec();
-    args.extend(["--threads", "3"]);
-    assert_success(&generate(&b, &args), "generate --threads 3");
+    args.extend(["--threads", "4"]);
+    assert_success(&generate(&b, &args), "generate --threads 4");
     let units = read_json(&a.join("plan.json"))["units"].as_array().unwrap().len();
     assert!(
-        units > 3,
-        "{units} units: three lanes and a unit more, so that a lane is handed on"
+        units > 2,
+        "{units} units: two lanes and a unit more, so that a lane is handed on"
     );
     let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
     assert_eq!(
@@ -289,7 +289,7 @@ fn output_is_byte_identical_across_thread_counts() {
         tb.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>()
     );
     for ((pa, ba), (_, bb)) in ta.iter().zip(&tb) {
-        assert!(ba == bb, "{pa} differs between --threads 1 and --threads 3");
+        assert!(ba == bb, "{pa} differs between --threads 1 and --threads 4");
     }
     assert!(
         ta.iter().all(|(p, _)| !p.contains(".tmp")),

@@ -1,6 +1,7 @@
 //! `khfarm generate`: plan (resolve the job, find and parse every object, assign splits), then
 //! run (per object in parallel: load meshes, draw poses, sample, build the graph; write each
-//! unit's shards in plan order, `--threads` units side by side), then write the manifest.
+//! unit's shards in plan order, half as many units side by side as threads), then write the
+//! manifest.
 //!
 //! Determinism: the plan is sorted by object id; each object's samples depend only on the
 //! object, the options and the seed; each unit's shards hold its objects in plan order. Threads
@@ -554,7 +555,7 @@ fn plan(config: &GenerateConfig) -> anyhow::Result<Plan> {
     })
 }
 
-/// The run: the units given, `threads` at a time interleaved (`work_items`), in batches of
+/// The run: the units given, `threads / 2` at a time interleaved (`work_items`), in batches of
 /// two items per thread; a batch's items are sampled in parallel (load meshes, draw poses,
 /// sample clean clouds or noisy scans, build the graphs) while the previous batch's units are
 /// written side by side, each into its own shards and then its record (`units/<id>.json`,
@@ -588,6 +589,12 @@ fn run_plan(
         .map(|&u| (plan.job.units[u].count() * config.poses) as u64)
         .sum();
     let progress = progress_bar(total_samples);
+    // Units written side by side: half the threads, so that two cores keep plan order (there
+    // one thread writing while the other samples already keeps both busy, and interleaved
+    // units would finish together at the end, their syncs waited for instead of overlapped),
+    // while many cores get about as many zstd streams as the write stage's share of the work
+    // needs (36 % of the thread time on the corpus at 18 poses).
+    let lanes = (threads / 2).max(1);
     let mut state = RunState {
         out: &config.out,
         shard_opts,
@@ -604,7 +611,7 @@ fn run_plan(
         open: BTreeMap::new(),
         renderer: None,
         committing: std::collections::VecDeque::new(),
-        lanes: threads.max(1),
+        lanes,
     };
     // Renderers (a GPU device each) are made once per worker and handed back after each item.
     let scan_opts = ScanOptions {
@@ -699,7 +706,7 @@ fn run_plan(
     // Memory holds two batches' samples, the set-ups of the objects they touch and one open
     // unit a lane, whatever the size of the job, of its units or of its objects' pose counts.
     let batch = if config.save_depth { threads } else { threads * 2 }.max(1);
-    let items = work_items(plan, units, config.poses, threads);
+    let items = work_items(plan, units, config.poses, lanes);
     let mut setups: BTreeMap<usize, Result<Arc<ObjectSetup>, String>> = BTreeMap::new();
     // Pipelined: batch k is written (its units side by side, each unit's items in plan order)
     // while batch k+1 is computed.
