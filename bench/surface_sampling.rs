@@ -1,6 +1,7 @@
 //! Surface sampling alone (`scene::sample_surface`, the clean path's per-sample cost): every
 //! object under a folder loaded once, then `--samples` clouds of `--points` points drawn from
-//! each at its rest pose, seeded as `generate` seeds them. One thread; the best of `--repeat`
+//! each at its rest pose, each cloud from its own fixed seed (object and cloud index; not
+//! `generate`'s seeds, so the digest compares builds, not datasets). One thread; the best of `--repeat`
 //! passes over the objects. Prints ns per point and a digest of every point drawn, so that two
 //! builds can be checked to draw the same clouds.
 //!
