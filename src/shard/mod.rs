@@ -156,7 +156,7 @@ struct OpenShard {
     first_sample: u64,
 }
 
-/// A shard written whole to its temporary, not yet durable: [`ClosedShards::commit`] syncs it
+/// A shard written whole to its temporary, not yet durable: [`ClosedShard::commit`] syncs it
 /// and renames it into place.
 struct ClosedShard {
     file: File,
@@ -164,13 +164,28 @@ struct ClosedShard {
     path: PathBuf,
 }
 
-/// Every shard a [`SplitWriter`] wrote, closed (their entries, sizes and sha256 known) but not
-/// yet synced to disk or renamed into place. `commit` does both, in order, so that it can run
-/// on a thread of its own while the caller goes on: the sync is a wait on the disk (about 50 ms
-/// for a 30 MB shard on this project's VM), not work for a core.
+impl ClosedShard {
+    /// Syncs the shard's bytes to disk, then renames it from its temporary into place: a shard
+    /// is under its name only once its bytes are durable.
+    fn commit(self) -> Result<(), ShardError> {
+        let io = |source| ShardError::Io {
+            path: self.tmp.clone(),
+            source,
+        };
+        self.file.sync_all().map_err(io)?;
+        drop(self.file);
+        std::fs::rename(&self.tmp, &self.path).map_err(io)
+    }
+}
+
+/// Every shard a [`SplitWriter`] wrote, closed (their entries, sizes and sha256 known). The
+/// shards that filled while the writer went on are already under their names; the last one is
+/// not yet synced to disk or renamed into place. `commit` does both, so that it can run on a
+/// thread of its own while the caller goes on: the sync is a wait on the disk (about 50 ms for
+/// a 30 MB shard on this project's VM), not work for a core.
 pub struct ClosedShards {
     entries: Vec<ShardEntry>,
-    files: Vec<ClosedShard>,
+    last: Option<ClosedShard>,
 }
 
 impl ClosedShards {
@@ -179,17 +194,11 @@ impl ClosedShards {
         &self.entries
     }
 
-    /// Syncs each shard's bytes to disk, then renames it from its temporary into place: a
-    /// shard is under its name only once its bytes are durable. Returns the entries.
+    /// Syncs the last shard's bytes to disk, then renames it from its temporary into place (a
+    /// shard is under its name only once its bytes are durable). Returns every entry.
     pub fn commit(self) -> Result<Vec<ShardEntry>, ShardError> {
-        for shard in self.files {
-            let io = |source| ShardError::Io {
-                path: shard.tmp.clone(),
-                source,
-            };
-            shard.file.sync_all().map_err(io)?;
-            drop(shard.file);
-            std::fs::rename(&shard.tmp, &shard.path).map_err(io)?;
+        if let Some(last) = self.last {
+            last.commit()?;
         }
         Ok(self.entries)
     }
@@ -205,8 +214,13 @@ pub struct SplitWriter {
     next_index: u64,
     first_shard: u32,
     shards: Vec<ShardEntry>,
-    /// The full shards, closed and waiting for `commit`.
-    closed: Vec<ClosedShard>,
+    /// The latest full shard, closed: committed when the next shard starts (the writer goes
+    /// on) or by [`ClosedShards::commit`] (the writer was closed).
+    closed: Option<ClosedShard>,
+    /// Commits of earlier full shards, each on a thread of its own; `close` waits for them. A
+    /// full shard so waits at most one sample before it is on its way under its name, however
+    /// long its unit runs (a temporary untouched for long is another host's sweep's to remove).
+    committing: Vec<std::thread::JoinHandle<Result<(), ShardError>>>,
 }
 
 impl SplitWriter {
@@ -225,7 +239,8 @@ impl SplitWriter {
             next_index: 0,
             first_shard,
             shards: Vec::new(),
-            closed: Vec::new(),
+            closed: None,
+            committing: Vec::new(),
         }
     }
 
@@ -235,6 +250,9 @@ impl SplitWriter {
 
     pub fn write(&mut self, sample: &Sample) -> Result<(), ShardError> {
         if self.open.is_none() {
+            if let Some(full) = self.closed.take() {
+                self.committing.push(std::thread::spawn(move || full.commit()));
+            }
             self.open = Some(self.start_shard()?);
         }
         let shard = self.open.as_mut().unwrap();
@@ -292,12 +310,16 @@ impl SplitWriter {
         self.close()?.commit()
     }
 
-    /// Closes the last shard and hands every shard back, written but not yet committed.
+    /// Closes the last shard, waits for the earlier ones' commits, and hands every shard back,
+    /// the last one written but not yet committed.
     pub fn close(mut self) -> Result<ClosedShards, ShardError> {
         self.finish_shard()?;
+        for commit in self.committing.drain(..) {
+            commit.join().expect("a shard's commit does not panic")?;
+        }
         Ok(ClosedShards {
             entries: self.shards,
-            files: self.closed,
+            last: self.closed,
         })
     }
 
@@ -412,7 +434,11 @@ impl SplitWriter {
             bytes,
             sha256,
         });
-        self.closed.push(ClosedShard {
+        debug_assert!(
+            self.closed.is_none(),
+            "a full shard is committed before the next starts"
+        );
+        self.closed = Some(ClosedShard {
             file,
             tmp: shard.tmp,
             path: shard.path,

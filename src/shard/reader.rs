@@ -257,9 +257,10 @@ mod tests {
         ));
     }
 
-    // A closed writer's shards are complete but not yet under their names (only their
-    // temporaries are in the split's folder); `commit` puts them there with the bytes and
-    // sha256 the entries already gave, in order, and leaves no temporary behind.
+    // A shard that filled while the writer went on is under its name once the writer is closed
+    // (it does not wait for the unit's end); the last shard is complete but only a temporary
+    // until `commit` puts it there, with the bytes and sha256 the entries already gave, in
+    // order, and no temporary left behind.
     #[test]
     fn closed_shards_appear_under_their_names_only_on_commit() {
         let tmp = tempfile::tempdir().unwrap();
@@ -288,10 +289,8 @@ mod tests {
         let before = names();
         assert_eq!(before.len(), 2);
         assert!(
-            before
-                .iter()
-                .all(|n| n.starts_with(".shard-0000") && n.ends_with(".tmp")),
-            "only temporaries before the commit: {before:?}"
+            before[0].starts_with(".shard-00001") && before[0].ends_with(".tmp") && before[1] == "shard-00000.mcap",
+            "the full shard under its name, the last a temporary, before the commit: {before:?}"
         );
         assert_eq!(closed.commit().unwrap(), entries);
         assert_eq!(names(), vec!["shard-00000.mcap", "shard-00001.mcap"]);
