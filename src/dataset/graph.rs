@@ -42,7 +42,10 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
     }
     let [nx, ny, nz] = dims(cell);
     let inv = 1.0 / cell;
-    let coord = |p: &[f32; 3], k: usize, d: usize| ((((p[k] - lo[k]) as f64) * inv) as usize).min(d - 1);
+    // The cell index is never negative (`p >= lo`) and stays far below `i64::MAX`, so the
+    // plain signed conversion (one instruction and its saturation, where `as usize` needs a
+    // branch for values over `i64::MAX`) gives the same index.
+    let coord = |p: &[f32; 3], k: usize, d: usize| (((((p[k] - lo[k]) as f64) * inv) as i64) as usize).min(d - 1);
     let cell_of: Vec<u32> = cloud
         .points
         .iter()

@@ -1,0 +1,93 @@
+//! The part graph alone (`dataset::graph::proximity_pairs` then `connect_components`, the clean
+//! path's per-sample graph cost): every object under a folder loaded once, `--samples` clouds of
+//! `--points` points drawn from each at poses drawn within its joint limits (fixed per-object,
+//! per-cloud seeds, so the digest compares builds, not datasets), the threshold as `generate`
+//! sets it (`--graph-threshold` of the rest diagonal, default 0.05, never below twice the mean
+//! point spacing). One thread; the best of `--repeat` passes over the clouds. Prints us per
+//! cloud and a digest of every graph, so that two builds can be checked to give the same pairs.
+//!
+//!     cargo run --release --example part_graph -- ../shared/data/partnet-mobility
+//!         [--points 10000] [--samples 18] [--repeat 5]
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[path = "common.rs"]
+mod common;
+
+use khfarm::dataset::graph::{connect_components, proximity_pairs};
+use khfarm::urdf::mesh::MeshLimits;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sha2::{Digest, Sha256};
+
+const GRAPH_THRESHOLD_REL: f64 = 0.05;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let input = PathBuf::from(
+        args.first()
+            .ok_or_else(|| anyhow::anyhow!("usage: part_graph DIR [--points N] [--samples N] [--repeat N]"))?,
+    );
+    let points = common::flag(&args, "--points", 10_000)?;
+    let samples = common::flag(&args, "--samples", 18)?;
+    let repeat = common::flag(&args, "--repeat", 5)?;
+    let mut clouds = Vec::new();
+    for (k, (source, model)) in common::parsed_objects(&input)?.into_iter().enumerate() {
+        let Ok(geometry) =
+            khfarm::scene::load_geometry(&model, std::slice::from_ref(&source.root), &MeshLimits::default())
+        else {
+            continue;
+        };
+        let spacing_m = (geometry.total_area_m2() / points.max(1) as f64).sqrt();
+        let threshold_m = (GRAPH_THRESHOLD_REL * geometry.rest_diagonal_m).max(2.0 * spacing_m);
+        let motions: Vec<_> = model.parts.iter().map(|p| p.motion).collect();
+        for s in 0..samples {
+            let mut rng = ChaCha8Rng::seed_from_u64((k * 1000 + s) as u64);
+            // Uniform within the limits (interpenetration is not tested here: the graph's cost
+            // does not depend on it).
+            let mut q = model.rest_values();
+            for (value, joint) in q.0.iter_mut().zip(&model.joints) {
+                if joint.is_moving() && joint.mimic.is_none() {
+                    *value = rng.random_range(joint.lower..=joint.upper);
+                }
+            }
+            model.apply_mimic(&mut q);
+            let world_from_part = model.part_poses(&model.forward(&q));
+            let (cloud, _) = khfarm::scene::sample_surface(&geometry, &world_from_part, &motions, points, 50, &mut rng);
+            clouds.push((cloud, model.parts.len(), threshold_m));
+        }
+    }
+    println!(
+        "clouds: {} of {points} points from {}; one thread, best of {repeat}",
+        clouds.len(),
+        input.display()
+    );
+    let mut best = f64::MAX;
+    let mut digest = String::new();
+    let mut edges = 0;
+    for _ in 0..repeat {
+        let mut sha = Sha256::new();
+        let mut elapsed = 0.0;
+        edges = 0;
+        for (cloud, parts, threshold_m) in &clouds {
+            let clock = Instant::now();
+            let pairs = connect_components(cloud, *parts, &proximity_pairs(cloud, *parts, *threshold_m));
+            elapsed += clock.elapsed().as_secs_f64();
+            edges += pairs.len();
+            for (a, b) in pairs {
+                sha.update(a.to_le_bytes());
+                sha.update(b.to_le_bytes());
+            }
+            sha.update(b"|");
+        }
+        best = best.min(elapsed);
+        digest = khfarm::shard::hex(&sha.finalize());
+    }
+    println!(
+        "| graph s | us per cloud | edges | digest |\n|---:|---:|---:|---|\n| {best:.4} | {:.1} | {edges} | {} |",
+        best / clouds.len() as f64 * 1e6,
+        &digest[..16]
+    );
+    Ok(())
+}
