@@ -251,6 +251,7 @@ impl SplitWriter {
     pub fn write(&mut self, sample: &Sample) -> Result<(), ShardError> {
         if self.open.is_none() {
             if let Some(full) = self.closed.take() {
+                self.join_finished_commits()?;
                 self.committing.push(std::thread::spawn(move || full.commit()));
             }
             self.open = Some(self.start_shard()?);
@@ -321,6 +322,23 @@ impl SplitWriter {
             entries: self.shards,
             last: self.closed,
         })
+    }
+
+    /// Joins the full shards' commits that are done (a unit of many shards so holds few
+    /// threads), returning the first one's error.
+    fn join_finished_commits(&mut self) -> Result<(), ShardError> {
+        let mut i = 0;
+        while i < self.committing.len() {
+            if self.committing[i].is_finished() {
+                self.committing
+                    .swap_remove(i)
+                    .join()
+                    .expect("a shard's commit does not panic")?;
+            } else {
+                i += 1;
+            }
+        }
+        Ok(())
     }
 
     fn start_shard(&self) -> Result<OpenShard, ShardError> {

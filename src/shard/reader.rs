@@ -270,38 +270,44 @@ mod tests {
             ..Default::default()
         };
         let (_, samples) = catalog_object_samples(tmp.path(), 3, 4, 2, &opts);
-        let out = tmp.path().join("out");
-        let shard_opts = ShardOptions {
-            shard_samples: 2,
-            ..Default::default()
-        };
-        let closed = train_writer(&out, shard_opts, &samples).close().unwrap();
-        let entries = closed.entries().to_vec();
-        assert_eq!(entries.len(), 2);
-        let names = || -> Vec<String> {
-            let mut names: Vec<String> = std::fs::read_dir(out.join("train"))
-                .unwrap()
-                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        // Two shards (one full), then three (two full, the second's commit started while the
+        // first's may still run).
+        for (shard_samples, shards) in [(2, 2usize), (1, 3)] {
+            let out = tmp.path().join(format!("out-{shard_samples}"));
+            let shard_opts = ShardOptions {
+                shard_samples,
+                ..Default::default()
+            };
+            let closed = train_writer(&out, shard_opts, &samples).close().unwrap();
+            let entries = closed.entries().to_vec();
+            assert_eq!(entries.len(), shards);
+            let names = || -> Vec<String> {
+                let mut names: Vec<String> = std::fs::read_dir(out.join("train"))
+                    .unwrap()
+                    .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                    .collect();
+                names.sort();
+                names
+            };
+            let named: Vec<String> = (0..shards).map(|k| format!("shard-{k:05}.mcap")).collect();
+            let before = names();
+            assert_eq!(before.len(), shards);
+            let last_tmp = format!(".shard-{:05}.mcap.", shards - 1);
+            assert!(
+                before[0].starts_with(&last_tmp) && before[0].ends_with(".tmp") && before[1..] == named[..shards - 1],
+                "the full shards under their names, the last a temporary, before the commit: {before:?}"
+            );
+            assert_eq!(closed.commit().unwrap(), entries);
+            assert_eq!(names(), named);
+            let read: Vec<_> = entries
+                .iter()
+                .flat_map(|e| {
+                    assert_eq!(std::fs::metadata(out.join(&e.path)).unwrap().len(), e.bytes);
+                    read_shard(&out.join(&e.path), Some(&e.sha256)).unwrap()
+                })
                 .collect();
-            names.sort();
-            names
-        };
-        let before = names();
-        assert_eq!(before.len(), 2);
-        assert!(
-            before[0].starts_with(".shard-00001") && before[0].ends_with(".tmp") && before[1] == "shard-00000.mcap",
-            "the full shard under its name, the last a temporary, before the commit: {before:?}"
-        );
-        assert_eq!(closed.commit().unwrap(), entries);
-        assert_eq!(names(), vec!["shard-00000.mcap", "shard-00001.mcap"]);
-        let read: Vec<_> = entries
-            .iter()
-            .flat_map(|e| {
-                assert_eq!(std::fs::metadata(out.join(&e.path)).unwrap().len(), e.bytes);
-                read_shard(&out.join(&e.path), Some(&e.sha256)).unwrap()
-            })
-            .collect();
-        assert_eq!(read.len(), samples.len());
+            assert_eq!(read.len(), samples.len());
+        }
     }
 
     // zstd levels go through the mcap crate's u32 as zstd's own: a negative level writes other,
