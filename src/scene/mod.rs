@@ -241,7 +241,7 @@ impl AliasTable {
     }
 
     fn draw<R: Rng>(&self, rng: &mut R) -> usize {
-        let i = rng.random_range(0..self.keep.len());
+        let i = index_up_to(rng, self.keep.len() - 1);
         let coin: f64 = rng.random();
         // A select, not a branch: the coin is unpredictable.
         let alias = self.alias[i] as usize;
@@ -250,6 +250,20 @@ impl AliasTable {
         } else {
             alias
         }
+    }
+}
+
+/// `rng.random_range(0..=high)`: the same value from the same draws, called through the
+/// sampler that `random_range` ends in. rand 0.9 samples a `usize` range that fits in `u32` as
+/// `u32` (`UniformUsize`), by `UniformInt::<u32>::sample_single_inclusive`; `random_range`
+/// itself, with its range checks and panic path, was not inlined into the sampler's loops
+/// (a call, its prologue and epilogue, twice a point). A unit test compares the two.
+#[inline]
+fn index_up_to<R: Rng>(rng: &mut R, high: usize) -> usize {
+    use rand::distr::uniform::{UniformInt, UniformSampler};
+    match u32::try_from(high) {
+        Ok(high) => UniformInt::<u32>::sample_single_inclusive(0, high, rng).expect("0 <= high") as usize,
+        Err(_) => rng.random_range(0..=high),
     }
 }
 
@@ -403,7 +417,7 @@ pub fn sample_surface<R: Rng>(
     // (the same cloud as swapping the points themselves after the draws).
     let mut order: Vec<u32> = (0..n as u32).collect();
     for i in (1..n).rev() {
-        let j = rng.random_range(0..=i);
+        let j = index_up_to(rng, i);
         order.swap(i, j);
     }
     for &k in &order {
@@ -686,6 +700,41 @@ pub fn sphere_soup(radius: f64, rings: u32, segments: u32) -> TriangleSoup {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    // The sampler's index draws are rand's `random_range(0..=high)`, value for value and draw
+    // for draw: two generators from one seed, one through each, over small, odd, large and
+    // u32-limit ranges, interleaved with the f64 draws the sampler makes between them (which
+    // read two words of the block, so that a draw that took another number of words would
+    // shift every later value).
+    #[test]
+    fn index_draws_are_rands_random_range() {
+        let highs = [
+            0usize,
+            1,
+            2,
+            6,
+            9_999,
+            45_363,
+            1 << 20,
+            u32::MAX as usize - 1,
+            u32::MAX as usize,
+        ];
+        let mut ours = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let mut rands = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        for k in 0..20_000 {
+            // Every other draw over 0..=k, as Fisher-Yates's shrinking ranges do.
+            let high = if k % 2 == 0 { highs[(k / 2) % highs.len()] } else { k };
+            assert_eq!(
+                index_up_to(&mut ours, high),
+                rands.random_range(0..=high),
+                "draw {k}, high {high}"
+            );
+            let (a, b): (f64, f64) = (ours.random(), rands.random());
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        // Above u32, rand's own path.
+        assert_eq!(index_up_to(&mut ours, 1 << 40), rands.random_range(0..=1usize << 40));
+    }
 
     #[test]
     fn grouping_by_part_keeps_the_order_of_a_stable_sort() {
