@@ -28,10 +28,12 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
     }
     let t2 = (threshold_m * threshold_m) as f32;
     let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    // Plain comparisons (the points are never NaN), which compile to min/max instructions
+    // where `f32::min`'s NaN rule takes a compare and a blend more.
     for p in &cloud.points {
         for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
+            lo[k] = if p[k] < lo[k] { p[k] } else { lo[k] };
+            hi[k] = if p[k] > hi[k] { p[k] } else { hi[k] };
         }
     }
     let max_cells = (8 * n).max(1 << 12) as f64;
