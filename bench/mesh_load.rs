@@ -11,7 +11,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+// Each bench uses part of what they share.
 #[path = "common.rs"]
+#[allow(dead_code)]
 mod common;
 
 use khfarm::kinematics::Geometry;
@@ -19,10 +21,7 @@ use khfarm::urdf::mesh::{resolve_mesh_path, MeshLimits};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let input = PathBuf::from(
-        args.first()
-            .ok_or_else(|| anyhow::anyhow!("usage: mesh_load DIR [--repeat N]"))?,
-    );
+    let input = common::input_dir(&args, "mesh_load DIR [--repeat N]")?;
     let repeat = common::flag(&args, "--repeat", 5)?;
     let mut objects = Vec::new();
     for (source, model) in common::parsed_objects(&input)? {

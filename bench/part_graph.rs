@@ -9,14 +9,14 @@
 //!     cargo run --release --example part_graph -- ../shared/data/partnet-mobility
 //!         [--points 10000] [--samples 18] [--repeat 5]
 
-use std::path::PathBuf;
 use std::time::Instant;
 
+// Each bench uses part of what they share.
 #[path = "common.rs"]
+#[allow(dead_code)]
 mod common;
 
 use khfarm::dataset::graph::{connect_components, proximity_pairs};
-use khfarm::urdf::mesh::MeshLimits;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
@@ -25,20 +25,12 @@ const GRAPH_THRESHOLD_REL: f64 = 0.05;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let input = PathBuf::from(
-        args.first()
-            .ok_or_else(|| anyhow::anyhow!("usage: part_graph DIR [--points N] [--samples N] [--repeat N]"))?,
-    );
+    let input = common::input_dir(&args, "part_graph DIR [--points N] [--samples N] [--repeat N]")?;
     let points = common::flag(&args, "--points", 10_000)?;
     let samples = common::flag(&args, "--samples", 18)?;
     let repeat = common::flag(&args, "--repeat", 5)?;
     let mut clouds = Vec::new();
-    for (k, (source, model)) in common::parsed_objects(&input)?.into_iter().enumerate() {
-        let Ok(geometry) =
-            khfarm::scene::load_geometry(&model, std::slice::from_ref(&source.root), &MeshLimits::default())
-        else {
-            continue;
-        };
+    for (k, (_, model, geometry)) in common::loaded_objects(&input)?.into_iter().enumerate() {
         let spacing_m = (geometry.total_area_m2() / points.max(1) as f64).sqrt();
         let threshold_m = (GRAPH_THRESHOLD_REL * geometry.rest_diagonal_m).max(2.0 * spacing_m);
         let motions: Vec<_> = model.parts.iter().map(|p| p.motion).collect();

@@ -8,37 +8,29 @@
 //!     cargo run --release --example surface_sampling -- ../shared/data/partnet-mobility
 //!         [--points 10000] [--samples 18] [--repeat 5]
 
-use std::path::PathBuf;
 use std::time::Instant;
 
+// Each bench uses part of what they share.
 #[path = "common.rs"]
+#[allow(dead_code)]
 mod common;
 
 use khfarm::kinematics::Motion;
-use khfarm::urdf::mesh::MeshLimits;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let input = PathBuf::from(
-        args.first()
-            .ok_or_else(|| anyhow::anyhow!("usage: surface_sampling DIR [--points N] [--samples N] [--repeat N]"))?,
-    );
+    let input = common::input_dir(&args, "surface_sampling DIR [--points N] [--samples N] [--repeat N]")?;
     let points = common::flag(&args, "--points", 10_000)?;
     let samples = common::flag(&args, "--samples", 18)?;
     let repeat = common::flag(&args, "--repeat", 5)?;
     let mut objects = Vec::new();
-    for (source, model) in common::parsed_objects(&input)? {
-        let Ok(geometry) =
-            khfarm::scene::load_geometry(&model, std::slice::from_ref(&source.root), &MeshLimits::default())
-        else {
-            continue;
-        };
+    for (id, model, geometry) in common::loaded_objects(&input)? {
         let world_from_part = model.part_poses(&model.forward(&model.rest_values()));
         let motions = vec![Motion::Static; model.parts.len()];
-        objects.push((source.id, geometry, world_from_part, motions));
+        objects.push((id, geometry, world_from_part, motions));
     }
     let triangles: usize = objects.iter().map(|o| o.1.triangles.len()).sum();
     println!(
