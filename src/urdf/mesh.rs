@@ -204,10 +204,15 @@ pub fn load_mesh(path: &Path, limits: &MeshLimits) -> Result<TriangleSoup, MeshP
         return Err(MeshPathError::Unsupported(path.into()));
     }
     let mut bytes = Vec::with_capacity(size as usize);
-    file.read_to_end(&mut bytes).map_err(|e| MeshPathError::Load {
-        path: path.into(),
-        msg: e.to_string(),
-    })?;
+    // Through `Take`, the generic read to the end: `File`'s own asks the kernel for the size
+    // and the position again (a statx and an lseek a file) to size a buffer already sized.
+    (&mut file)
+        .take(u64::MAX)
+        .read_to_end(&mut bytes)
+        .map_err(|e| MeshPathError::Load {
+            path: path.into(),
+            msg: e.to_string(),
+        })?;
     let loader = mesh_loader::Loader::default();
     let main = path.to_path_buf();
     // Only the mesh itself is read; material libraries come back empty.
