@@ -420,7 +420,16 @@ pub fn sample_surface<R: Rng>(
         let j = index_up_to(rng, i);
         order.swap(i, j);
     }
-    for &k in &order {
+    // Written in place (the lists sized once), not pushed: no capacity check a field.
+    cloud.points.resize(n, [0.0; 3]);
+    cloud.part.resize(n, 0);
+    cloud.motion.resize(n, 0);
+    for (((&k, point), point_part), point_motion) in order
+        .iter()
+        .zip(&mut cloud.points)
+        .zip(&mut cloud.part)
+        .zip(&mut cloud.motion)
+    {
         let (t, r1, r2) = draws[k as usize];
         let t = t as usize;
         let [a, b, c] = geometry.triangles[t];
@@ -428,9 +437,9 @@ pub fn sample_surface<R: Rng>(
         let p = Point3::from(a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2));
         let part = geometry.triangle_part[t];
         let w = world_from_part[part as usize] * p;
-        cloud.points.push([w.x as f32, w.y as f32, w.z as f32]);
-        cloud.part.push(part);
-        cloud.motion.push(motions[part as usize] as u8);
+        *point = [w.x as f32, w.y as f32, w.z as f32];
+        *point_part = part;
+        *point_motion = motions[part as usize] as u8;
     }
     (cloud, floor)
 }
