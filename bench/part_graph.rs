@@ -17,7 +17,8 @@ use std::time::Instant;
 mod common;
 
 use khfarm::dataset::graph::{connect_components, proximity_pairs};
-use rand::{Rng, SeedableRng};
+use khfarm::kinematics::pose::sample_joint_values;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
 
@@ -35,15 +36,9 @@ fn main() -> anyhow::Result<()> {
         let motions: Vec<_> = model.parts.iter().map(|p| p.motion).collect();
         for s in 0..samples {
             let mut rng = ChaCha8Rng::seed_from_u64((k * 1000 + s) as u64);
-            // Uniform within the limits (interpenetration is not tested here: the graph's cost
-            // does not depend on it).
-            let mut q = model.rest_values();
-            for (value, joint) in q.0.iter_mut().zip(&model.joints) {
-                if joint.is_moving() && joint.mimic.is_none() {
-                    *value = rng.random_range(joint.lower..=joint.upper);
-                }
-            }
-            model.apply_mimic(&mut q);
+            // Drawn as generate draws them (interpenetration is not tested here: the graph's
+            // cost does not depend on it).
+            let q = sample_joint_values(&model, &mut rng);
             let world_from_part = model.part_poses(&model.forward(&q));
             let (cloud, _) = khfarm::scene::sample_surface(&geometry, &world_from_part, &motions, points, 50, &mut rng);
             clouds.push((cloud, model.parts.len(), threshold_m));
