@@ -99,40 +99,35 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
             continue;
         }
         let (x, y, z) = ((c / (ny * nz)) as i64, ((c / nz) % ny) as i64, (c % nz) as i64);
-        for dx in -1..=1i64 {
-            for dy in -1..=1i64 {
-                for dz in -1..=1i64 {
-                    let (xx, yy, zz) = (x + dx, y + dy, z + dz);
-                    if xx < 0 || yy < 0 || zz < 0 || xx >= nx as i64 || yy >= ny as i64 || zz >= nz as i64 {
+        // Each unordered pair of cells once (a cell with itself too): the neighbours at or
+        // after this cell in index order, which for cells in the grid are the offsets at or
+        // after (0, 0, 0) in lexicographic order.
+        for &(dx, dy, dz) in &FORWARD_NEIGHBOURS {
+            let (xx, yy, zz) = (x + dx, y + dy, z + dz);
+            if yy < 0 || zz < 0 || xx >= nx as i64 || yy >= ny as i64 || zz >= nz as i64 {
+                continue;
+            }
+            let d = ((xx as usize * ny) + yy as usize) * nz + zz as usize;
+            for &(pa, sa, ea) in cell_runs {
+                for &(pb, sb, eb) in &runs[run_start[d] as usize..run_start[d + 1] as usize] {
+                    if pa == pb {
                         continue;
                     }
-                    let d = ((xx as usize * ny) + yy as usize) * nz + zz as usize;
-                    // Each unordered pair of cells once (a cell with itself too).
-                    if d < c {
+                    let key = pa.min(pb) as usize * parts + pa.max(pb) as usize;
+                    if found[key] {
                         continue;
                     }
-                    for &(pa, sa, ea) in cell_runs {
-                        for &(pb, sb, eb) in &runs[run_start[d] as usize..run_start[d + 1] as usize] {
-                            if pa == pb {
-                                continue;
-                            }
-                            let key = pa.min(pb) as usize * parts + pa.max(pb) as usize;
-                            if found[key] {
-                                continue;
-                            }
-                            'pair: for &i in &order[sa as usize..ea as usize] {
-                                let p = cloud.points[i as usize];
-                                for &j in &order[sb as usize..eb as usize] {
-                                    let q = cloud.points[j as usize];
-                                    if (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) < t2 {
-                                        found[key] = true;
-                                        remaining -= 1;
-                                        if remaining == 0 {
-                                            return collect(&found, parts);
-                                        }
-                                        break 'pair;
-                                    }
+                    'pair: for &i in &order[sa as usize..ea as usize] {
+                        let p = cloud.points[i as usize];
+                        for &j in &order[sb as usize..eb as usize] {
+                            let q = cloud.points[j as usize];
+                            if (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) < t2 {
+                                found[key] = true;
+                                remaining -= 1;
+                                if remaining == 0 {
+                                    return collect(&found, parts);
                                 }
+                                break 'pair;
                             }
                         }
                     }
@@ -142,6 +137,25 @@ pub fn proximity_pairs(cloud: &LabelledCloud, parts: usize, threshold_m: f64) ->
     }
     collect(&found, parts)
 }
+
+/// The 14 cell offsets `(dx, dy, dz)` at or after `(0, 0, 0)` in lexicographic order: a
+/// cell's neighbours whose index is at least its own.
+const FORWARD_NEIGHBOURS: [(i64, i64, i64); 14] = [
+    (0, 0, 0),
+    (0, 0, 1),
+    (0, 1, -1),
+    (0, 1, 0),
+    (0, 1, 1),
+    (1, -1, -1),
+    (1, -1, 0),
+    (1, -1, 1),
+    (1, 0, -1),
+    (1, 0, 0),
+    (1, 0, 1),
+    (1, 1, -1),
+    (1, 1, 0),
+    (1, 1, 1),
+];
 
 fn collect(found: &[bool], parts: usize) -> Vec<(u16, u16)> {
     let mut out = Vec::new();
