@@ -2,7 +2,7 @@
 //! path's per-sample graph cost): every object under a folder loaded once, `--samples` clouds of
 //! `--points` points drawn from each at poses drawn within its joint limits (fixed per-object,
 //! per-cloud seeds, so the digest compares builds, not datasets), the threshold as `generate`
-//! sets it (generate's default `--graph-threshold` of the rest diagonal, never below twice the mean
+//! sets it (`dataset::graph_threshold_m`: generate's default `--graph-threshold` of the rest diagonal, never below twice the mean
 //! point spacing). One thread; the best of `--repeat` passes over the clouds. Prints us per
 //! cloud and a digest of every graph, so that two builds can be checked to give the same pairs.
 //!
@@ -17,6 +17,7 @@ use std::time::Instant;
 mod common;
 
 use khfarm::dataset::graph::{connect_components, proximity_pairs};
+use khfarm::dataset::graph_threshold_m;
 use khfarm::kinematics::pose::sample_joint_values;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -28,11 +29,13 @@ fn main() -> anyhow::Result<()> {
     let points = common::flag(&args, "--points", 10_000)?;
     let samples = common::flag(&args, "--samples", 18)?;
     let repeat = common::flag(&args, "--repeat", 5)?;
-    let threshold_rel = khfarm::dataset::SampleOptions::default().graph_threshold_rel;
+    let opts = khfarm::dataset::SampleOptions {
+        points,
+        ..Default::default()
+    };
     let mut clouds = Vec::new();
     for (k, (_, model, geometry)) in common::loaded_objects(&input)?.into_iter().enumerate() {
-        let spacing_m = (geometry.total_area_m2() / points.max(1) as f64).sqrt();
-        let threshold_m = (threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
+        let threshold_m = graph_threshold_m(&geometry, &opts);
         let motions: Vec<_> = model.parts.iter().map(|p| p.motion).collect();
         for s in 0..samples {
             let mut rng = ChaCha8Rng::seed_from_u64((k * 1000 + s) as u64);

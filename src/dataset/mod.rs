@@ -310,10 +310,7 @@ impl ObjectSetup {
         let clock = std::time::Instant::now();
         let checker = CollisionChecker::new(&geometry, model, opts.penetration_tolerance_rel);
         let collision_setup = clock.elapsed();
-        // Relative to the object's size, but never below twice the mean point spacing: sparse
-        // clouds (few --points) would otherwise split touching parts apart.
-        let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
-        let threshold_m = (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m);
+        let threshold_m = graph_threshold_m(&geometry, opts);
         Self {
             checker,
             threshold_m,
@@ -329,6 +326,14 @@ impl ObjectSetup {
             collision_setup,
         }
     }
+}
+
+/// The part graph's proximity threshold (m) for clouds of `opts.points` points drawn from
+/// `geometry`: relative to the object's size, but never below twice the mean point spacing, since
+/// sparse clouds (few --points) would otherwise split touching parts apart.
+pub fn graph_threshold_m(geometry: &ObjectGeometry, opts: &SampleOptions) -> f64 {
+    let spacing_m = (geometry.total_area_m2() / opts.points.max(1) as f64).sqrt();
+    (opts.graph_threshold_rel * geometry.rest_diagonal_m).max(2.0 * spacing_m)
 }
 
 /// The samples of a range of one object's poses and the range's tally.
